@@ -1,0 +1,40 @@
+# Wound closure in the Clytia umbrella: the paper's study as one workflow.
+#   snakemake --cores 2                      # every figure of the paper
+#   snakemake --cores 2 --configfile F.yaml  # exactly F's study (shipped sweeps not merged)
+#   snakemake --cores 2 benchmarks           # what accuracy costs (not part of `all`)
+# Config contract: workflow/schemas/config.schema.yaml (validated before any job).
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(workflow.basedir) / "workflow"))
+
+from snakemake.exceptions import WorkflowError
+from umbrella import config as C
+
+try:
+    _cfg = C.load(Path(workflow.basedir) / "config" / "config.yaml", config)
+except C.ConfigError as err:
+    raise WorkflowError(f"invalid config: {err}")
+config.clear()
+config.update(_cfg)
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/meshes.smk"
+include: "workflow/rules/relax.smk"
+include: "workflow/rules/tables.smk"
+include: "workflow/rules/figures.smk"
+include: "workflow/rules/benchmarks.smk"
+include: "workflow/rules/scenes.smk"
+
+
+rule all:
+    input:
+        "results/tables/runs.parquet",
+        "results/tables/summary.parquet",
+        "results/tables/closure_fit.parquet",
+        figure_targets(),
+        scene_targets(),
+        export_targets(),
+    default_target: True

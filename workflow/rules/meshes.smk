@@ -1,0 +1,40 @@
+# Meshes: one uncut base mesh per replicate (the only step that needs open3d),
+# then one cut mesh per (cut, angle, replicate), so replicate i has the same
+# sampled, triangulated surfaces under every cut.
+
+
+rule base_mesh:
+    output:
+        points="results/meshes/base/mesh{mesh}.points.parquet",
+        triangles="results/meshes/base/mesh{mesh}.triangles.parquet",
+    params:
+        geometry=config["geometry"],
+        mesh=config["mesh"],
+    log:
+        "results/logs/meshes/base/mesh{mesh}.log",
+    benchmark:
+        "results/benchmarks/jobs/meshes/base/mesh{mesh}.tsv"
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/base_mesh.py"
+
+
+rule cut_mesh:
+    input:
+        points="results/meshes/base/mesh{mesh}.points.parquet",
+        triangles="results/meshes/base/mesh{mesh}.triangles.parquet",
+    output:
+        points="results/meshes/{cut}_{angle}/mesh{mesh}.points.parquet",
+        springs="results/meshes/{cut}_{angle}/mesh{mesh}.springs.parquet",
+        triangles="results/meshes/{cut}_{angle}/mesh{mesh}.triangles.parquet",
+    params:
+        mesh=config["mesh"],
+    log:
+        "results/logs/meshes/{cut}_{angle}/mesh{mesh}.log",
+    benchmark:
+        "results/benchmarks/jobs/meshes/{cut}_{angle}/mesh{mesh}.tsv"
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/cut_mesh.py"

@@ -1,0 +1,233 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: umbrella wound-closure study configuration
+description: >
+  Every key but `sweeps` has a default here, so a config holding only
+  `sweeps:` and the keys it changes is complete.  Unknown keys are refused.
+type: object
+additionalProperties: false
+required: [sweeps]
+
+$defs:
+  positive: {type: number, exclusiveMinimum: 0}
+  lambda_list:
+    type: array
+    minItems: 1
+    items: {type: number, exclusiveMinimum: 0}
+  strain_component:
+    description: a constant stretch, or the power law (lambdaR - lambda0) (r/R)^p + lambda0
+    oneOf:
+      - {type: number, exclusiveMinimum: 0}
+      - type: object
+        additionalProperties: false
+        required: [lambda0, lambdaR]
+        properties:
+          lambda0: {type: number, exclusiveMinimum: 0}
+          lambdaR: {type: number, exclusiveMinimum: 0}
+          p: {type: number, minimum: 0, default: 1.0}
+  interval:
+    type: array
+    minItems: 2
+    maxItems: 2
+    items: {type: number}
+
+properties:
+  geometry:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      outline:
+        description: CSV with columns surface (outer|inner), r, z; null = built-in Clytia outline
+        type: [string, "null"]
+        default: null
+      degree: {type: integer, minimum: 1, maximum: 12, default: 6}
+      apex_fraction:
+        description: top fraction of the outline replaced by a linear apex piece (0 = none)
+        type: number
+        minimum: 0
+        exclusiveMaximum: 1
+        default: 0.05
+
+  mesh:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      points_per_surface: {type: integer, minimum: 50, maximum: 200000, default: 2000}
+      cross_neighbours: {type: integer, minimum: 1, maximum: 12, default: 3}
+      seed: {type: integer, minimum: 0, default: 20251213}
+      triangulation:
+        enum: [ball_pivoting, delaunay]
+        default: ball_pivoting
+      spiral_pitch_deg:
+        description: pitch angle of the logarithmic spiral (between its tangent and the circle)
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 90
+        default: 45.0
+      spiral_core:
+        description: the spiral cut is radial inside r < spiral_core * R
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 1
+        default: 0.1
+
+  relax:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      solver: {enum: [newton, overdamped], default: newton}
+      force_tol: {type: number, exclusiveMinimum: 0, default: 1.0e-6}
+      max_iter: {type: integer, minimum: 1, default: 500}
+      dt: {type: number, exclusiveMinimum: 0, default: 0.01}
+      tol: {type: number, exclusiveMinimum: 0, default: 1.0e-6}
+      max_steps: {type: integer, minimum: 1, default: 2000000}
+      log_every: {type: integer, minimum: 1, default: 10000}
+
+  metrics:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      tip_z:
+        description: cut-edge points with z in [a, b] * z_max form the tips
+        $ref: "#/$defs/interval"
+        default: [0.02, 0.2]
+      tip_z_wide:
+        description: the wider tip interval of Supp. Fig. S2b
+        $ref: "#/$defs/interval"
+        default: [0.02, 0.5]
+      proper_band:
+        description: alpha ratio in [a, b] is proper closure; above under, below over
+        $ref: "#/$defs/interval"
+        default: [-0.1, 0.1]
+      widest_dz:
+        description: band half-width Delta z as a fraction of z_max
+        type: number
+        exclusiveMinimum: 0
+        maximum: 0.5
+        default: 0.03
+
+  scenes:
+    description: named scenes; `baseline` (the paper's model) always exists
+    type: object
+    default: {}
+    additionalProperties:
+      type: object
+      additionalProperties: false
+      properties:
+        lambda_thetatheta: {$ref: "#/$defs/strain_component", default: 1.0}
+        lambda_zz: {$ref: "#/$defs/strain_component", default: 1.0}
+        stiffness:
+          type: object
+          additionalProperties: false
+          default: {}
+          properties:
+            outer: {type: number, exclusiveMinimum: 0, default: 1.0}
+            inner: {type: number, exclusiveMinimum: 0, default: 1.0}
+            cross: {type: number, exclusiveMinimum: 0, default: 1.0}
+        effects:
+          type: array
+          default: []
+          uniqueItems: true
+          items: {enum: [contact, pin, trajectory]}
+        contact:
+          type: object
+          additionalProperties: false
+          default: {}
+          properties:
+            distance:
+              description: contact range as a fraction of the mean spring length
+              type: number
+              exclusiveMinimum: 0
+              default: 0.5
+            stiffness: {type: number, exclusiveMinimum: 0, default: 10.0}
+        pin:
+          type: object
+          additionalProperties: false
+          default: {}
+          properties:
+            apex_fraction:
+              description: pin points with r < apex_fraction * R
+              type: number
+              exclusiveMinimum: 0
+              maximum: 1
+              default: 0.05
+        trajectory:
+          type: object
+          additionalProperties: false
+          default: {}
+          properties:
+            frames: {type: integer, minimum: 2, maximum: 500, default: 40}
+
+  sweeps:
+    description: named sweeps; the run grid is cut x angle x meshes x p x lambda0 x lambdaR
+    type: object
+    minProperties: 1
+    additionalProperties:
+      type: object
+      additionalProperties: false
+      required: [cut, angle, p, lambda0, lambdaR]
+      properties:
+        scene: {type: string, default: baseline}
+        cut:
+          oneOf:
+            - {enum: [linear, spiral, none]}
+            - type: array
+              minItems: 1
+              uniqueItems: true
+              items: {enum: [linear, spiral, none]}
+        angle:
+          description: cut opening angles alpha0 in degrees, each in (0, 360)
+          type: array
+          minItems: 1
+          items: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 360}
+        meshes: {type: integer, minimum: 1, maximum: 100, default: 1}
+        p:
+          type: array
+          minItems: 1
+          items: {type: number, minimum: 0}
+        lambda0: {$ref: "#/$defs/lambda_list"}
+        lambdaR: {$ref: "#/$defs/lambda_list"}
+
+  figures:
+    description: which sweep each figure draws (names from `sweeps`)
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      contractile: {type: [string, "null"], default: null, description: "30 deg linear, p grid, 3 meshes (Figs 2b-e, 3, S1)"}
+      extensile: {type: [string, "null"], default: null, description: "30 deg linear extensile p = 1 (Fig 2f-h)"}
+      spiral: {type: [string, "null"], default: null, description: "30 deg spiral, p grid (Fig 4)"}
+      linear15: {type: [string, "null"], default: null, description: "15 deg linear (Fig 5a)"}
+      linear45: {type: [string, "null"], default: null, description: "45 deg linear (Fig 5b)"}
+      angles: {type: [string, "null"], default: null, description: "cut-angle series, linear and spiral (Figs 5c-d, S2)"}
+      marked:
+        description: the three (lambda0, lambdaR) points marked in Fig. 3a (under, proper, over)
+        type: array
+        default: [[0.9, 0.975], [0.825, 0.975], [0.8, 0.925]]
+        items: {$ref: "#/$defs/interval"}
+      example:
+        description: the single run of Fig. 2b, (lambda0, lambdaR, p)
+        type: array
+        minItems: 3
+        maxItems: 3
+        default: [0.825, 0.975, 1.0]
+        items: {type: number}
+
+  export:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      ply:
+        description: also write initial and final states of every run as PLY (ParaView)
+        type: boolean
+        default: false
+
+  benchmarks:
+    description: settings of the `benchmarks` target (not part of `all`)
+    type: object
+    default: {}
+    additionalProperties: true

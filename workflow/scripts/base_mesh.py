@@ -1,0 +1,19 @@
+"""Snakemake adapter: build the uncut base mesh of one replicate."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
+from umbrella.jobs import open_log  # noqa: E402
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    from umbrella.geometry import profiles
+    from umbrella.mesh import build_base_mesh
+    from umbrella.meshio import save_base
+
+    mcfg = snakemake.params.mesh  # noqa: F821
+    base = build_base_mesh(profiles(snakemake.params.geometry), mcfg["points_per_surface"],  # noqa: F821
+                           mcfg["seed"], int(snakemake.wildcards.mesh),  # noqa: F821
+                           method=mcfg["triangulation"])
+    log(f"base mesh {snakemake.wildcards.mesh}: {len(base['points'])} points, "  # noqa: F821
+        f"{len(base['triangles'])} triangles, meta {base.get('meta', {})}")
+    save_base(base, snakemake.output.points[: -len(".points.parquet")])  # noqa: F821

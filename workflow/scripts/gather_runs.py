@@ -1,0 +1,12 @@
+"""Snakemake adapter: concatenate the one-row run tables into runs.parquet."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
+from umbrella.jobs import open_log  # noqa: E402
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    from umbrella.jobs import gather_rows
+
+    n = gather_rows(snakemake.input.rows, snakemake.output[0])  # noqa: F821
+    log(f"gathered {n} runs")

@@ -1,0 +1,15 @@
+"""Snakemake adapter: mean, std and n over mesh replicates per parameter point."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
+from umbrella.jobs import open_log  # noqa: E402
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    import pandas as pd
+    from umbrella.meshio import atomic_write_parquet
+    from umbrella.tables import summarise
+
+    out = summarise(pd.read_parquet(snakemake.input[0]))  # noqa: F821
+    atomic_write_parquet(out, snakemake.output[0])  # noqa: F821
+    log(f"{len(out)} parameter points")

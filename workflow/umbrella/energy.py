@@ -1,0 +1,216 @@
+"""Energy terms as pure functions of positions: energy, gradient, Hessian.
+
+In the style of JAX-MD, a term is a small frozen object whose methods are
+pure functions of the positions ``x`` (n, 3).  A :class:`Model` is a list of
+terms plus an optional set of pinned points; solvers only ever call
+``energy``, ``gradient``, ``hessian`` and ``energy_change`` on it, so a scene
+pays only for the terms it contains.
+
+Springs: ``E = sum_s k_s / 2 (|x_i - x_j| - L_s)^2`` (Hookean, as in
+TopoSPAM).  Forces are ``F = -grad E``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+# Springs shorter than this (relative to their rest length, or absolutely
+# when the rest length is 0) have no defined direction: their force and the
+# transverse part of their Hessian are set to 0 instead of dividing by ~0.
+_TINY = 1e-12
+
+
+def _incidence(i, j, n):
+    m = len(i)
+    rows = np.repeat(np.arange(m), 2)
+    cols = np.stack([i, j], axis=1).ravel()
+    vals = np.tile([1.0, -1.0], m)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(m, n))
+
+
+@dataclass(frozen=True, eq=False)
+class HessianPattern:
+    """Fixed CSR sparsity of the 3n x 3n Hessian of a pair term.
+
+    Each pair contributes four 3x3 blocks (ii, jj, ij, ji).  The map from the
+    36 entries per pair to CSR slots is computed once, so assembling the
+    Hessian is a single ``bincount``.
+    """
+
+    n: int
+    slot: np.ndarray      # (m*36,) index into data
+    indices: np.ndarray
+    indptr: np.ndarray
+
+    @classmethod
+    def build(cls, i, j, n):
+        i = np.asarray(i, dtype=np.int64)
+        j = np.asarray(j, dtype=np.int64)
+        a = np.arange(3)
+        # block rows/cols: order ii, jj, ij, ji; within a block (r, c) row-major
+        bi = np.stack([i, j, i, j], axis=1)  # (m, 4)
+        bj = np.stack([i, j, j, i], axis=1)
+        rows, cols = np.broadcast_arrays(3 * bi[..., None, None] + a[:, None],
+                                         3 * bj[..., None, None] + a[None, :])
+        N = 3 * n
+        key = (rows.astype(np.int64) * N + cols).ravel()
+        uniq, inv = np.unique(key, return_inverse=True)
+        r = uniq // N
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=N))])
+        return cls(n=n, slot=inv.astype(np.int64), indices=(uniq % N).astype(np.int32),
+                   indptr=indptr.astype(np.int64))
+
+    def assemble(self, blocks):
+        """CSR matrix from per-pair 3x3 blocks ``K`` (m,3,3): [[K,-K],[-K,K]]."""
+        vals = np.stack([blocks, blocks, -blocks, -blocks], axis=1).ravel()
+        data = np.bincount(self.slot, weights=vals, minlength=len(self.indices))
+        N = 3 * self.n
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(N, N))
+
+
+@dataclass(frozen=True, eq=False)
+class Springs:
+    """Hookean springs between points ``i`` and ``j`` with rest lengths and stiffnesses."""
+
+    i: np.ndarray
+    j: np.ndarray
+    rest: np.ndarray
+    k: np.ndarray
+    n: int
+    D: sp.csr_matrix = field(repr=False)
+
+    @classmethod
+    def create(cls, i, j, rest, k, n):
+        i = np.asarray(i, dtype=np.int64)
+        j = np.asarray(j, dtype=np.int64)
+        rest = np.asarray(rest, dtype=float)
+        k = np.broadcast_to(np.asarray(k, dtype=float), rest.shape).copy()
+        if not (len(i) == len(j) == len(rest)):
+            raise ValueError("springs: i, j and rest must have the same length")
+        if len(i) and (min(i.min(), j.min()) < 0 or max(i.max(), j.max()) >= n):
+            raise ValueError("springs: endpoint index out of range")
+        if np.any(i == j):
+            raise ValueError("springs: a spring connects a point to itself")
+        if not (np.all(np.isfinite(rest)) and np.all(rest >= 0)):
+            raise ValueError("springs: rest lengths must be finite and >= 0")
+        if not (np.all(np.isfinite(k)) and np.all(k >= 0)):
+            raise ValueError("springs: stiffnesses must be finite and >= 0")
+        return cls(i=i, j=j, rest=rest, k=k, n=n, D=_incidence(i, j, n))
+
+    @property
+    def pattern(self) -> HessianPattern:
+        p = self.__dict__.get("_pattern")
+        if p is None:
+            p = HessianPattern.build(self.i, self.j, self.n)
+            object.__setattr__(self, "_pattern", p)
+        return p
+
+    def lengths(self, x):
+        return np.linalg.norm(self.D @ x, axis=1)
+
+    def energy(self, x):
+        d = self.lengths(x) - self.rest
+        return 0.5 * float(np.dot(self.k, d * d))
+
+    def gradient(self, x):
+        dx = self.D @ x
+        l = np.linalg.norm(dx, axis=1)
+        ok = l > _TINY * np.maximum(self.rest, 1.0)
+        coef = np.where(ok, self.k * (l - self.rest) / np.where(ok, l, 1.0), 0.0)
+        return self.D.T @ (coef[:, None] * dx)
+
+    def energy_change(self, x0, x1):
+        """``E(x1) - E(x0)`` computed without cancellation.
+
+        ``(l1 - L)^2 - (l0 - L)^2 = (l1 - l0)(l1 + l0 - 2L)`` with
+        ``l1 - l0 = e.(2 d0 + e) / (l1 + l0)`` and ``e = D (x1 - x0)`` formed
+        from the (exactly representable) displacement, so energy decreases
+        far below ``eps * E`` -- those of the last Newton steps -- are
+        resolved instead of drowning in the round-off of E itself.
+        """
+        d0 = self.D @ x0
+        e = self.D @ (np.asarray(x1) - np.asarray(x0))
+        l0 = np.linalg.norm(d0, axis=1)
+        l1 = np.linalg.norm(d0 + e, axis=1)
+        s = l0 + l1
+        dl = np.where(s > 0, np.einsum("ij,ij->i", e, 2.0 * d0 + e) / np.where(s > 0, s, 1.0), 0.0)
+        return 0.5 * float(np.dot(self.k, dl * (s - 2.0 * self.rest)))
+
+    def hessian_blocks(self, x, projected=False):
+        """Per-spring 3x3 blocks ``k[(1 - L/l) I + (L/l) n n^T]``.
+
+        ``projected=True`` clamps the transverse eigenvalue ``k(1 - L/l)`` at 0
+        (compressed springs), giving a positive semi-definite block.
+        """
+        dx = self.D @ x
+        l = np.linalg.norm(dx, axis=1)
+        ok = l > _TINY * np.maximum(self.rest, 1.0)
+        ls = np.where(ok, l, 1.0)
+        nrm = dx / ls[:, None]
+        nrm[~ok] = 0.0
+        a = np.where(ok, 1.0 - self.rest / ls, 0.0)   # transverse eigenvalue / k
+        if projected:
+            a = np.maximum(a, 0.0)
+        # block = k [a I + (1 - a) n n^T]; for l -> 0 use k n n^T with n = 0 -> 0
+        nn = nrm[:, :, None] * nrm[:, None, :]
+        eye = np.eye(3)[None]
+        along = np.where(ok, 1.0 - a, 0.0)
+        return self.k[:, None, None] * (a[:, None, None] * eye + along[:, None, None] * nn)
+
+    def hessian(self, x, projected=False):
+        return self.pattern.assemble(self.hessian_blocks(x, projected))
+
+
+@dataclass(eq=False)
+class Model:
+    """Sum of energy terms, with optionally pinned (fixed) points.
+
+    Every term provides ``energy(x)``, ``gradient(x)`` (n,3), ``hessian(x)``
+    (3n x 3n sparse) and ``energy_change(x0, x1)``.  ``pinned`` is a boolean
+    mask of points whose gradient is zeroed and which solvers never move.
+    ``calls`` counts evaluations per term kind (used to prove that an inactive
+    effect costs nothing).
+    """
+
+    terms: list
+    n: int
+    pinned: np.ndarray | None = None
+    calls: dict = field(default_factory=dict)
+
+    def _count(self, what):
+        self.calls[what] = self.calls.get(what, 0) + 1
+
+    @property
+    def free(self):
+        return None if self.pinned is None or not self.pinned.any() else ~self.pinned
+
+    def energy(self, x):
+        self._count("energy")
+        return float(sum(t.energy(x) for t in self.terms))
+
+    def gradient(self, x):
+        self._count("gradient")
+        g = np.zeros((self.n, 3))
+        for t in self.terms:
+            g += t.gradient(x)
+        if self.free is not None:
+            g[self.pinned] = 0.0
+        return g
+
+    def energy_change(self, x0, x1):
+        self._count("energy_change")
+        return float(sum(t.energy_change(x0, x1) for t in self.terms))
+
+    def hessian(self, x, projected=False):
+        self._count("hessian")
+        H = None
+        for t in self.terms:
+            h = t.hessian(x, projected=projected)
+            H = h if H is None else H + h
+        return H
+
+    def term_names(self):
+        return [type(t).__name__ for t in self.terms]

@@ -1,0 +1,98 @@
+"""What the pipeline's jobs do, as functions of plain paths and dicts.
+
+The scripts in ``workflow/scripts`` only unpack the ``snakemake`` object and
+call these.  Imports are deferred so a relaxation job loads numpy, scipy and
+pyarrow/pandas but never open3d or matplotlib.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+import traceback
+
+
+@contextlib.contextmanager
+def open_log(path):
+    """Context giving a ``log(str)`` callable that appends timestamped lines.
+
+    An exception inside the block is written to the log with its traceback
+    and re-raised, so the job fails with the reason in its log file.
+    """
+    fh = open(path, "w")
+    t0 = time.perf_counter()
+
+    def log(msg):
+        fh.write(f"[{time.perf_counter() - t0:9.3f}s] {msg}\n")
+        fh.flush()
+
+    try:
+        yield log
+    except BaseException as err:
+        fh.write(f"ERROR: {type(err).__name__}: {err}\n")
+        traceback.print_exc(file=fh)
+        fh.close()
+        raise
+    fh.close()
+
+
+def mesh_prefix(points_path: str) -> str:
+    suffix = ".points.parquet"
+    if not points_path.endswith(suffix):
+        raise ValueError(f"mesh points file must end with {suffix}: {points_path}")
+    return points_path[: -len(suffix)]
+
+
+def relax_job(smk, log):
+    """Relax the run named by the wildcards; write its row and final positions."""
+    import pandas as pd
+
+    from .meshio import atomic_write_parquet, load_mesh
+    from .run import relax_run
+    from .tables import row_table
+
+    wc = smk.wildcards
+    mesh = load_mesh(mesh_prefix(smk.input.points))
+    key = dict(scene=wc.scene, cut=wc.cut, angle=float(wc.angle), mesh=int(wc.mesh),
+               lambda0=float(wc.lambda0), lambdaR=float(wc.lambdaR), p=float(wc.p))
+    if mesh["meta"].get("cut") not in (None, wc.cut):
+        raise ValueError(f"{smk.input.points}: mesh cut {mesh['meta'].get('cut')!r} != wildcard {wc.cut!r}")
+    log(f"run {key}: {len(mesh['points'])} points, {len(mesh['springs'])} springs")
+    relax_cfg = dict(smk.params.relax)
+    every = relax_cfg.pop("log_every", 10000)
+    if relax_cfg.get("solver") == "overdamped":
+        relax_cfg["log_every"] = every
+    row, res = relax_run(mesh, smk.params.scene, key, relax_cfg, smk.params.metrics, log=log)
+    row.update(key)
+    row["config_hash"] = smk.params.config_hash
+    log(f"{res.solver}: converged={res.success} ({res.message}); energy {res.energy:.6e}, "
+        f"max|F| {res.max_force:.3e}, {res.wall_s:.2f}s; alpha ratio {row['alpha_ratio']:.4f}")
+    if not res.success:
+        log(f"WARNING: not converged: {res.message}")
+    pos = pd.DataFrame({"id": mesh["points"]["id"].to_numpy(), "x": res.x[:, 0], "y": res.x[:, 1],
+                        "z": res.x[:, 2]})
+    atomic_write_parquet(pos, smk.output.positions)
+    atomic_write_parquet(row_table(row), smk.output.row)
+
+
+def gather_rows(paths, out_path):
+    """Concatenate one-row run tables (same schema) into one Parquet file."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from .meshio import atomic_write_parquet
+    from .tables import arrow_schema
+
+    want = arrow_schema()
+    tables = []
+    for p in paths:
+        try:
+            t = pq.read_table(p)
+        except Exception as err:  # noqa: BLE001 - report which file is bad
+            raise ValueError(f"run table {p} is missing or corrupt: {err}") from err
+        if t.schema.names != want.names:
+            raise ValueError(f"run table {p} has columns {t.schema.names}, expected {want.names}")
+        tables.append(t.cast(want))
+    table = pa.concat_tables(tables) if tables else want.empty_table()
+    atomic_write_parquet(table, out_path)
+    return table.num_rows

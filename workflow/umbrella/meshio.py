@@ -1,0 +1,156 @@
+"""Parquet I/O for meshes (pandas + pyarrow only).
+
+A cut mesh with prefix ``P`` is three files::
+
+    P.points.parquet     id, base_id, x, y, z, surface, cut_edge   (+ meta)
+    P.springs.parquet    i, j, kind
+    P.triangles.parquet  a, b, c, surface
+
+and a base (uncut) mesh is ``P.points.parquet`` (base_id, x, y, z, surface;
++ meta) and ``P.triangles.parquet``.  The ``meta`` dict is stored as
+key-value metadata of the points file, one key per entry with a JSON-encoded
+value.  Every file is written atomically (temporary name in the same
+directory, then ``os.replace``), so a crashed job never leaves a half-written
+file under the final name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+POINT_COLUMNS = ["id", "base_id", "x", "y", "z", "surface", "cut_edge"]
+BASE_POINT_COLUMNS = ["base_id", "x", "y", "z", "surface"]
+SPRING_COLUMNS = ["i", "j", "kind"]
+TRIANGLE_COLUMNS = ["a", "b", "c", "surface"]
+_RESERVED = (b"pandas", b"ARROW:schema")
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"meta value of type {type(o).__name__} is not JSON-serialisable")
+
+
+def atomic_write_parquet(df, path, metadata: dict | None = None) -> None:
+    """Write ``df`` (a DataFrame, index dropped, or a pyarrow Table) to ``path`` atomically.
+
+    ``metadata`` entries are added to the file's key-value metadata with
+    JSON-encoded values (read back by :func:`read_parquet_checked`).  The data
+    go to a temporary file in the same directory, are flushed to disk, and
+    the file is renamed over ``path`` with ``os.replace``; on any error the
+    temporary file is removed.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = df if isinstance(df, pa.Table) else pa.Table.from_pandas(df, preserve_index=False)
+    if metadata:
+        kv = dict(table.schema.metadata or {})
+        for k, v in metadata.items():
+            key = str(k).encode()
+            if key in _RESERVED:
+                raise ValueError(f"metadata key {k!r} is reserved")
+            kv[key] = json.dumps(v, default=_json_default).encode()
+        table = table.replace_schema_metadata(kv)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            pq.write_table(table, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def read_parquet_checked(path, columns=None) -> tuple[pd.DataFrame, dict]:
+    """Read a parquet file, returning ``(df, meta)``.
+
+    ``meta`` holds the JSON-decoded key-value metadata (pandas/Arrow keys
+    excluded).  Raises ``ValueError`` naming ``path`` if the file is missing,
+    unreadable/corrupt, or lacks any of ``columns``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: file not found")
+    try:
+        table = pq.read_table(path)
+    except Exception as e:  # pyarrow raises several types for corrupt files
+        raise ValueError(f"{path}: cannot read parquet file ({type(e).__name__}: {e})") from e
+    if columns is not None:
+        missing = [c for c in columns if c not in table.column_names]
+        if missing:
+            raise ValueError(f"{path}: missing columns {missing}; has {table.column_names}")
+    meta = {}
+    for k, v in (table.schema.metadata or {}).items():
+        if k in _RESERVED:
+            continue
+        try:
+            meta[k.decode()] = json.loads(v.decode())
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(f"{path}: metadata key {k!r} is not JSON") from e
+    return table.to_pandas(), meta
+
+
+def mesh_paths(prefix, parts=("points", "springs", "triangles")) -> dict:
+    """``{part: Path(f"{prefix}.{part}.parquet")}``."""
+    return {p: Path(f"{prefix}.{p}.parquet") for p in parts}
+
+
+def save_mesh(mesh: dict, prefix) -> None:
+    """Write a cut mesh (points, springs, triangles, meta) under ``prefix``.
+
+    The springs and triangles files are written first and the points file
+    (which carries ``meta``) last, each atomically.
+    """
+    paths = mesh_paths(prefix)
+    for part, cols in (("springs", SPRING_COLUMNS), ("triangles", TRIANGLE_COLUMNS),
+                       ("points", POINT_COLUMNS)):
+        df = mesh[part]
+        missing = [c for c in cols if c not in df.columns]
+        if missing:
+            raise ValueError(f"mesh {part} lacks columns {missing}")
+        atomic_write_parquet(df[cols], paths[part],
+                             mesh.get("meta", {}) if part == "points" else None)
+
+
+def load_mesh(prefix) -> dict:
+    """Read a cut mesh written by :func:`save_mesh`: dict(points, springs, triangles, meta)."""
+    paths = mesh_paths(prefix)
+    points, meta = read_parquet_checked(paths["points"], POINT_COLUMNS)
+    springs, _ = read_parquet_checked(paths["springs"], SPRING_COLUMNS)
+    triangles, _ = read_parquet_checked(paths["triangles"], TRIANGLE_COLUMNS)
+    return dict(points=points, springs=springs, triangles=triangles, meta=meta)
+
+
+def save_base(base: dict, prefix) -> None:
+    """Write an uncut base mesh (points, triangles, meta) under ``prefix``."""
+    paths = mesh_paths(prefix, ("points", "triangles"))
+    atomic_write_parquet(base["triangles"][TRIANGLE_COLUMNS], paths["triangles"])
+    atomic_write_parquet(base["points"][BASE_POINT_COLUMNS], paths["points"],
+                         base.get("meta", {}))
+
+
+def load_base(prefix) -> dict:
+    """Read a base mesh written by :func:`save_base`: dict(points, triangles, meta)."""
+    paths = mesh_paths(prefix, ("points", "triangles"))
+    points, meta = read_parquet_checked(paths["points"], BASE_POINT_COLUMNS)
+    triangles, _ = read_parquet_checked(paths["triangles"], TRIANGLE_COLUMNS)
+    return dict(points=points, triangles=triangles, meta=meta)

@@ -1,0 +1,154 @@
+"""The table contract: column names, dtypes, units and meanings, defined once.
+
+``RUN_COLUMNS`` is the schema of ``results/tables/runs.parquet`` (one row per
+relaxation) and of each per-run row file; ``SUMMARY_KEYS`` and
+``SUMMARY_STATS`` define ``results/tables/summary.parquet`` (mean, std, n
+over mesh replicates per parameter point); ``FIT_COLUMNS`` define
+``results/tables/closure_fit.parquet``.  README's column tables are generated
+from these dicts (``markdown_table``) and a test checks they agree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# name: (dtype, unit, description)
+RUN_COLUMNS = {
+    "scene": ("string", "", "scene name (config `scenes`)"),
+    "cut": ("string", "", "cut type: linear | spiral | none"),
+    "angle": ("float64", "deg", "theoretical cut opening angle alpha0"),
+    "mesh": ("int64", "", "mesh replicate index"),
+    "lambda0": ("float64", "", "lambda_rr at the apex (r = 0)"),
+    "lambdaR": ("float64", "", "lambda_rr at the widest radius R"),
+    "p": ("float64", "", "power of r/R in lambda_rr"),
+    "solver": ("string", "", "relaxation solver"),
+    "converged": ("bool", "", "solver met its stopping criterion"),
+    "message": ("string", "", "solver's account of how it stopped"),
+    "iterations": ("int64", "", "Newton iterations or overdamped steps"),
+    "max_force": ("float64", "force", "max over points of |F| at the final state (equilibrium residual)"),
+    "energy": ("float64", "energy", "final elastic energy sum k/2 (l - L)^2"),
+    "energy_initial": ("float64", "energy", "elastic energy of the pre-strained initial state"),
+    "wall_s": ("float64", "s", "solver wall time"),
+    "n_points": ("int64", "", "points in the cut mesh"),
+    "n_springs": ("int64", "", "springs in the cut mesh"),
+    "alpha_initial": ("float64", "deg", "cut angle before relaxation, mean of the two surfaces"),
+    "alpha_final": ("float64", "deg", "cut angle after relaxation, mean of the two surfaces (negative: over-closed)"),
+    "alpha_ratio": ("float64", "", "mean over surfaces of alpha_final/alpha_initial"),
+    "alpha_ratio_outer": ("float64", "", "alpha_final/alpha_initial on the exumbrella"),
+    "alpha_ratio_inner": ("float64", "", "alpha_final/alpha_initial on the subumbrella"),
+    "alpha_initial_outer": ("float64", "deg", "initial cut angle, exumbrella"),
+    "alpha_initial_inner": ("float64", "deg", "initial cut angle, subumbrella"),
+    "alpha_final_outer": ("float64", "deg", "final cut angle, exumbrella"),
+    "alpha_final_inner": ("float64", "deg", "final cut angle, subumbrella"),
+    "d3d_ratio": ("float64", "", "signed 3D tip distance, final/initial, mean of surfaces"),
+    "d2d_ratio": ("float64", "", "signed xy-projected tip distance, final/initial, mean of surfaces"),
+    "height_ratio": ("float64", "", "height z_max - z_min, final/initial, mean of surfaces"),
+    "height_ratio_outer": ("float64", "", "height ratio, exumbrella"),
+    "height_ratio_inner": ("float64", "", "height ratio, subumbrella"),
+    "radius_rim_ratio": ("float64", "", "mean radius of the rim band, final/initial, mean of surfaces"),
+    "radius_rim_ratio_outer": ("float64", "", "rim radius ratio, exumbrella"),
+    "radius_rim_ratio_inner": ("float64", "", "rim radius ratio, subumbrella"),
+    "radius_widest_ratio": ("float64", "", "mean radius of the widest band, final/initial, mean of surfaces"),
+    "radius_widest_ratio_outer": ("float64", "", "widest radius ratio, exumbrella"),
+    "radius_widest_ratio_inner": ("float64", "", "widest radius ratio, subumbrella"),
+    "closure_class": ("string", "", "under | proper | over (alpha_ratio vs metrics.proper_band); uncut"),
+    "rim_radius_initial": ("float64", "length", "rim radius R before relaxation"),
+    "rim_radius_final": ("float64", "length", "rim radius rho after relaxation (c2's meaning)"),
+    "rim_stretch": ("float64", "", "circumferential stretch k of the rim material"),
+    "c1_measured": ("float64", "length", "k R - rho measured from the run (c1's meaning)"),
+    "c2_measured": ("float64", "length", "rho measured from the run (c2's meaning)"),
+    "alpha_ratio_wide_tips": ("float64", "", "alpha ratio with the tip interval metrics.tip_z_wide (Supp. S2b)"),
+    "config_hash": ("string", "", "hash of every config value the run depends on"),
+    "version": ("string", "", "umbrella package version"),
+}
+
+# Columns whose values legitimately differ between identical reruns.
+TIMING_COLUMNS = ("wall_s",)
+
+SUMMARY_KEYS = ("scene", "cut", "angle", "lambda0", "lambdaR", "p", "solver")
+SUMMARY_STATS = ("alpha_ratio", "alpha_ratio_outer", "alpha_ratio_inner", "d3d_ratio",
+                 "d2d_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio",
+                 "alpha_final", "alpha_initial", "alpha_ratio_wide_tips",
+                 "rim_radius_final", "rim_stretch", "c1_measured", "c2_measured")
+
+FIT_COLUMNS = {
+    "scene": ("string", "", "scene of the cut-angle series"),
+    "cut": ("string", "", "cut type of the series"),
+    "n": ("int64", "", "runs in the fit"),
+    "ratio": ("float64", "", "fitted c1/c2 (the identifiable combination)"),
+    "ratio_se": ("float64", "", "standard error of c1/c2"),
+    "c1": ("float64", "length", "paper-procedure c1 (curve_fit, bounds 0..100, start 50)"),
+    "c2": ("float64", "length", "paper-procedure c2 (bounds 100..200, start 150)"),
+    "c1_measured": ("float64", "length", "mean over runs of k R - rho"),
+    "c2_measured": ("float64", "length", "mean over runs of rho"),
+    "ratio_measured": ("float64", "", "c1_measured/c2_measured"),
+    "rmse": ("float64", "", "root-mean-square residual of the fitted law"),
+}
+
+
+def summary_columns():
+    """Column names of summary.parquet: keys, then mean/std per stat, then n."""
+    cols = list(SUMMARY_KEYS)
+    for s in SUMMARY_STATS:
+        cols += [f"{s}_mean", f"{s}_std"]
+    return cols + ["n", "n_converged"]
+
+
+def _arrow_type(dtype):
+    import pyarrow as pa
+
+    return {"string": pa.string(), "float64": pa.float64(), "int64": pa.int64(),
+            "bool": pa.bool_()}[dtype]
+
+
+def arrow_schema(columns=RUN_COLUMNS):
+    """pyarrow schema for a column dict."""
+    import pyarrow as pa
+
+    return pa.schema([(k, _arrow_type(v[0])) for k, v in columns.items()])
+
+
+def row_table(row: dict, columns=RUN_COLUMNS):
+    """A one-row pyarrow Table with exactly ``columns`` (missing -> null, extra -> error)."""
+    import pyarrow as pa
+
+    extra = set(row) - set(columns)
+    if extra:
+        raise KeyError(f"row has columns not in the contract: {sorted(extra)}")
+    arrays = []
+    for k, (dt, _, _) in columns.items():
+        v = row.get(k)
+        if isinstance(v, (np.floating, np.integer, np.bool_)):
+            v = v.item()
+        arrays.append(pa.array([v], type=_arrow_type(dt)))
+    return pa.Table.from_arrays(arrays, schema=arrow_schema(columns))
+
+
+def markdown_table(columns=RUN_COLUMNS):
+    """README rendering of a column dict."""
+    lines = ["| column | dtype | unit | meaning |", "|---|---|---|---|"]
+    for k, (dt, unit, desc) in columns.items():
+        lines.append(f"| `{k}` | {dt} | {unit} | {desc} |")
+    return "\n".join(lines)
+
+
+def summarise(runs):
+    """summary.parquet from runs (pandas): mean, std (ddof=1), n per parameter point.
+
+    Only converged rows enter the statistics; ``n_converged`` and ``n`` say how
+    many rows there were.
+    """
+    import pandas as pd
+
+    keys = list(SUMMARY_KEYS)
+    ok = runs[runs["converged"]]
+    g = ok.groupby(keys, dropna=False)
+    stats = g[list(SUMMARY_STATS)].agg(["mean", "std"])
+    stats.columns = [f"{a}_{b}" for a, b in stats.columns]
+    counts = runs.groupby(keys, dropna=False).agg(n=("converged", "size"),
+                                                  n_converged=("converged", "sum"))
+    out = counts.join(stats, how="left").reset_index()
+    out["n_converged"] = out["n_converged"].astype("int64")
+    out["n"] = out["n"].astype("int64")
+    return out[summary_columns()].sort_values(keys).reset_index(drop=True) if len(out) else \
+        pd.DataFrame(columns=summary_columns())
