@@ -1,0 +1,276 @@
+# What accuracy costs in time (README "What accuracy costs"); not part of `all`:
+#   snakemake --cores 2 benchmarks
+# Study sizes: config `benchmarks:` (defaults in umbrella.bench.DEFAULTS).
+# Every timed job runs on one thread (Snakemake sets the BLAS thread variables
+# to `threads`); two run side by side on 2 cores.
+
+from umbrella import bench as BM
+
+BENCH = BM.bench_config(config)
+BENCH_PROBLEMS = BENCH["problems"]
+BENCH_ACC_N = BENCH["accuracy"]["points_per_surface"]
+BENCH_ACC_REP = BENCH["accuracy"]["replicate"]
+BENCH_RES_N = [int(n) for n in BENCH["resolution"]["points_per_surface"]]
+BENCH_RES_MESHES = int(BENCH["resolution"]["meshes"])
+BENCH_SCALE_N = [int(n) for n in BENCH["scaling"]["points_per_surface"]]
+BENCH_LARGE_N = [n for n in BENCH_SCALE_N if n not in BENCH_RES_N]
+BENCH_RES_PROBLEM = BENCH_PROBLEMS[BENCH["resolution"]["problem"]]
+BENCH_SCALE_PROBLEM = BENCH_PROBLEMS[BENCH["scaling"]["problem"]]
+BENCH_MESH = "results/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}"
+BENCH_OVERHEAD_N = int(BENCH["overhead"]["points_per_surface"])
+BENCH_RES_FILES = [
+    f"results/benchmarks/solve/n{n}/mesh{i}.parquet" for n in BENCH_RES_N for i in range(BENCH_RES_MESHES)
+]
+BENCH_SCALE_FILES = [f"results/benchmarks/solve/n{n}/mesh0.parquet" for n in BENCH_SCALE_N]
+BENCH_ACC_MESH = {
+    name: (
+        f"results/benchmarks/meshes/n{BENCH_ACC_N}/{pr['cut']}_{BM.angle_str(pr['angle'])}/"
+        f"mesh{BENCH_ACC_REP}.points.parquet"
+    )
+    for name, pr in BENCH_PROBLEMS.items()
+}
+BENCH_SOLVE_MESH = (
+    f"results/benchmarks/meshes/n{{npts}}/{BENCH_RES_PROBLEM['cut']}_"
+    f"{BM.angle_str(BENCH_RES_PROBLEM['angle'])}/mesh{{mesh}}.points.parquet"
+)
+BENCH_LARGE_MESH = (
+    f"results/benchmarks/meshes/n{{npts}}/{BENCH_SCALE_PROBLEM['cut']}_"
+    f"{BM.angle_str(BENCH_SCALE_PROBLEM['angle'])}/mesh{{mesh}}.points.parquet"
+)
+BENCH_RES_RE = "|".join(str(n) for n in BENCH_RES_N)
+BENCH_LARGE_RE = "|".join(str(n) for n in BENCH_LARGE_N) or "NONE"
+
+
+rule benchmarks:
+    input:
+        accuracy="results/benchmarks/accuracy.parquet",
+        speedups="results/benchmarks/accuracy_speedups.parquet",
+        same_error="results/benchmarks/accuracy_same_error.parquet",
+        resolution="results/benchmarks/resolution.parquet",
+        scaling="results/benchmarks/scaling.parquet",
+        scaling_fit="results/benchmarks/scaling_fit.parquet",
+        overhead="results/benchmarks/overhead.parquet",
+        imports="results/benchmarks/overhead_imports.parquet",
+        cost="results/benchmarks/study_cost.parquet",
+        figures=[
+            "results/benchmarks/accuracy.png",
+            "results/benchmarks/resolution.png",
+            "results/benchmarks/scaling.png",
+        ],
+    output:
+        "results/benchmarks/summary.md",
+    params:
+        targets=BENCH["targets"],
+    log:
+        "results/logs/benchmarks/summary.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_summary.py"
+
+
+rule bench_mesh:
+    output:
+        points=BENCH_MESH + ".points.parquet",
+        springs=BENCH_MESH + ".springs.parquet",
+        triangles=BENCH_MESH + ".triangles.parquet",
+    wildcard_constraints:
+        npts=r"[0-9]+",
+    params:
+        mesh=config["mesh"],
+        geometry=config["geometry"],
+    log:
+        "results/logs/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_mesh.py"
+
+
+# study 1: one job per parameter point
+rule bench_accuracy:
+    input:
+        points=lambda wc: BENCH_ACC_MESH[wc.problem],
+    output:
+        summary="results/benchmarks/accuracy/{problem}.summary.parquet",
+        trace="results/benchmarks/accuracy/{problem}.trace.parquet",
+    wildcard_constraints:
+        problem="|".join(BENCH_PROBLEMS),
+    params:
+        problem=lambda wc: BENCH_PROBLEMS[wc.problem],
+        accuracy=BENCH["accuracy"],
+        metrics=config["metrics"],
+    threads: 1
+    priority: 5
+    log:
+        "results/logs/benchmarks/accuracy/{problem}.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_accuracy.py"
+
+
+# studies 2 and 3: one Newton solve per (resolution, replicate), each its own process
+rule bench_solve:
+    input:
+        points=BENCH_SOLVE_MESH,
+    output:
+        "results/benchmarks/solve/n{npts}/mesh{mesh}.parquet",
+    wildcard_constraints:
+        npts=BENCH_RES_RE,
+    params:
+        problem=BENCH_RES_PROBLEM,
+        name=BENCH["resolution"]["problem"],
+        solve=BENCH["solve"],
+        metrics=config["metrics"],
+    threads: 1
+    log:
+        "results/logs/benchmarks/solve/n{npts}/mesh{mesh}.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_solve.py"
+
+
+# the scaling-only sizes: the longest jobs, started first
+rule bench_solve_large:
+    input:
+        points=BENCH_LARGE_MESH,
+    output:
+        "results/benchmarks/solve/n{npts}/mesh{mesh}.parquet",
+    wildcard_constraints:
+        npts=BENCH_LARGE_RE,
+    params:
+        problem=BENCH_SCALE_PROBLEM,
+        name=BENCH["scaling"]["problem"],
+        solve=BENCH["solve"],
+        metrics=config["metrics"],
+    threads: 1
+    priority: 10
+    log:
+        "results/logs/benchmarks/solve/n{npts}/mesh{mesh}.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_solve.py"
+
+
+rule bench_overhead:
+    input:
+        points=(
+            f"results/benchmarks/meshes/n{BENCH_OVERHEAD_N}/linear_30/mesh0.points.parquet"
+        ),
+        springs=(
+            f"results/benchmarks/meshes/n{BENCH_OVERHEAD_N}/linear_30/mesh0.springs.parquet"
+        ),
+    output:
+        table="results/benchmarks/overhead.parquet",
+        imports="results/benchmarks/overhead_imports.parquet",
+    params:
+        relax=config["relax"],
+        metrics=config["metrics"],
+        overhead=BENCH["overhead"],
+    threads: 1
+    log:
+        "results/logs/benchmarks/overhead.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_overhead.py"
+
+
+rule bench_gather_accuracy:
+    input:
+        summaries=expand("results/benchmarks/accuracy/{problem}.summary.parquet", problem=BENCH_PROBLEMS),
+        traces=expand("results/benchmarks/accuracy/{problem}.trace.parquet", problem=BENCH_PROBLEMS),
+    output:
+        summary="results/benchmarks/accuracy.parquet",
+        trace="results/benchmarks/accuracy_trace.parquet",
+        speedups="results/benchmarks/accuracy_speedups.parquet",
+        same_error="results/benchmarks/accuracy_same_error.parquet",
+        figure=report(
+            "results/benchmarks/accuracy.png",
+            caption="../report/benchmarks_accuracy.rst",
+            category="Benchmarks",
+        ),
+    params:
+        study="accuracy",
+        alpha_tol=BENCH["accuracy"]["alpha_tol"],
+        force_tol=BENCH["accuracy"]["force_tol"],
+    log:
+        "results/logs/benchmarks/accuracy.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_gather.py"
+
+
+rule bench_resolution:
+    input:
+        rows=BENCH_RES_FILES,
+    output:
+        table="results/benchmarks/resolution.parquet",
+        runs="results/benchmarks/resolution_runs.parquet",
+        figure=report(
+            "results/benchmarks/resolution.png",
+            caption="../report/benchmarks_resolution.rst",
+            category="Benchmarks",
+        ),
+    params:
+        study="resolution",
+        alpha_tol=BENCH["resolution"]["alpha_tol"],
+    log:
+        "results/logs/benchmarks/resolution.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_gather.py"
+
+
+rule bench_scaling:
+    input:
+        rows=BENCH_SCALE_FILES,
+    output:
+        table="results/benchmarks/scaling.parquet",
+        fits="results/benchmarks/scaling_fit.parquet",
+        figure=report(
+            "results/benchmarks/scaling.png",
+            caption="../report/benchmarks_scaling.rst",
+            category="Benchmarks",
+        ),
+    params:
+        study="scaling",
+        fit_from=BENCH["scaling"]["fit_from"],
+        target=(50000, BENCH["targets"]["solve_50k_s"]),
+    log:
+        "results/logs/benchmarks/scaling.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_gather.py"
+
+
+# study 4: projection from the per-job overhead and the measured solve times;
+# uses results/benchmarks/jobs/**.tsv (the pipeline's benchmark: files) when
+# they exist at the time this runs
+rule bench_study_cost:
+    input:
+        overhead="results/benchmarks/overhead.parquet",
+        accuracy="results/benchmarks/accuracy.parquet",
+        mesh=BENCH_ACC_MESH[BENCH["resolution"]["problem"]],
+    output:
+        table="results/benchmarks/study_cost.parquet",
+    params:
+        study="cost",
+        n_runs=len(RUNS),
+        n_meshes=len(MESHES),
+        n_base=N_REPLICATES,
+        cores=2,
+        force_tol=BENCH["accuracy"]["force_tol"],
+        tsv_dir="results/benchmarks/jobs",
+    log:
+        "results/logs/benchmarks/study_cost.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_gather.py"

@@ -38,9 +38,13 @@ def export_targets():
 
 def figure_targets():
     """Every figure panel (PNG and PDF) the config's `figures` section can draw."""
-    return []
+    from umbrella.plots import figure_files
+
+    return figure_files(config)
 
 
 def scene_targets():
     """Scene figures under results/figures/scenes/ (owned by scenes.smk's author)."""
-    return []
+    from umbrella import scene_plots as SP
+
+    return [path for fig in SP.scene_figures(config) for path in SP.figure_outputs(fig)]

@@ -1,0 +1,69 @@
+# Scenes: questions the paper only raises in its Discussion (config `scenes:`).
+# A scene's runs go through rule `relax` like every run, with exactly the
+# scene's energy terms (umbrella.run.build_model).  Scenes with the
+# `trajectory` effect are relaxed by `relax_trajectory` instead, which also
+# writes the path (<run>.frames.parquet).  Which scene figures `all` asks for
+# and what each reads come from umbrella.scene_plots (scene_targets() in
+# common.smk); each figure is in the report under "Scenes".
+
+from umbrella import scene_plots as SP
+
+SCENE_FIGURES = SP.scene_figures(config)
+TRAJECTORY_SCENES = SP.trajectory_scenes(config)
+
+
+if TRAJECTORY_SCENES:
+
+    ruleorder: relax_trajectory > relax
+
+    rule relax_trajectory:
+        input:
+            unpack(mesh_files),
+        output:
+            row="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.row.parquet",
+            positions="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.positions.parquet",
+            frames="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.frames.parquet",
+        wildcard_constraints:
+            scene="|".join(TRAJECTORY_SCENES),
+        params:
+            scene=lambda wc: config["scenes"][wc.scene],
+            relax=config["relax"],
+            metrics=config["metrics"],
+            config_hash=lambda wc: C.run_hash(config, wc.scene),
+        log:
+            "results/logs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.log",
+        benchmark:
+            "results/benchmarks/jobs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.tsv"
+        conda:
+            "../envs/umbrella.yaml"
+        script:
+            "../scripts/relax.py"
+
+
+for _sfig in SCENE_FIGURES:
+
+    rule:
+        name:
+            f"scene_figure_{_sfig['name']}"
+        input:
+            **SP.figure_inputs(config, _sfig),
+        output:
+            **{
+                ext: report(
+                    f"{SP.OUT_DIR}/{_sfig['name']}.{ext}",
+                    caption=f"../report/scenes_{_sfig['kind']}.rst",
+                    category="Scenes",
+                    subcategory=_sfig["sweep"],
+                    labels={"figure": _sfig["name"], "format": ext.upper()},
+                )
+                for ext in (["png", "gif"] if _sfig["kind"] == "trajectory" else ["png"])
+            },
+        params:
+            **SP.figure_params(config, _sfig),
+        log:
+            f"results/logs/figures/scenes/{_sfig['name']}.log",
+        localrule: True
+        conda:
+            "../envs/umbrella.yaml"
+        script:
+            "../scripts/scene_figure.py"

@@ -53,7 +53,14 @@ properties:
     additionalProperties: false
     default: {}
     properties:
-      points_per_surface: {type: integer, minimum: 50, maximum: 200000, default: 2000}
+      points_per_surface:
+        description: >
+          points sampled per surface; below 100 ball pivoting on the Clytia surfaces
+          fails to give a disc for most seeds (measured: 23 of 24 at 50, 1 of 60 at 70)
+        type: integer
+        minimum: 100
+        maximum: 200000
+        default: 2000
       cross_neighbours: {type: integer, minimum: 1, maximum: 12, default: 3}
       seed: {type: integer, minimum: 0, default: 20251213}
       triangulation:
@@ -79,6 +86,15 @@ properties:
     properties:
       solver: {enum: [newton, overdamped], default: newton}
       force_tol: {type: number, exclusiveMinimum: 0, default: 1.0e-6}
+      path_rtol:
+        description: >
+          newton only: local error bound of each implicit flow step, as a
+          fraction of the median spring length, so the solver follows the
+          overdamped flow into the flow's minimum; null = plain growing-step
+          Newton (faster, may end in another minimum of the non-convex energy)
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        default: 0.1
       max_iter: {type: integer, minimum: 1, default: 500}
       dt: {type: number, exclusiveMinimum: 0, default: 0.01}
       tol: {type: number, exclusiveMinimum: 0, default: 1.0e-6}
@@ -107,12 +123,15 @@ properties:
         type: number
         exclusiveMinimum: 0
         maximum: 0.5
-        default: 0.03
+        default: 0.1
 
   scenes:
     description: named scenes; `baseline` (the paper's model) always exists
     type: object
     default: {}
+    propertyNames:
+      description: scene names become directory names (results/runs/SCENE/...)
+      pattern: "^[A-Za-z0-9_]+$"
     additionalProperties:
       type: object
       additionalProperties: false
@@ -133,16 +152,29 @@ properties:
           uniqueItems: true
           items: {enum: [contact, pin, trajectory]}
         contact:
+          description: >
+            the cut faces cannot pass through each other: penalty
+            k l/(3 delta^2) (delta - s)^3 on the signed separation s of a face
+            point from the opposite face's plane (umbrella.effects)
           type: object
           additionalProperties: false
           default: {}
           properties:
             distance:
-              description: contact range as a fraction of the mean spring length
+              description: >
+                contact range delta as a fraction of the mean spring length l
+                (the faces stop about this far apart; smaller is closer to hard contact)
               type: number
               exclusiveMinimum: 0
-              default: 0.5
-            stiffness: {type: number, exclusiveMinimum: 0, default: 10.0}
+              maximum: 2
+              default: 0.25
+            stiffness:
+              description: >
+                k, in units of the spring stiffness: a face point touching the
+                opposite face (s = 0) is pushed back with force k l
+              type: number
+              exclusiveMinimum: 0
+              default: 10.0
         pin:
           type: object
           additionalProperties: false
@@ -155,11 +187,33 @@ properties:
               maximum: 1
               default: 0.05
         trajectory:
+          description: >
+            save the relaxation path (frames.parquet) and animate it; with the
+            newton solver the frames are its iterates (implicit gradient flow,
+            pseudo-time sum h), with overdamped every record_every steps
           type: object
           additionalProperties: false
           default: {}
           properties:
-            frames: {type: integer, minimum: 2, maximum: 500, default: 40}
+            frames:
+              description: at most this many frames are kept (first and last always)
+              type: integer
+              minimum: 2
+              maximum: 500
+              default: 40
+            grow:
+              description: >
+                newton: growth factor of the implicit-flow step h per accepted
+                step for this scene (the solver's own default otherwise); smaller
+                follows the flow more closely with more frames
+              type: number
+              exclusiveMinimum: 1
+              default: 1.5
+            record_every:
+              description: "overdamped solver: keep a frame every this many steps"
+              type: integer
+              minimum: 1
+              default: 1000
 
   sweeps:
     description: named sweeps; the run grid is cut x angle x meshes x p x lambda0 x lambdaR

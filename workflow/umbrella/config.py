@@ -17,6 +17,7 @@ import copy
 import hashlib
 import itertools
 import json
+import math
 from pathlib import Path
 
 SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "config.schema.yaml"
@@ -87,12 +88,81 @@ def _describe(err):
         return f"unknown key {key!r}; accepted keys here: {', '.join(allowed) or '(none)'}"
     if v == "enum":
         return f"{where}: {err.instance!r} is not accepted; accepted values: {', '.join(map(str, err.validator_value))}"
+    if v == "pattern":  # only names are constrained by patterns (scene names: directories)
+        return (f"{where}: name {err.instance!r} is not accepted; accepted values: names of "
+                f"letters, digits and _ (pattern {err.validator_value})")
     if v == "oneOf":
         enums = [s.get("enum") or (s.get("items") or {}).get("enum") for s in err.validator_value]
         enums = [e for e in enums if e]
         acc = f"; accepted values: {', '.join(map(str, enums[0]))}" if enums else ""
         return f"{where}: {err.instance!r} is not valid{acc}"
     return f"{where}: {err.message}"
+
+
+def _check_finite(node, parts=()):
+    """Refuse NaN and infinities anywhere (YAML reads ``.nan`` / ``.inf`` as floats,
+    and they pass every ``minimum`` / ``maximum`` of the schema)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _check_finite(v, parts + (k,))
+    elif isinstance(node, (list, tuple)):
+        for i, v in enumerate(node):
+            _check_finite(v, parts + (i,))
+    elif isinstance(node, float) and not math.isfinite(node):
+        raise ConfigError(f"{_path(list(parts))}: {node!r} is not accepted; accepted values: "
+                          "finite numbers")
+
+
+def _validator_class():
+    """Draft 2020-12 with a strict ``integer``: 2000.0 is refused (it would reach
+    ``range()`` and numpy sizes as a float), booleans too."""
+    import jsonschema
+
+    base = jsonschema.Draft202012Validator
+    checker = base.TYPE_CHECKER.redefine(
+        "integer", lambda _c, x: isinstance(x, int) and not isinstance(x, bool))
+    return jsonschema.validators.extend(base, type_checker=checker)
+
+
+def _check_path_spelling(cfg):
+    """Every swept number must survive its path spelling (:func:`fmt`): a job reads its
+    parameters back from the file name, so 1e-12 (spelled '0') or 1e12 would run
+    another value or match no rule."""
+    for name, sw in cfg["sweeps"].items():
+        for key in ("angle", "p", "lambda0", "lambdaR"):
+            for i, v in enumerate(sw[key]):
+                try:
+                    s = fmt(v)
+                    ok = abs(float(s) - v) <= 1e-6 * abs(v)
+                    why = f"it would read back as {s}"
+                except ConfigError:
+                    ok, why = False, "it has no plain decimal spelling"
+                if not ok:
+                    raise ConfigError(
+                        f"sweeps.{name}.{key}[{i}]: {v!r} cannot be spelled in a file name "
+                        f"({why}); accepted values: numbers from 1e-4 to 1e10 with at most "
+                        "9 decimals")
+
+
+def _check_outline(geometry):
+    """Read and fit the outline CSV now, so a bad file stops the study before any job."""
+    import csv
+
+    path = geometry["outline"]
+    if path is None:
+        return
+    if not Path(path).is_file():
+        raise ConfigError(f"geometry.outline: file {path!r} not found; accepted values: null "
+                          "(built-in Clytia outline) or a CSV file with columns surface "
+                          "(outer|inner), r, z")
+    from .geometry import profiles
+
+    try:
+        profiles(geometry)
+    except (ValueError, OSError, csv.Error) as err:
+        raise ConfigError(f"geometry.outline: {err}; accepted values: null or a CSV file with "
+                          "columns surface (outer|inner), r, z and enough points per surface "
+                          f"for a degree-{geometry['degree']} fit") from None
 
 
 def validate(cfg):
@@ -104,9 +174,10 @@ def validate(cfg):
 
     if not isinstance(cfg, dict):
         raise ConfigError("config must be a mapping")
+    _check_finite(cfg)
     root = schema()
     fill_defaults(cfg, root, root)
-    validator = jsonschema.Draft202012Validator(root)
+    validator = _validator_class()(root)
     errors = sorted(validator.iter_errors(cfg), key=lambda e: (len(list(e.absolute_path)), str(e.absolute_path)))
     if errors:
         # deepest-first is most specific for oneOf/anyOf
@@ -132,8 +203,8 @@ def validate(cfg):
         a, b = cfg["metrics"][key]
         if not 0 <= a < b <= 1:
             raise ConfigError(f"metrics.{key}: fractions of z_max must lie in [0, 1], got [{a}, {b}]")
-    if cfg["geometry"]["outline"] is not None and not Path(cfg["geometry"]["outline"]).is_file():
-        raise ConfigError(f"geometry.outline: file {cfg['geometry']['outline']!r} not found")
+    _check_path_spelling(cfg)
+    _check_outline(cfg["geometry"])
     return cfg
 
 

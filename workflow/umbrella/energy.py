@@ -163,6 +163,11 @@ class Springs:
     def hessian(self, x, projected=False):
         return self.pattern.assemble(self.hessian_blocks(x, projected))
 
+    def max_relative_step(self, x, d):
+        """max over springs of |change of x_i - x_j| / |x_i - x_j| for a step d."""
+        l = self.lengths(x)
+        return float(np.max(np.linalg.norm(self.D @ d, axis=1) / np.maximum(l, _TINY))) if len(l) else 0.0
+
 
 @dataclass(eq=False)
 class Model:
@@ -211,6 +216,11 @@ class Model:
             h = t.hessian(x, projected=projected)
             H = h if H is None else H + h
         return H
+
+    def max_relative_step(self, x, d):
+        """Largest relative change of a spring vector under step ``d`` (0 if no springs)."""
+        vals = [t.max_relative_step(x, d) for t in self.terms if hasattr(t, "max_relative_step")]
+        return max(vals) if vals else 0.0
 
     def term_names(self):
         return [type(t).__name__ for t in self.terms]

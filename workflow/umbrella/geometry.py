@@ -182,7 +182,7 @@ def load_outline(path) -> dict[str, Profile]:
                                  f"not in {SURFACES}")
             try:
                 pts[row["surface"]].append((float(row["r"]), float(row["z"])))
-            except ValueError:
+            except (TypeError, ValueError):  # TypeError: a short row (missing field)
                 raise ValueError(f"outline {path} line {k}: r and z must be numbers") from None
     return pts
 
@@ -190,17 +190,23 @@ def load_outline(path) -> dict[str, Profile]:
 def profiles(outline: dict | None = None) -> dict[str, Profile]:
     """Both profiles: built-in Clytia, or fitted from ``outline`` config.
 
-    ``outline`` is ``None`` / ``{"csv": None}`` for Clytia, else a mapping with
-    ``csv`` (path), ``degree`` and ``apex_fraction``.
+    ``outline`` is ``None`` / ``{"outline": None}`` for Clytia, else the
+    config's ``geometry`` mapping: ``outline`` (CSV path; ``csv`` is accepted
+    as an alias), ``degree`` and ``apex_fraction``.  Errors name the file and
+    the surface.
     """
-    if not outline or not outline.get("csv"):
+    path = (outline or {}).get("outline") or (outline or {}).get("csv")
+    if not path:
         return {s: clytia_profile(s) for s in SURFACES}
-    pts = load_outline(outline["csv"])
+    pts = load_outline(path)
     out = {}
     for s in SURFACES:
         arr = np.array(pts[s], dtype=float).reshape(-1, 2)
-        out[s] = fit_profile(arr[:, 0], arr[:, 1], degree=int(outline.get("degree", 6)),
-                             apex_fraction=float(outline.get("apex_fraction", 0.0)))
+        try:
+            out[s] = fit_profile(arr[:, 0], arr[:, 1], degree=int(outline.get("degree", 6)),
+                                 apex_fraction=float(outline.get("apex_fraction", 0.0)))
+        except ValueError as err:
+            raise ValueError(f"outline {path}, {s} surface: {err}") from None
     return out
 
 

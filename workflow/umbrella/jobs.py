@@ -62,7 +62,13 @@ def relax_job(smk, log):
     every = relax_cfg.pop("log_every", 10000)
     if relax_cfg.get("solver") == "overdamped":
         relax_cfg["log_every"] = every
-    row, res = relax_run(mesh, smk.params.scene, key, relax_cfg, smk.params.metrics, log=log)
+    recorder = None
+    if hasattr(smk.output, "frames"):  # scenes with `trajectory` (rule relax_trajectory)
+        from .effects import FrameRecorder
+
+        recorder = FrameRecorder()
+    row, res = relax_run(mesh, smk.params.scene, key, relax_cfg, smk.params.metrics, log=log,
+                         callback=recorder)
     row.update(key)
     row["config_hash"] = smk.params.config_hash
     log(f"{res.solver}: converged={res.success} ({res.message}); energy {res.energy:.6e}, "
@@ -72,6 +78,13 @@ def relax_job(smk, log):
     pos = pd.DataFrame({"id": mesh["points"]["id"].to_numpy(), "x": res.x[:, 0], "y": res.x[:, 1],
                         "z": res.x[:, 2]})
     atomic_write_parquet(pos, smk.output.positions)
+    if recorder is not None:
+        traj = smk.params.scene.get("trajectory", {})
+        pts = mesh["points"]
+        frames = recorder.table(pts["id"].to_numpy(), pts[["x", "y", "z"]].to_numpy(float), res,
+                                frames=int(traj.get("frames", 40)), dt=relax_cfg.get("dt"))
+        atomic_write_parquet(frames, smk.output.frames)
+        log(f"trajectory: {frames['frame'].nunique()} frames of {len(recorder.steps) + 1} recorded states")
     atomic_write_parquet(row_table(row), smk.output.row)
 
 

@@ -89,8 +89,14 @@ def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None)
     E0 = model.energy(x0)
     opts = dict(relax_cfg)
     solver = opts.pop("solver", "newton")
-    if "trajectory" in scene.get("effects", []) and solver == "overdamped":
-        opts.setdefault("record_every", max(1, int(opts.get("max_steps", 1000)) // scene["trajectory"]["frames"]))
+    if "trajectory" in scene.get("effects", []):
+        from .effects import trajectory_options  # imported only when a scene asks for it
+
+        opts = trajectory_options(opts, solver, scene.get("trajectory", {}))
+    rtol = opts.pop("path_rtol", None)
+    if solver == "newton" and rtol:
+        # follow the gradient flow to within rtol x the median spring length
+        opts["path_tol"] = float(rtol) * float(np.median(model.terms[0].lengths(x0)))
     res = relax(model, x0, solver=solver, log=log, callback=callback, **opts)
     meta = mesh["meta"]
     cut = meta.get("cut", key.get("cut"))

@@ -160,36 +160,110 @@ def _free_index(n, pinned):
     return np.repeat(~np.asarray(pinned, bool), 3)
 
 
-def _solve_shifted(H, shift, rhs, free, n):
-    """Solve ``(H + shift I) d = rhs`` on the free DOFs; report positive-definiteness.
+def _factor_shifted(H, shift, free, n):
+    """Factorise ``H + shift I`` on the free DOFs; report positive-definiteness.
 
     SuperLU in symmetric mode without pivoting computes ``P A P^T = L U`` with
     ``U``'s diagonal the pivots of ``L D L^T``, so all-positive pivots prove
     the shifted matrix positive definite (as a Cholesky factorisation would).
-    Returns ``(d (n,3) or None, positive_definite)``.
+    Returns ``(solve, positive_definite)`` where ``solve(rhs (n,3)) -> (n,3)``
+    or None if singular / not finite.
     """
     A = (H + shift * sp.identity(H.shape[0], format="csr")).tocsc()
     if free is not None:
         A = A[free][:, free]
-        rhs = rhs[free]
     try:
         lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options=dict(SymmetricMode=True))
     except RuntimeError:  # exactly singular pivot
         return None, False
     pd = bool(np.all(lu.U.diagonal() > 0)) and np.array_equal(lu.perm_r, lu.perm_c)
-    dfree = lu.solve(rhs)
-    if not np.all(np.isfinite(dfree)):
-        return None, pd
-    if free is None:
-        return dfree.reshape(n, 3), pd
-    d = np.zeros(3 * n)
-    d[free] = dfree
-    return d.reshape(n, 3), pd
+
+    def solve(rhs):
+        r = np.asarray(rhs, float).ravel()
+        out = lu.solve(r if free is None else r[free])
+        if not np.all(np.isfinite(out)):
+            return None
+        if free is None:
+            return out.reshape(n, 3)
+        d = np.zeros(3 * n)
+        d[free] = out
+        return d.reshape(n, 3)
+
+    solve.raw = lambda r: (lambda o: o if np.all(np.isfinite(o)) else None)(lu.solve(r))
+    return solve, pd
 
 
-def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=4.0, shrink=0.25,
-                 h_max=1e12, rigid_shift=1e-9, log=None, callback=None):
+def _gershgorin(H):
+    """Upper bound on the largest eigenvalue of symmetric ``H`` (max abs row sum)."""
+    return float(np.max(np.asarray(abs(H).sum(axis=1)).ravel())) if H.shape[0] else 0.0
+
+
+def _pcg(A, b, precond, rtol=1e-8, maxiter=200):
+    """Preconditioned conjugate gradients for SPD ``A``; ``precond(r) ~ A^-1 r``.
+
+    Returns None on negative curvature (A not positive definite along a
+    search direction), a failed preconditioner, or when ``maxiter`` is
+    reached, so the caller falls back to a fresh factorisation.
+    """
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = precond(r)
+    if z is None:
+        return None
+    p = z.copy()
+    rz = float(r @ z)
+    bnorm = float(np.linalg.norm(b)) or 1.0
+    for _ in range(maxiter):
+        Ap = A @ p
+        pAp = float(p @ Ap)
+        if not pAp > 0 or not rz > 0:
+            return None
+        a = rz / pAp
+        x += a * p
+        r -= a * Ap
+        if np.linalg.norm(r) <= rtol * bnorm:
+            return x
+        z = precond(r)
+        if z is None:
+            return None
+        rz_new = float(r @ z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return None
+
+
+def _cg_solver(H, shift, free, n, precond=None, maxiter=200):
+    """A ``solve`` like :func:`_factor_shifted`'s, by PCG.
+
+    ``precond`` acts on free-DOF vectors (default Jacobi).  Used for the
+    well-conditioned early flow steps and, with the last factorisation as
+    preconditioner, for Newton steps whose Hessian changed little.
+    """
+    A = (H + shift * sp.identity(H.shape[0], format="csr")).tocsr()
+    if free is not None:
+        A = A[free][:, free]
+    if precond is None:
+        dinv = 1.0 / A.diagonal()
+        precond = lambda r: dinv * r  # noqa: E731
+
+    def solve(rhs):
+        r = np.asarray(rhs, float).ravel()
+        out = _pcg(A, r if free is None else r[free], precond, maxiter=maxiter)
+        if out is None:
+            return None
+        if free is None:
+            return out.reshape(n, 3)
+        d = np.zeros(3 * n)
+        d[free] = out
+        return d.reshape(n, 3)
+
+    return solve
+
+
+def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shrink=0.25,
+                 h_max=1e12, rigid_shift=1e-9, max_rel_step=None, path_tol=None, cg_cond=1e3,
+                 reuse_lu=20, log=None, callback=None):
     """Implicit gradient flow with growing step, ending as Newton's method.
 
     Solves ``(H + I/h) d = -g`` (sparse LU) and accepts ``x + t d`` for the
@@ -199,7 +273,21 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=4.0, shri
     finite, not a descent direction, line search failed) divides it by
     ``1/shrink``.  ``rigid_shift`` (relative to the mean Hessian diagonal)
     bounds the shift from below so the rigid-body null space never makes the
-    system singular.  Stops with ``success=True`` when max|F| <= force_tol.
+    system singular.  ``max_rel_step`` bounds the relative change of any
+    spring vector in one step (``|D d|_s / l_s``; off by default): a longer
+    step is retried with a smaller h.  Measured: on meshes of >= 400 points
+    per surface the unbounded iteration lands in the flow's minimum even
+    under strong strain (lambda0 = 0.5); on a pathologically coarse mesh
+    (120 points per surface, isotropic 0.9) the flow stops in a local
+    minimum (E = 25) that only ``max_rel_step = 0.1`` reproduces -- the
+    unbounded iteration finds the global one (E = 0).
+    ``path_tol`` (length units; off by default) turns the iteration into an
+    error-controlled backward-Euler integration of the gradient flow: a
+    full step is accepted only if its local error estimate
+    ``0.5 |(I + hH)^-1 (F_new - F_old) h|`` (max over points) is below
+    ``path_tol``, and h adapts to it -- the strict way to follow the flow
+    into its basin under extreme strains, at the price of more iterations.
+    Stops with ``success=True`` when max|F| <= force_tol.
     """
     t0 = time.perf_counter()
     x = np.array(x0, dtype=float)
@@ -214,6 +302,8 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=4.0, shri
     it = 0
     rejects = 0
     n_projected = 0
+    n_cg = n_lu = n_reused = 0
+    last_lu = None
     last_step = 0.0
     msg, ok = None, False
     while True:
@@ -230,15 +320,42 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=4.0, shri
         H = model.hessian(x)
         diag_mean = float(np.mean(np.abs(H.diagonal()))) or 1.0
         shift = max(1.0 / h, rigid_shift * diag_mean)
-        rhs = -g.ravel()
         accepted = False
-        d, pd = _solve_shifted(H, shift, rhs, free, n)
+        d = None
+        # Early flow steps (small h): H + I/h is well conditioned (Gershgorin
+        # bound on cond <= cg_cond), so CG solves it in a few matrix products
+        # and no factorisation is needed.
+        if cg_cond and 1.0 + h * _gershgorin(H) <= cg_cond:
+            solve = _cg_solver(H, shift, free, n)
+            d = solve(-g)
+            n_cg += d is not None
+        elif reuse_lu and last_lu is not None:
+            # Newton phase: the last factorisation preconditions CG on the
+            # new system; a handful of iterations replace a refactorisation
+            solve = _cg_solver(H, shift, free, n, precond=last_lu, maxiter=reuse_lu)
+            d = solve(-g)
+            n_reused += d is not None
+        if d is None:
+            solve, pd = _factor_shifted(H, shift, free, n)
+            n_lu += 1
+            last_lu = solve.raw if (solve is not None and pd) else None
+        else:
+            pd = True
         if not pd:
             # true Hessian + shift is indefinite: use the PSD-projected spring
             # blocks (always a descent direction), as in projected Newton
-            d, pd = _solve_shifted(model.hessian(x, projected=True), shift, rhs, free, n)
+            solve, pd = _factor_shifted(model.hessian(x, projected=True), shift, free, n)
             n_projected += 1
-        if d is not None:
+            n_lu += 1
+            last_lu = solve.raw if solve is not None else None
+            d = solve(-g) if solve is not None else None
+        elif d is None:
+            d = solve(-g) if solve is not None else None
+        too_far, eta, err = False, 0.0, 0.0
+        if d is not None and max_rel_step is not None and hasattr(model, "max_relative_step"):
+            eta = model.max_relative_step(x, d)
+            too_far = eta > max_rel_step
+        if d is not None and not too_far:
             slope = float(np.dot(g.ravel(), d.ravel()))
             if slope < 0:
                 t = 1.0
@@ -250,23 +367,49 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=4.0, shri
                         break
                     t *= 0.5
         it += 1
+        g_new = model.gradient(xt) if accepted else None
+        if accepted and path_tol is not None and t == 1.0:
+            # local error of the backward-Euler flow step, filtered through
+            # (I + hH)^-1 (Shampine) so decayed stiff modes do not count
+            corr = solve(g - g_new)
+            err = 0.5 * max_force(corr) if corr is not None else np.inf
+            if err > path_tol:
+                accepted = False
+                too_far = True
+                eta = None
         if accepted:
             last_step = float(np.mean(np.linalg.norm(t * d, axis=1)))
             x = xt
             E = E + dE
-            g = model.gradient(x)
+            g = g_new
             if t == 1.0:
-                h = min(h * grow, h_max)
+                if path_tol is not None:
+                    h = min(h * min(grow, max(1.0, 0.9 * np.sqrt(path_tol / max(err, 1e-300)))), h_max)
+                else:
+                    h = min(h * grow, h_max)
             if callback is not None:
                 callback(it, x)
+        elif too_far:
+            # the step would leave the flow's path (path_tol) or move some
+            # spring by more than max_rel_step of its length: shorter step
+            rejects += 1
+            if eta is None:
+                h *= max(0.2, 0.9 * np.sqrt(path_tol / err))
+            else:
+                h *= max(shrink, 0.5 * max_rel_step / eta)
         else:
             rejects += 1
             h *= shrink
-            if h < 1e-14:
-                fmax = max_force(g)
-                msg = (f"stalled: no energy-decreasing step (round-off level) at "
-                       f"max|F| {fmax:.3e} > force_tol {force_tol:g}")
-                break
+        if h < 1e-14:
+            fmax = max_force(g)
+            msg = (f"stalled: no acceptable step (round-off level) at "
+                   f"max|F| {fmax:.3e} > force_tol {force_tol:g}")
+            break
+    msg += f"; {n_lu} factorisations, {n_cg + n_reused} CG solves"
+    if n_projected:
+        msg += f"; {n_projected} projected-Hessian steps"
+    if rejects:
+        msg += f"; {rejects} rejected steps"
     E = model.energy(x)
     return RelaxResult(x=x, success=ok, message=msg, nit=it, energy=E, max_force=max_force(g),
                        mean_step=last_step, wall_s=time.perf_counter() - t0, solver="newton",
@@ -276,7 +419,8 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=4.0, shri
 def relax(model, x0, solver="newton", **kw):
     """Dispatch to :func:`relax_newton` or :func:`relax_overdamped` by name."""
     if solver == "newton":
-        keys = {"force_tol", "max_iter", "h0", "grow", "shrink", "log", "callback"}
+        keys = {"force_tol", "max_iter", "h0", "grow", "shrink", "max_rel_step", "path_tol", "cg_cond", "reuse_lu",
+                "log", "callback"}
         return relax_newton(model, x0, **{k: v for k, v in kw.items() if k in keys})
     if solver == "overdamped":
         keys = {"dt", "tol", "max_steps", "check_every", "log", "log_every", "record_every",

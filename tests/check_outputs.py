@@ -1,0 +1,77 @@
+"""CI check of a finished tiny end-to-end run (config/test.yaml) in DIR.
+
+    python tests/check_outputs.py DIR
+
+- the tables exist with exactly the documented columns (umbrella.tables);
+- converged rows have no NaN in their metric columns;
+- rerunning does nothing; adding one lambda value to a sweep plans only
+  the new relaxations and the jobs downstream of them.
+"""
+
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "workflow"))
+from umbrella.tables import FIT_COLUMNS, RUN_COLUMNS, summary_columns  # noqa: E402
+
+ALWAYS_DEFINED = ["max_force", "energy", "height_ratio", "radius_rim_ratio", "radius_widest_ratio"]
+CUT_METRICS = ["alpha_initial", "alpha_final", "alpha_ratio", "d3d_ratio", "d2d_ratio"]
+
+
+def planned(outdir, configfile):
+    out = subprocess.run(["snakemake", "-n", "--quiet", "rules", "--configfile", str(configfile),
+                          "--directory", str(outdir)], cwd=ROOT, capture_output=True, text=True)
+    if out.returncode != 0:
+        sys.exit(f"dry run failed:\n{out.stdout}\n{out.stderr}")
+    counts = dict(re.findall(r"^(\w+)\s+(\d+)$", out.stdout, flags=re.M))
+    return {k: int(v) for k, v in counts.items() if k != "total"}
+
+
+def main(outdir):
+    outdir = Path(outdir)
+    tables = outdir / "results" / "tables"
+    runs = pd.read_parquet(tables / "runs.parquet")
+    assert list(runs.columns) == list(RUN_COLUMNS), f"runs columns {list(runs.columns)}"
+    assert len(runs) > 0
+    summ = pd.read_parquet(tables / "summary.parquet")
+    assert list(summ.columns) == summary_columns(), f"summary columns {list(summ.columns)}"
+    fitt = pd.read_parquet(tables / "closure_fit.parquet")
+    assert list(fitt.columns) == list(FIT_COLUMNS), f"fit columns {list(fitt.columns)}"
+    ok = runs[runs["converged"]]
+    assert len(ok) == len(runs), f"not converged: {runs.loc[~runs['converged'], 'message'].tolist()}"
+    assert not ok[ALWAYS_DEFINED].isna().any().any(), "NaN in a converged row"
+    cut = ok[(ok["cut"] != "none") & (ok["closure_class"] != "undefined")]
+    assert not cut[CUT_METRICS].isna().any().any(), "NaN closure metric in a converged cut run"
+    assert (ok["closure_class"] != "undefined").all(), "metrics undefined in the test study"
+    assert np.all(ok["max_force"] <= 1e-6 * 1.0000001)
+    figs = sorted((outdir / "results" / "figures").rglob("*.png"))
+    assert figs, "no figures"
+    for f in figs:
+        assert f.stat().st_size > 1000, f"empty figure {f}"
+
+    cfgfile = ROOT / "config" / "test.yaml"
+    again = planned(outdir, cfgfile)
+    assert not again, f"rerun after a finished run plans {again}"
+    cfg = yaml.safe_load(cfgfile.read_text())
+    sweep = cfg["sweeps"]["extensile_linear30"]
+    sweep["lambda0"] = sweep["lambda0"] + [1.3]
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
+        yaml.safe_dump(cfg, fh)
+    plan = planned(outdir, fh.name)
+    new = len(sweep["lambdaR"]) * len(sweep["p"]) * len(sweep["angle"])
+    assert plan.get("relax") == new, f"adding one lambda0 plans {plan}"
+    assert "base_mesh" not in plan and "cut_mesh" not in plan, plan
+    print(f"outputs ok: {len(runs)} runs, {len(summ)} summary rows, {len(fitt)} fits, {len(figs)} figures; "
+          f"rerun plans nothing; one more lambda0 plans {plan}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

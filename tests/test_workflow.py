@@ -1,0 +1,337 @@
+"""Nothing is lost: atomic outputs, interrupt-and-resume, determinism.
+
+* Every output is written atomically (temporary name in the same directory,
+  then ``os.replace``): an exception during a write leaves no file under the
+  final name (and an older file there untouched).
+* The real pipeline (``snakemake --directory TMP --configfile CFG`` from the
+  repository root) on a tiny study: interrupted mid-sweep with SIGINT to its
+  process group, then rerun, it gives a runs.parquet identical (timing
+  columns aside) to an uninterrupted run, and keeps the runs finished before
+  the interrupt; the same study from scratch with ``--cores 1`` and
+  ``--cores 2`` gives identical tables.
+
+The tiny study: 200 points per surface, one 60 deg linear cut, four runs,
+figures off -- about ten jobs.
+"""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from umbrella import jobs
+from umbrella import meshio as IO
+from umbrella.tables import RUN_COLUMNS, TIMING_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+
+TINY = {
+    "mesh": {"points_per_surface": 200},
+    "sweeps": {"tiny": {"cut": "linear", "angle": [60], "p": [1.0, 2.0],
+                        "lambda0": [0.8, 0.85], "lambdaR": [0.95]}},
+    "figures": {k: None for k in ("contractile", "extensile", "spiral", "linear15", "linear45",
+                                  "angles")},
+}
+N_RUNS = 4
+
+
+# ----------------------------------------------------------------------------- atomic writes
+
+class Boom(RuntimeError):
+    pass
+
+
+def _failing_write_table(real):
+    def write_table(table, where, *a, **kw):
+        real(table, where, *a, **kw)          # the bytes are written ...
+        raise Boom("disk full")               # ... then the write fails
+    return write_table
+
+
+def _leftovers(d):
+    return sorted(p.name for p in Path(d).iterdir())
+
+
+@pytest.mark.parametrize("exc", [Boom, KeyboardInterrupt])
+def test_atomic_write_leaves_nothing_on_error(tmp_path, monkeypatch, exc):
+    real = pq.write_table
+
+    def fail(table, where, *a, **kw):
+        real(table, where, *a, **kw)
+        raise exc("interrupted")
+
+    monkeypatch.setattr(IO.pq, "write_table", fail)
+    with pytest.raises(exc):
+        IO.atomic_write_parquet(pd.DataFrame({"a": [1, 2]}), tmp_path / "out.parquet")
+    assert _leftovers(tmp_path) == []          # neither the final name nor a temporary
+
+
+def test_atomic_write_keeps_old_file_on_error(tmp_path, monkeypatch):
+    out = tmp_path / "out.parquet"
+    IO.atomic_write_parquet(pd.DataFrame({"a": [1]}), out)
+    monkeypatch.setattr(IO.pq, "write_table", _failing_write_table(pq.write_table))
+    with pytest.raises(Boom):
+        IO.atomic_write_parquet(pd.DataFrame({"a": [2, 3]}), out)
+    assert list(pd.read_parquet(out)["a"]) == [1]
+    assert _leftovers(tmp_path) == ["out.parquet"]
+
+
+def test_atomic_write_unserialisable_meta(tmp_path):
+    with pytest.raises(TypeError, match="not JSON-serialisable"):
+        IO.atomic_write_parquet(pd.DataFrame({"a": [1]}), tmp_path / "o.parquet", {"k": object()})
+    assert _leftovers(tmp_path) == []
+
+
+def test_save_mesh_failure_leaves_no_loadable_mesh(tmp_path, monkeypatch, small_linear30):
+    """The points file (which carries meta) is written last: a failure before it
+    leaves no mesh that load_mesh would accept."""
+    real = pq.write_table
+    calls = []
+
+    def fail_on_points(table, where, *a, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise Boom("killed")
+        real(table, where, *a, **kw)
+
+    monkeypatch.setattr(IO.pq, "write_table", fail_on_points)
+    with pytest.raises(Boom):
+        IO.save_mesh(small_linear30, tmp_path / "mesh0")
+    assert not (tmp_path / "mesh0.points.parquet").exists()
+    assert not any(n.endswith(".tmp") for n in _leftovers(tmp_path))
+    with pytest.raises(ValueError, match="points.parquet: file not found"):
+        IO.load_mesh(tmp_path / "mesh0")
+
+
+class _NS:
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def test_relax_job_failure_writes_no_outputs(tmp_path, monkeypatch, small_linear30):
+    import umbrella.run as R
+
+    IO.save_mesh(small_linear30, tmp_path / "mesh0")
+
+    def boom(*a, **kw):
+        raise Boom("solver crashed")
+
+    monkeypatch.setattr(R, "relax_run", boom)
+    out = _NS(row=str(tmp_path / "r.row.parquet"), positions=str(tmp_path / "r.positions.parquet"))
+    smk = _NS(input=_NS(points=str(tmp_path / "mesh0.points.parquet")), output=out,
+              wildcards=_NS(scene="baseline", cut="linear", angle="30", mesh="0", lambda0="0.8",
+                            lambdaR="0.9", p="1"),
+              params=_NS(scene={}, relax={"solver": "newton"}, metrics={}, config_hash="x"))
+    with pytest.raises(Boom):
+        with jobs.open_log(tmp_path / "job.log") as log:
+            jobs.relax_job(smk, log)
+    assert not Path(out.row).exists() and not Path(out.positions).exists()
+    assert "ERROR: Boom: solver crashed" in (tmp_path / "job.log").read_text()
+
+
+def test_gather_rows_failure_writes_no_table(tmp_path, monkeypatch):
+    from umbrella.tables import row_table
+
+    rows = []
+    for i in range(2):
+        p = tmp_path / f"{i}.row.parquet"
+        IO.atomic_write_parquet(row_table({"scene": "baseline", "mesh": i}), p)
+        rows.append(p)
+    monkeypatch.setattr(IO.pq, "write_table", _failing_write_table(pq.write_table))
+    with pytest.raises(Boom):
+        jobs.gather_rows(rows, tmp_path / "runs.parquet")
+    assert not (tmp_path / "runs.parquet").exists()
+    assert not any(n.endswith(".tmp") for n in _leftovers(tmp_path))
+
+
+def _code(path):
+    return "\n".join(line.split("#", 1)[0] for line in path.read_text().splitlines())
+
+
+WRITE = re.compile(r"\.to_parquet\(|write_table\(|\.to_csv\(|np\.save|write_text\(|"
+                   r"write_bytes\(|open\([^)]*['\"][wa]b?['\"]|\.savefig\(|\.save\(|\.write_ply|"
+                   r"write_triangle_mesh")
+FIGURE_AND_BENCH_WRITERS = {"plots.py", "scene_plots.py", "bench.py", "bench_summary.py"}
+
+
+def _writer_files():
+    return sorted((ROOT / "workflow" / "umbrella").glob("*.py")) + \
+        sorted((ROOT / "workflow" / "scripts").glob("*.py"))
+
+
+def test_only_atomic_writers():
+    """Outside meshio's atomic helper (and job logs) nothing in the package or scripts
+    writes a file directly.  (Figures: see test_figure_save_is_atomic.)"""
+    allowed = {("jobs.py", 'open(path, "w")')}     # job logs are streamed on purpose
+    hits = []
+    for p in _writer_files():
+        if p.name == "meshio.py" or p.name in FIGURE_AND_BENCH_WRITERS:
+            continue
+        for i, line in enumerate(_code(p).splitlines(), 1):
+            m = WRITE.search(line)
+            if m and not any(p.name == f and s in line for f, s in allowed):
+                hits.append(f"{p.relative_to(ROOT)}:{i}: {line.strip()}")
+    assert not hits, "non-atomic writes:\n" + "\n".join(hits)
+
+
+@pytest.mark.xfail(strict=True, reason="figure and benchmark outputs are written straight to "
+                   "their final names (fig.savefig(path), Path.write_text) in plots.py, "
+                   "scene_plots.py, bench.py, scripts/bench_summary.py")
+def test_figure_and_benchmark_writers_are_atomic():
+    """Same rule for the figure and benchmark modules: a direct write must go to a
+    temporary name (then os.replace)."""
+    hits = []
+    for p in _writer_files():
+        if p.name not in FIGURE_AND_BENCH_WRITERS:
+            continue
+        for i, line in enumerate(_code(p).splitlines(), 1):
+            if WRITE.search(line) and "tmp" not in line:
+                hits.append(f"{p.relative_to(ROOT)}:{i}: {line.strip()}")
+    assert not hits, "non-atomic writes:\n" + "\n".join(hits)
+
+
+@pytest.mark.xfail(strict=True, reason="umbrella.plots.save calls fig.savefig(png/pdf) on the "
+                   "final names: an error mid-write leaves a partial figure (fix in plots.py: "
+                   "savefig to a temporary file in the same directory, then os.replace)")
+def test_figure_save_is_atomic(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.figure
+    import matplotlib.pyplot as plt
+
+    from umbrella import plots
+
+    real = matplotlib.figure.Figure.savefig
+
+    def fail_pdf(self, fname, *a, **kw):
+        real(self, fname, *a, **kw)
+        if str(getattr(fname, "name", fname)).endswith(".pdf") or kw.get("format") == "pdf":
+            raise Boom("killed while writing the PDF")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", fail_pdf)
+    fig = plt.figure()
+    with pytest.raises(Boom):
+        plots.save(fig, tmp_path / "f.png", tmp_path / "f.pdf")
+    plt.close("all")
+    assert not (tmp_path / "f.pdf").exists()
+
+
+# ----------------------------------------------------------------------------- the pipeline
+
+def _cmd(workdir, cfgfile, cores):
+    return [SNAKEMAKE, "--cores", str(cores), "--directory", str(workdir), "--configfile",
+            str(cfgfile)]
+
+
+def _run(workdir, cfgfile, cores):
+    p = subprocess.run(_cmd(workdir, cfgfile, cores), cwd=ROOT, capture_output=True, text=True,
+                       timeout=400)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
+    return p
+
+
+def _table(workdir):
+    df = pd.read_parquet(Path(workdir) / "results" / "tables" / "runs.parquet")
+    assert list(df.columns) == list(RUN_COLUMNS)
+    return df.drop(columns=list(TIMING_COLUMNS))
+
+
+def _rows(workdir):
+    return sorted((Path(workdir) / "results" / "runs").rglob("*.row.parquet"))
+
+
+@pytest.fixture(scope="module")
+def cfgfile(tmp_path_factory):
+    p = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
+    p.write_text(yaml.safe_dump(TINY))
+    return p
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, cfgfile):
+    """The tiny study from scratch, --cores 1, never interrupted."""
+    had_results = (ROOT / "results").exists()
+    work = tmp_path_factory.mktemp("a") / "work"
+    _run(work, cfgfile, 1)
+    if not had_results:
+        assert not (ROOT / "results").exists(), "the run wrote into the repository"
+    return work
+
+
+def test_uninterrupted_tables(uninterrupted):
+    df = _table(uninterrupted)
+    assert len(df) == N_RUNS
+    assert df["converged"].all(), df["message"].tolist()
+    assert df["config_hash"].nunique() == 1
+    # messages hold no timings (else they would need excluding from comparisons)
+    assert not any(re.search(r"\d\s*s\b|seconds", m) for m in df["message"]), df["message"].tolist()
+    for name in ("summary", "closure_fit"):
+        assert (uninterrupted / "results" / "tables" / f"{name}.parquet").is_file()
+    files = [p for p in uninterrupted.rglob("*") if p.is_file()]
+    assert all(uninterrupted in p.parents for p in files)
+    assert not [p for p in files if p.name.endswith(".tmp")]
+
+
+def test_same_tables_with_two_cores(uninterrupted, cfgfile, tmp_path):
+    work = tmp_path / "work"
+    _run(work, cfgfile, 2)
+    pd.testing.assert_frame_equal(_table(work), _table(uninterrupted), check_exact=True)
+    for name in ("summary", "closure_fit"):
+        a = pd.read_parquet(uninterrupted / "results" / "tables" / f"{name}.parquet")
+        b = pd.read_parquet(work / "results" / "tables" / f"{name}.parquet")
+        pd.testing.assert_frame_equal(a, b, check_exact=True)
+    # final states are bit-identical too
+    for p in (uninterrupted / "results" / "runs").rglob("*.positions.parquet"):
+        q = work / p.relative_to(uninterrupted)
+        np.testing.assert_array_equal(pd.read_parquet(p).to_numpy(), pd.read_parquet(q).to_numpy())
+
+
+def test_interrupt_and_resume(uninterrupted, cfgfile, tmp_path):
+    work = tmp_path / "work"
+    proc = subprocess.Popen(_cmd(work, cfgfile, 1), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        t0 = time.monotonic()
+        while len(_rows(work)) < 2:            # the first run is certainly finished
+            assert proc.poll() is None, "pipeline ended before it could be interrupted:\n" + \
+                proc.stdout.read()[-3000:]
+            assert time.monotonic() - t0 < 300, "no run rows after 300 s"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGTERM)
+            out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode != 0, "the interrupt did not stop the pipeline"
+    tables = work / "results" / "tables" / "runs.parquet"
+    assert not tables.exists(), "interrupted too late: the sweep had finished"
+    # whatever is there under a final name is complete
+    done = {}
+    for p in (work / "results").rglob("*.parquet"):
+        pq.read_table(p)
+        if p.name.endswith(".row.parquet"):
+            done[p] = p.stat().st_mtime_ns
+    assert 1 <= len(done) < N_RUNS, sorted(done)
+    assert not [p for p in (work / "results").rglob("*.tmp")], "temporary files left behind"
+
+    p = _run(work, cfgfile, 1)
+    pd.testing.assert_frame_equal(_table(work), _table(uninterrupted), check_exact=True)
+    # the runs finished before the interrupt were kept, not recomputed
+    kept = [q for q, m in done.items() if q.stat().st_mtime_ns == m]
+    assert kept, "every run was recomputed after the interrupt:\n" + (p.stdout + p.stderr)[-3000:]

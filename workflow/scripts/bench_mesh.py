@@ -1,0 +1,19 @@
+"""Snakemake adapter: build and cut one benchmark mesh (any resolution)."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
+from umbrella.jobs import open_log  # noqa: E402
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    from umbrella.bench import make_mesh
+    from umbrella.jobs import mesh_prefix
+    from umbrella.meshio import save_mesh
+
+    wc = snakemake.wildcards  # noqa: F821
+    mesh = make_mesh(int(wc.npts), int(wc.mesh), wc.cut, float(wc.angle),
+                     snakemake.params.mesh, snakemake.params.geometry)  # noqa: F821
+    log(f"{wc.npts} points per surface, replicate {wc.mesh}, {wc.cut} {wc.angle} deg: "
+        f"{len(mesh['points'])} points, {len(mesh['springs'])} springs; base mesh "
+        f"{mesh['meta']['base_mesh_s']:.2f} s, cut {mesh['meta']['cut_mesh_s']:.2f} s")
+    save_mesh(mesh, mesh_prefix(snakemake.output.points))  # noqa: F821

@@ -1,0 +1,22 @@
+"""Snakemake adapter: study 4a, per-job overhead of a relaxation job."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
+from umbrella.jobs import open_log  # noqa: E402
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    import tempfile
+
+    from umbrella.bench import md_table, overhead_study
+    from umbrella.meshio import atomic_write_parquet
+
+    smk = snakemake  # noqa: F821
+    with tempfile.TemporaryDirectory() as tmp:
+        table, imports = overhead_study(Path(smk.scriptdir).parent, Path(smk.input.points).resolve(), tmp,
+                                        smk.params.relax, smk.params.metrics,
+                                        repeats=int(smk.params.overhead["repeats"]))
+    log("\n" + md_table(table.drop(columns=["command"])))
+    log("\n" + md_table(imports.head(12)))
+    atomic_write_parquet(table, smk.output.table)
+    atomic_write_parquet(imports, smk.output.imports)

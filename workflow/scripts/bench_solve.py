@@ -1,0 +1,28 @@
+"""Snakemake adapter: one timed Newton solve (studies 2 and 3), in its own process for peak RSS."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
+from umbrella.jobs import open_log  # noqa: E402
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    import pandas as pd
+
+    from umbrella.bench import solve_benchmark
+    from umbrella.jobs import mesh_prefix
+    from umbrella.meshio import atomic_write_parquet, load_mesh
+
+    def say(msg):
+        log(msg)
+        print(msg, flush=True)
+
+    smk = snakemake  # noqa: F821
+    scfg = smk.params.solve
+    n = int(smk.wildcards.npts)
+    mesh = load_mesh(mesh_prefix(smk.input.points))
+    say(f"solve {n} points per surface, replicate {smk.wildcards.mesh}: {len(mesh['points'])} points")
+    repeats = int(scfg["repeats"]) if n < int(scfg["repeat_below"]) else 1
+    row = solve_benchmark(mesh, smk.params.problem, force_tol=float(scfg["force_tol"]), repeats=repeats,
+                          metrics_cfg=smk.params.metrics, log=say)
+    row.update(points_per_surface=n, replicate=int(smk.wildcards.mesh), problem=smk.params.name)
+    atomic_write_parquet(pd.DataFrame([row]), smk.output[0])

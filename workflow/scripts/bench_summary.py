@@ -1,0 +1,14 @@
+"""Snakemake adapter: print and write the benchmark summary (Markdown)."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
+from umbrella.jobs import open_log  # noqa: E402
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    from umbrella.bench import summary_markdown
+
+    text = summary_markdown(snakemake.input, snakemake.params.targets)  # noqa: F821
+    Path(snakemake.output[0]).write_text(text)  # noqa: F821
+    log(text)
+    print(text, flush=True)

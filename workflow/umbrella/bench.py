@@ -1,0 +1,1174 @@
+"""What accuracy costs in time: the benchmark studies as plain functions.
+
+Four studies (README "What accuracy costs"); each function returns pandas
+DataFrames and never writes files (the ``workflow/scripts/bench_*.py``
+adapters do that):
+
+1. :func:`accuracy_study` -- wall time against error for the paper's
+   overdamped flow (dt 0.01, its mean-step stopping rule), the default
+   implicit-flow/Newton solver across force tolerances, and three classic
+   alternatives (:mod:`umbrella.baselines`: L-BFGS, FIRE, explicit Euler at
+   the largest stable dt), on one parameter point.  Reference = Newton at
+   its tightest tolerance.
+2. :func:`solve_benchmark` -- one Newton solve of one mesh with its time
+   split into phases, peak memory and metrics; gathered over resolutions and
+   replicates by :func:`resolution_table` (discretisation error against the
+   finest level, recommended default) and over sizes by
+   :func:`scaling_table` (fitted exponents).
+3. :func:`overhead_study` -- process start and imports of a relaxation job,
+   and which heavy modules it loads.
+4. :func:`study_cost` -- projection of the shipped study's wall time.
+
+Timing conventions: ``time.perf_counter`` wall time of the solver call on
+one thread (the rules run with ``threads: 1``, so Snakemake sets the BLAS
+thread variables to 1); time spent in tracing callbacks (metrics of
+intermediate states) is measured and subtracted, so traced times are the
+solver's own.  The machines these run on are shared: repeated solves report
+min and median.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .baselines import relax_euler, relax_fire, relax_lbfgs
+from .metrics import compute as compute_metrics
+from .run import build_model, positions, strain_field, widest_radius
+from .solvers import max_force, relax_newton, relax_overdamped
+
+TRACE_METRICS = ("alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio")
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def make_mesh(points_per_surface, replicate, cut, angle, mesh_cfg=None, geometry_cfg=None):
+    """Base mesh of replicate ``replicate`` cut by ``cut``/``angle`` (what the pipeline builds)."""
+    from .geometry import profiles
+    from .mesh import apply_cut, build_base_mesh
+
+    mcfg = dict(seed=20251213, triangulation="ball_pivoting", spiral_pitch_deg=45.0,
+                spiral_core=0.1, cross_neighbours=3)
+    mcfg.update(mesh_cfg or {})
+    t0 = time.perf_counter()
+    base = build_base_mesh(profiles(geometry_cfg), int(points_per_surface), mcfg["seed"],
+                           int(replicate), method=mcfg["triangulation"])
+    t1 = time.perf_counter()
+    mesh = apply_cut(base, cut, float(angle), pitch_deg=mcfg["spiral_pitch_deg"],
+                     core=mcfg["spiral_core"], cross_neighbours=mcfg["cross_neighbours"])
+    mesh["meta"].update(base_mesh_s=t1 - t0, cut_mesh_s=time.perf_counter() - t1)
+    return mesh
+
+
+def problem_model(mesh, problem, scene=None):
+    """``(model, x0, R)`` of a parameter point ``problem`` (lambda0, lambdaR, p)."""
+    scene = scene or {}
+    R = widest_radius(mesh)
+    field = strain_field(scene, problem["lambda0"], problem["lambdaR"], problem["p"])
+    return build_model(mesh, scene, field, R), positions(mesh), R
+
+
+def metrics_of(mesh, x, metrics_cfg=None):
+    """The run-table metrics of state ``x`` (as :func:`umbrella.run.relax_run` computes them)."""
+    mc = metrics_cfg or {}
+    meta = mesh["meta"]
+    return compute_metrics(mesh["points"], x, cut=meta["cut"], alpha0_deg=float(meta["alpha0_deg"]),
+                           pitch_deg=float(meta.get("pitch_deg", 45.0)), core=float(meta.get("core", 0.1)),
+                           R=widest_radius(mesh), tip_z=tuple(mc.get("tip_z", (0.02, 0.2))),
+                           widest_dz=mc.get("widest_dz", 0.03),
+                           proper_band=tuple(mc.get("proper_band", (-0.1, 0.1))))
+
+
+class Tracer:
+    """Records metrics of intermediate states; its own time is excluded.
+
+    ``t_start`` is set just before the solver call; every :meth:`add` stores
+    the solver's net elapsed time (wall time minus all time spent in the
+    tracer and in any other excluded work added to :attr:`overhead`).
+    """
+
+    def __init__(self, model, mesh, x_ref, metrics_cfg=None, ref_metrics=None):
+        self.model, self.mesh, self.x_ref = model, mesh, x_ref
+        self.metrics_cfg = metrics_cfg
+        self.ref = ref_metrics
+        self.rows = []
+        self.overhead = 0.0
+        self.t_start = time.perf_counter()
+
+    def start(self):
+        self.rows, self.overhead = [], 0.0
+        self.t_start = time.perf_counter()
+
+    def net(self):
+        return time.perf_counter() - self.t_start - self.overhead
+
+    def state_row(self, x, g=None):
+        g = self.model.gradient(x) if g is None else g
+        m = metrics_of(self.mesh, x, self.metrics_cfg)
+        row = {k: m[k] for k in TRACE_METRICS}
+        row["max_force"] = max_force(g)
+        row["mean_force"] = float(np.mean(np.linalg.norm(g, axis=1)))
+        row["energy"] = self.model.energy(x)
+        if self.x_ref is not None:
+            row["energy_gap"] = self.model.energy_change(self.x_ref, x)
+        if self.ref is not None:
+            row["alpha_err"] = abs(row["alpha_ratio"] - self.ref["alpha_ratio"])
+            row["height_err"] = abs(row["height_ratio"] - self.ref["height_ratio"])
+        return row
+
+    def add(self, it, x, **extra):
+        t = self.net()
+        t_in = time.perf_counter()
+        row = dict(iteration=int(it), wall_s=t, **extra)
+        row.update(self.state_row(x))
+        self.rows.append(row)
+        self.overhead += time.perf_counter() - t_in
+        return row
+
+    def callback(self, it, x):
+        self.add(it, x)
+
+    def frame(self):
+        return pd.DataFrame(self.rows)
+
+
+class StopWatchModel:
+    """Wraps a model for :func:`relax_overdamped` to catch the paper's stopping states.
+
+    ``relax_overdamped`` stops after the first step whose mean point
+    displacement ``dt mean_i |g_i|`` is below ``tol``.  This wrapper sees
+    every gradient the solver asks for and, for each tolerance in ``tols``
+    (descending), stores the state that step produces, its step number and
+    the tracer's net time: one run at the smallest tolerance gives the exact
+    stopping states of all of them.  Its own work is added to the tracer's
+    overhead.
+    """
+
+    def __init__(self, model, dt, tols, tracer):
+        self.model, self.dt, self.tracer = model, dt, tracer
+        self.pending = sorted((float(t) for t in tols), reverse=True)
+        self.hits = {}
+        self.calls = 0
+        self.last_mean_step = math.inf
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+    def gradient(self, x):
+        g = self.model.gradient(x)
+        t_in = time.perf_counter()
+        self.calls += 1
+        ms = self.dt * float(np.mean(np.linalg.norm(g, axis=1)))
+        self.last_mean_step = ms
+        while self.pending and ms < self.pending[0]:
+            tol = self.pending.pop(0)
+            self.hits[tol] = dict(step=self.calls, x=x - self.dt * g,
+                                  wall_s=time.perf_counter() - self.tracer.t_start - self.tracer.overhead)
+        self.tracer.overhead += time.perf_counter() - t_in
+        return g
+
+
+def _tail_fit(steps, values, frac=0.5, min_points=4):
+    """Slope and intercept of log(values) against steps over the last ``frac`` of the points."""
+    steps = np.asarray(steps, float)
+    values = np.asarray(values, float)
+    ok = np.isfinite(values) & (values > 0)
+    steps, values = steps[ok], values[ok]
+    if len(steps) < min_points:
+        return None
+    sel = steps >= steps[-1] * (1 - frac)
+    if sel.sum() < min_points:
+        sel = np.arange(len(steps)) >= len(steps) - min_points
+    b, a = np.polyfit(steps[sel], np.log(values[sel]), 1)
+    return (b, a) if b < 0 else None
+
+
+def _project(steps, values, target, sec_per_step, frac=0.5):
+    """Projected (steps, seconds) until ``values`` (decaying exponentially) reach ``target``."""
+    steps = np.asarray(steps, float)
+    fit = _tail_fit(steps, values, frac)
+    if fit is None:
+        return math.nan, math.nan
+    b, a = fit
+    s = (math.log(target) - a) / b
+    s = max(s, float(steps[-1]))
+    return s, s * sec_per_step
+
+
+def first_below(df, col, thr, time_col="wall_s"):
+    """Net time (and row) of the first trace row with ``col <= thr``; NaN if none."""
+    hit = df[df[col] <= thr]
+    if hit.empty:
+        return math.nan, None
+    r = hit.iloc[0]
+    return float(r[time_col]), r
+
+
+# ----------------------------------------------------------------------------- study 1
+
+def accuracy_study(mesh, problem, cfg, metrics_cfg=None, log=print, name="problem"):
+    """Wall time against error of every solver on one parameter point.
+
+    ``cfg`` is ``config['benchmarks']['accuracy']`` (see config.yaml).
+    Returns ``(summary, trace)``:
+
+    ``trace``
+        one row per recorded state: solver, setting, iteration (steps for
+        explicit schemes), wall_s (net), energy, energy_gap (E - E_ref,
+        without cancellation), max_force, the ratios and their errors.
+    ``summary``
+        one row per (solver, setting): the state the solver stops in (for
+        the overdamped flow at each of the paper's tolerances, exactly, or
+        ``reached=False`` with a projection from an exponential fit of the
+        trajectory's tail), its wall time, errors, and for each solver the
+        time to ``|alpha - ref| < alpha_tol`` and to ``max|F| < force_tol``.
+    """
+    model, x0, _ = problem_model(mesh, problem)
+    n = len(x0)
+    alpha_tol = float(cfg.get("alpha_tol", 1e-4))
+    ftol = float(cfg.get("force_tol", 1e-6))
+    newton_tols = sorted((float(t) for t in cfg["newton_tols"]), reverse=True)
+    ref_tol = newton_tols[-1]
+    repeats = max(int(cfg.get("repeats", 3)), 1)
+    rows, traces = [], []
+
+    # reference: Newton at its tightest tolerance; its iterates are stored
+    # (copies only), the metrics computed afterwards; then untraced repeats
+    # give the time at which each iterate was reached.
+    log(f"[{name}] {n} points, {len(mesh['springs'])} springs; reference Newton to max|F| <= {ref_tol:g}")
+    states = [(0, np.array(x0, dtype=float))]
+    ref = relax_newton(model, x0, force_tol=ref_tol, callback=lambda it, x: states.append((it, x.copy())))
+    if not ref.success:
+        log(f"[{name}] WARNING: reference Newton did not converge: {ref.message}")
+    x_ref = ref.x
+    ref_m = metrics_of(mesh, x_ref, metrics_cfg)
+    tr = Tracer(model, mesh, x_ref, metrics_cfg, ref_m)
+    newton_trace = pd.DataFrame([dict(iteration=it, **tr.state_row(x)) for it, x in states])
+    runs = [relax_newton(model, x0, force_tol=ref_tol) for _ in range(repeats)]
+    for r in runs:
+        if not np.array_equal(np.asarray(r.history["energy"]), np.asarray(ref.history["energy"])):
+            log(f"[{name}] WARNING: Newton iterates differ between runs")
+    L = min(len(r.history["time"]) for r in runs)
+    times = np.array([np.asarray(r.history["time"])[:L] for r in runs])
+    hist = pd.DataFrame({k: np.asarray(v)[:L] for k, v in ref.history.items()})
+    hist["wall_min"], hist["wall_median"] = times.min(axis=0), np.median(times, axis=0)
+    tmap = dict(zip(hist["iteration"], hist["wall_min"]))
+    newton_trace["wall_s"] = [tmap.get(i, math.nan) for i in newton_trace["iteration"]]
+    newton_trace["solver"], newton_trace["setting"] = "newton", f"force_tol {ref_tol:g}"
+    traces.append(newton_trace)
+    total = [r.wall_s for r in runs]
+    log(f"[{name}] Newton: {ref.nit} iterations, {min(total):.3f} s (min of {repeats}, median "
+        f"{np.median(total):.3f} s), alpha ratio {ref_m['alpha_ratio']:.6f}")
+    for tol in newton_tols:
+        below = np.flatnonzero(hist["max_force"].to_numpy() <= tol)
+        if len(below) == 0:
+            rows.append(dict(solver="newton", setting=f"force_tol {tol:g}", tol=tol, reached=False))
+            continue
+        k = int(below[0])
+        it = int(hist["iteration"].iloc[k])
+        st = newton_trace[newton_trace["iteration"] <= it].iloc[-1]
+        rows.append(dict(solver="newton", setting=f"force_tol {tol:g}", tol=tol, reached=True,
+                         iterations=it, wall_s=float(hist["wall_min"].iloc[k]),
+                         wall_median_s=float(hist["wall_median"].iloc[k]),
+                         **{c: float(st[c]) for c in ("max_force", "energy", "energy_gap", "alpha_ratio",
+                                                      "alpha_err", "height_ratio", "height_err")}))
+
+    # the paper's overdamped flow: one run at the smallest tol catches all stopping states
+    od = cfg["overdamped"]
+    dt = float(od.get("dt", 0.01))
+    od_tols = sorted((float(t) for t in od["tols"]), reverse=True)
+    every = int(od.get("record_every", 2000))
+    log(f"[{name}] overdamped dt {dt:g} to mean step < {od_tols[-1]:g} "
+        f"(caps: {od['max_steps']} steps, {od['wall_s']} s), tracing every {every} steps")
+    tr.start()
+    sw = StopWatchModel(model, dt, od_tols, tr)
+    tr.add(0, x0)
+
+    def od_cb(step, x):
+        row = tr.add(step, x)
+        if step % (every * 25) == 0:
+            log(f"[{name}]   overdamped step {step}: {row['wall_s']:.1f} s, alpha ratio "
+                f"{row['alpha_ratio']:.5f} (ref {ref_m['alpha_ratio']:.5f}), max|F| {row['max_force']:.2e}")
+
+    od_res = relax_overdamped(sw, x0, dt=dt, tol=od_tols[-1], max_steps=int(od["max_steps"]),
+                              record_every=every, wall_limit=float(od["wall_s"]), callback=od_cb)
+    od_net = tr.net()
+    od_trace = tr.frame()
+    od_trace["solver"], od_trace["setting"] = "overdamped", f"dt {dt:g}"
+    # the final state as well
+    fin = dict(iteration=od_res.nit, wall_s=od_net, **tr.state_row(od_res.x),
+               solver="overdamped", setting=f"dt {dt:g}")
+    od_trace = pd.concat([od_trace, pd.DataFrame([fin])], ignore_index=True)
+    od_trace["mean_step"] = dt * od_trace["mean_force"]
+    traces.append(od_trace)
+    sec_per_step = od_net / max(od_res.nit, 1)
+    log(f"[{name}] overdamped: {od_res.message}; {od_net:.1f} s net, {1e3 * sec_per_step:.3f} ms/step")
+    for tol in od_tols:
+        hit = sw.hits.get(tol)
+        if hit is not None:
+            st = tr.state_row(hit["x"])
+            rows.append(dict(solver="overdamped", setting=f"tol {tol:g}", tol=tol, reached=True,
+                             iterations=hit["step"], wall_s=hit["wall_s"], **st))
+        else:
+            s, t = _project(od_trace["iteration"].iloc[1:-1], od_trace["mean_step"].iloc[1:-1], tol, sec_per_step)
+            rows.append(dict(solver="overdamped", setting=f"tol {tol:g}", tol=tol, reached=False,
+                             iterations=od_res.nit, wall_s=od_net, projected_steps=s, projected_wall_s=t,
+                             **tr.state_row(od_res.x)))
+
+    # baselines
+    bl = cfg.get("baselines", {})
+    funcs = dict(lbfgs=relax_lbfgs, fire=relax_fire, euler=relax_euler)
+    base_res = {}
+    for solver in ("lbfgs", "fire", "euler"):
+        if solver not in bl:
+            continue
+        b = dict(bl[solver])
+        wall = float(b.pop("wall_s", 60))
+        every_b = int(b.pop("record_every", 100))
+        brep = int(b.pop("repeats", 1))
+        btol = float(b.pop("force_tol", ftol))
+        log(f"[{name}] {solver} to max|F| <= {btol:g} (cap {wall} s), tracing every {every_b}")
+        tr.start()
+        tr.add(0, x0)
+        r = funcs[solver](model, x0, force_tol=btol, wall_limit=wall, record_every=every_b,
+                          callback=tr.callback, **b)
+        net = tr.net()
+        t = tr.frame()
+        fin = dict(iteration=r.nit, wall_s=net, **tr.state_row(r.x))
+        t = pd.concat([t, pd.DataFrame([fin])], ignore_index=True)
+        t["solver"], t["setting"] = solver, f"force_tol {btol:g}"
+        traces.append(t)
+        walls = [net]
+        for _ in range(brep - 1 if r.success else 0):
+            walls.append(funcs[solver](model, x0, force_tol=btol, wall_limit=wall, record_every=0, **b).wall_s)
+        base_res[solver] = r
+        log(f"[{name}] {solver}: {r.message}; {min(walls):.2f} s net")
+        row = dict(solver=solver, setting=f"force_tol {btol:g}", tol=btol, reached=bool(r.success),
+                   iterations=r.nit, wall_s=min(walls), wall_median_s=float(np.median(walls)),
+                   message=r.message, **tr.state_row(r.x))
+        if not r.success:
+            spi = net / max(r.nit, 1)
+            s, tp = _project(t["iteration"].iloc[1:], t["max_force"].iloc[1:], btol, spi)
+            row.update(projected_steps=s, projected_wall_s=tp)
+        rows.append(row)
+
+    trace = pd.concat(traces, ignore_index=True)
+    summary = pd.DataFrame(rows)
+    # time to accuracy, per solver (from the traces; projected where not reached)
+    tta = []
+    for solver, t in trace.groupby("solver", sort=False):
+        t = t.sort_values("wall_s")
+        ta, _ = first_below(t, "alpha_err", alpha_tol)
+        tf, _ = first_below(t, "max_force", ftol)
+        last = t.iloc[-1]
+        spi = float(last["wall_s"]) / max(float(last["iteration"]), 1)
+        pa = pf = math.nan
+        if not np.isfinite(ta):
+            pa = _project(t["iteration"].iloc[1:], t["alpha_err"].iloc[1:], alpha_tol, spi)[1]
+        if not np.isfinite(tf):
+            pf = _project(t["iteration"].iloc[1:], t["max_force"].iloc[1:], ftol, spi)[1]
+        tta.append(dict(solver=solver, time_to_alpha_s=ta, projected_time_to_alpha_s=pa,
+                        time_to_force_s=tf, projected_time_to_force_s=pf,
+                        final_wall_s=float(last["wall_s"]), final_alpha_err=float(last["alpha_err"]),
+                        final_max_force=float(last["max_force"]), best_alpha_err=float(t["alpha_err"].min())))
+    tta = pd.DataFrame(tta)
+    summary = summary.merge(tta, on="solver", how="left")
+    for df in (summary, trace):
+        df.insert(0, "problem", name)
+        for k in ("cut", "angle", "p", "lambda0", "lambdaR"):
+            df[k] = problem[k]
+        df["n_points"] = n
+        df["ref_alpha_ratio"] = ref_m["alpha_ratio"]
+        df["ref_height_ratio"] = ref_m["height_ratio"]
+        df["ref_energy"] = ref.energy
+    return summary, trace
+
+
+def speedups(summary):
+    """Per problem: each solver's time to accuracy, and Newton's speed-up over it.
+
+    ``*_s`` columns are measured (NaN if not reached within the caps),
+    ``*_bound`` is a measured lower bound on the speed-up when a solver never
+    reached the accuracy (its whole capped run, or the time it reached its
+    best error, against Newton's time to that same error), ``*_projected``
+    uses the exponential-tail projections.
+    """
+    out = []
+    for prob, s in summary.groupby("problem", sort=False):
+        t = s.drop_duplicates("solver").set_index("solver")
+        if "newton" not in t.index:
+            continue
+        na, nf = t.loc["newton", "time_to_alpha_s"], t.loc["newton", "time_to_force_s"]
+        for solver, r in t.iterrows():
+            ta = r["time_to_alpha_s"] if np.isfinite(r["time_to_alpha_s"]) else math.nan
+            tf = r["time_to_force_s"] if np.isfinite(r["time_to_force_s"]) else math.nan
+            out.append(dict(problem=prob, solver=solver, time_to_alpha_s=ta,
+                            projected_time_to_alpha_s=r["projected_time_to_alpha_s"],
+                            time_to_force_s=tf, projected_time_to_force_s=r["projected_time_to_force_s"],
+                            final_wall_s=r["final_wall_s"], best_alpha_err=r["best_alpha_err"],
+                            speedup_alpha=ta / na if np.isfinite(ta) else math.nan,
+                            speedup_alpha_bound=(r["final_wall_s"] / na) if not np.isfinite(ta) else math.nan,
+                            speedup_alpha_projected=r["projected_time_to_alpha_s"] / na,
+                            speedup_force=tf / nf if np.isfinite(tf) else math.nan,
+                            speedup_force_bound=(r["final_wall_s"] / nf) if not np.isfinite(tf) else math.nan,
+                            speedup_force_projected=r["projected_time_to_force_s"] / nf))
+    return pd.DataFrame(out)
+
+
+def same_error_speedup(trace):
+    """Newton's speed-up at the best error the overdamped flow reached (measured, no projection).
+
+    For each problem and slow solver: its time to its own smallest
+    ``|alpha - ref|`` divided by Newton's time to reach that error.
+    """
+    out = []
+    for prob, t in trace.groupby("problem", sort=False):
+        nt = t[t["solver"] == "newton"].sort_values("wall_s")
+        for solver, s in t.groupby("solver", sort=False):
+            if solver == "newton":
+                continue
+            s = s.sort_values("wall_s")
+            i = s["alpha_err"].idxmin()
+            err, ts = float(s.loc[i, "alpha_err"]), float(s.loc[i, "wall_s"])
+            tn, _ = first_below(nt, "alpha_err", err)
+            out.append(dict(problem=prob, solver=solver, alpha_err=err, solver_s=ts, newton_s=tn,
+                            speedup=ts / tn if tn and np.isfinite(tn) else math.nan))
+    return pd.DataFrame(out)
+
+
+# ----------------------------------------------------------------------------- studies 2, 3
+
+class PhaseTimer:
+    """Times the phases of :func:`relax_newton` from the outside.
+
+    Wraps the model's ``hessian`` (assembly), ``energy_change`` (line
+    search), ``gradient`` and ``energy`` as instance attributes, and
+    ``scipy.sparse.linalg.splu`` (factorisation; its ``solve`` is timed as
+    'triangular solve') for the duration of a ``with`` block.  'other' is
+    the rest (shifted-matrix build and CSC conversion, bookkeeping).
+    """
+
+    PHASES = ("assembly", "factorisation", "triangular_solve", "line_search", "gradient", "energy")
+
+    def __init__(self, model):
+        self.model = model
+        self.t = dict.fromkeys(self.PHASES, 0.0)
+        self.n = dict.fromkeys(self.PHASES, 0)
+        self.fill = []
+
+    def _wrap(self, fn, phase):
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.t[phase] += time.perf_counter() - t0
+                self.n[phase] += 1
+        return timed
+
+    def __enter__(self):
+        import scipy.sparse.linalg as spla
+
+        self._spla = spla
+        self._splu = spla.splu
+        timer = self
+
+        class _LU:
+            def __init__(self, lu):
+                self._lu = lu
+
+            def __getattr__(self, name):
+                return getattr(self._lu, name)
+
+            def solve(self, *a, **k):
+                t0 = time.perf_counter()
+                try:
+                    return self._lu.solve(*a, **k)
+                finally:
+                    timer.t["triangular_solve"] += time.perf_counter() - t0
+                    timer.n["triangular_solve"] += 1
+
+        def splu(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                lu = timer._splu(*a, **k)
+            finally:
+                timer.t["factorisation"] += time.perf_counter() - t0
+                timer.n["factorisation"] += 1
+            timer.fill.append(int(lu.L.nnz + lu.U.nnz))
+            return _LU(lu)
+
+        spla.splu = splu
+        m = self.model
+        for attr, phase in (("hessian", "assembly"), ("energy_change", "line_search"),
+                            ("gradient", "gradient"), ("energy", "energy")):
+            setattr(m, attr, self._wrap(getattr(type(m), attr).__get__(m), phase))
+        return self
+
+    def __exit__(self, *exc):
+        self._spla.splu = self._splu
+        for attr in ("hessian", "energy_change", "gradient", "energy"):
+            self.model.__dict__.pop(attr, None)
+        return False
+
+
+def rss_mb():
+    """Current resident set size (MB)."""
+    try:
+        import psutil
+
+        return psutil.Process().memory_info().rss / 2**20
+    except ImportError:  # pragma: no cover
+        return math.nan
+
+
+def peak_rss_mb():
+    """Peak resident set size of this process so far (MB; Linux ru_maxrss is in kB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def solve_benchmark(mesh, problem, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print):
+    """One Newton solve of ``mesh`` at ``problem``: time, phases, memory, metrics.
+
+    The first solve is timed by phase (:class:`PhaseTimer`); ``repeats - 1``
+    further untimed-by-phase solves give min and median wall time.  Memory:
+    RSS before the solve and the process's peak RSS after it (run it in a
+    fresh process -- a Snakemake job -- for a meaningful peak).
+    """
+    model, x0, _ = problem_model(mesh, problem)
+    rss0 = rss_mb()
+    with PhaseTimer(model) as pt:
+        res = relax_newton(model, x0, force_tol=force_tol)
+    peak = peak_rss_mb()
+    walls = [res.wall_s]
+    for _ in range(max(int(repeats), 1) - 1):
+        walls.append(relax_newton(model, x0, force_tol=force_tol).wall_s)
+    try:
+        m = metrics_of(mesh, res.x, metrics_cfg)
+        note = ""
+    except ValueError as err:  # a mesh too coarse to have tip points: metrics undefined
+        m = {k: math.nan for k in ("alpha_ratio", "height_ratio", "radius_rim_ratio",
+                                   "radius_widest_ratio", "d3d_ratio")}
+        m["closure_class"] = "undefined"
+        note = f"; metrics undefined: {err}"
+    row = dict(n_points=len(x0), n_springs=len(mesh["springs"]), n_dof=3 * len(x0),
+               points_per_surface=int(mesh["meta"].get("points_per_surface", -1)),
+               replicate=int(mesh["meta"].get("index", -1)),
+               converged=bool(res.success), message=res.message + note, iterations=res.nit,
+               factorisations=pt.n["factorisation"], max_force=res.max_force, energy=res.energy,
+               wall_s=min(walls), wall_first_s=walls[0], wall_median_s=float(np.median(walls)),
+               repeats=len(walls), rss_before_mb=rss0, peak_rss_mb=peak,
+               factor_nnz=max(pt.fill) if pt.fill else 0,
+               base_mesh_s=float(mesh["meta"].get("base_mesh_s", math.nan)),
+               cut_mesh_s=float(mesh["meta"].get("cut_mesh_s", math.nan)))
+    for ph in PhaseTimer.PHASES:
+        row[f"{ph}_s"] = pt.t[ph]
+    row["other_s"] = walls[0] - sum(pt.t.values())
+    for k in ("alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio",
+              "d3d_ratio", "closure_class"):
+        row[k] = m[k]
+    log(f"{row['n_points']} points: {res.message}; {row['wall_s']:.3f} s (min of {len(walls)}), "
+        f"factorisation {pt.t['factorisation']:.3f} s in {pt.n['factorisation']} calls, "
+        f"peak RSS {peak:.0f} MB; alpha ratio {m['alpha_ratio']:.5f}")
+    return row
+
+
+def resolution_table(rows, alpha_tol=0.01, max_default_s=1.0):
+    """Per resolution: mean and std over replicates, error against the finest level.
+
+    Returns ``(table, recommended points_per_surface)``: the smallest level
+    whose mean alpha ratio is within ``alpha_tol`` of the finest level's and
+    whose replicate spread is within ``alpha_tol`` too (ties broken towards
+    a solve time <= ``max_default_s``).
+    """
+    df = pd.DataFrame(rows)
+    cols = ["alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio"]
+    g = df.groupby("points_per_surface")
+    tab = g[cols].agg(["mean", "std"])
+    tab.columns = [f"{a}_{b}" for a, b in tab.columns]
+    tab["meshes"] = g.size()
+    tab["metrics_defined"] = g["alpha_ratio"].count()
+    tab["n_points"] = g["n_points"].mean()
+    tab["wall_s_mean"] = g["wall_s"].mean()
+    tab["wall_s_min"] = g["wall_s"].min()
+    tab["iterations_mean"] = g["iterations"].mean()
+    tab["converged"] = g["converged"].all()
+    finest = tab.index.max()
+    for c in cols:
+        tab[f"{c}_disc_err"] = (tab[f"{c}_mean"] - tab.loc[finest, f"{c}_mean"]).abs()
+    tab = tab.reset_index()
+    ok = (tab["alpha_ratio_disc_err"] <= alpha_tol) & (tab["alpha_ratio_std"].fillna(0) <= alpha_tol)
+    ok &= (tab["points_per_surface"] < finest) & (tab["metrics_defined"] == tab["meshes"])
+    rec = int(tab.loc[ok, "points_per_surface"].min()) if ok.any() else int(finest)
+    tab["recommended"] = tab["points_per_surface"] == rec
+    return tab, rec
+
+
+def scaling_table(rows, fit_from=2000):
+    """Scaling rows sorted by size, plus fitted exponents ``t ~ n_points^b``.
+
+    Returns ``(table, fits)`` with fits for total wall time, factorisation,
+    assembly, per-factorisation time, peak RSS and factor fill.
+    """
+    df = pd.DataFrame(rows).sort_values("n_points").reset_index(drop=True)
+    df["per_factorisation_s"] = df["factorisation_s"] / df["factorisations"].clip(lower=1)
+    sel = df["points_per_surface"] >= fit_from
+    fits = []
+    for col in ("wall_s", "factorisation_s", "per_factorisation_s", "assembly_s", "line_search_s",
+                "peak_rss_mb", "factor_nnz", "iterations"):
+        y = df.loc[sel, col].to_numpy(float)
+        x = df.loc[sel, "n_points"].to_numpy(float)
+        ok = np.isfinite(y) & (y > 0)
+        if ok.sum() >= 2:
+            b, a = np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)
+            fits.append(dict(quantity=col, exponent=float(b), prefactor=float(np.exp(a)),
+                             n_min=int(x[ok].min()), n_max=int(x[ok].max()), points=int(ok.sum())))
+    return df, pd.DataFrame(fits)
+
+
+# ----------------------------------------------------------------------------- study 4
+
+HEAVY = ("open3d", "matplotlib", "seaborn")
+RELAX_IMPORTS = "import umbrella.jobs, umbrella.run, umbrella.meshio, umbrella.tables, pandas"
+
+_JOB_CHILD = r"""
+import json, sys, time, types
+t0 = time.perf_counter()
+sys.path.insert(0, {workflow!r})
+from umbrella.jobs import open_log, relax_job
+t_import = time.perf_counter() - t0
+wc = types.SimpleNamespace(scene="baseline", cut="linear", angle="30", mesh="0",
+                           lambda0="0.825", lambdaR="0.975", p="1")
+smk = types.SimpleNamespace(
+    wildcards=wc, input=types.SimpleNamespace(points={points!r}),
+    output=types.SimpleNamespace(row={out!r} + "/row.parquet", positions={out!r} + "/positions.parquet"),
+    params=types.SimpleNamespace(scene={{}}, relax={relax!r}, metrics={metrics!r}, config_hash="bench"),
+    log=[{out!r} + "/job.log"])
+with open_log(smk.log[0]) as log:
+    relax_job(smk, log)
+heavy = sorted(m for m in sys.modules if m.split(".")[0] in {heavy!r})
+print(json.dumps(dict(import_s=t_import, total_s=time.perf_counter() - t0, heavy=heavy,
+                      n_modules=len(sys.modules))))
+"""
+
+
+def _time_cmd(cmd, env=None, repeats=5):
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        ts.append(time.perf_counter() - t0)
+    return ts
+
+
+def importtime(stmt, env=None):
+    """``python -X importtime -c stmt``: import time (us) per top-level package.
+
+    The self time of every imported module summed by its top-level package
+    (numpy, scipy, pandas, pyarrow, umbrella, ...; stdlib modules each on
+    their own), plus ``"(total)"``.
+    """
+    p = subprocess.run([sys.executable, "-X", "importtime", "-c", stmt], env=env, check=True,
+                       capture_output=True, text=True)
+    cum = {}
+    for line in p.stderr.splitlines():
+        if not line.startswith("import time:") or "cumulative" in line:
+            continue
+        parts = line[len("import time:"):].split("|")
+        if len(parts) != 3:
+            continue
+        top = parts[2].strip().split(".")[0]
+        cum[top] = cum.get(top, 0) + int(parts[0])
+    cum["(total)"] = sum(cum.values())
+    return cum
+
+
+def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repeats=5):
+    """Per-job cost of a relaxation job outside the solve.
+
+    Returns ``(table, imports)``: ``table`` has one row per measured command
+    (min/median over ``repeats`` fresh processes): bare interpreter, the
+    relaxation job's imports, and a complete relaxation job (the pipeline's
+    ``relax_job`` on the given small mesh, outside Snakemake) with the heavy
+    modules it loaded; ``imports`` the cumulative import time of each
+    top-level package (``-X importtime``).
+    """
+    env = dict(os.environ, PYTHONPATH=str(workflow_dir))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for label, stmt in (("python -c pass", "pass"),
+                        ("import numpy, scipy.sparse", "import numpy, scipy.sparse, scipy.sparse.linalg"),
+                        ("snakemake script preamble", "import pickle; from snakemake import script"),
+                        ("import open3d", "import open3d"),
+                        ("relaxation job imports", RELAX_IMPORTS)):
+        try:
+            ts = _time_cmd([sys.executable, "-c", stmt], env, repeats)
+        except subprocess.CalledProcessError:
+            continue
+        rows.append(dict(what=label, command=f"python -c {stmt!r}", min_s=min(ts),
+                         median_s=float(np.median(ts)), repeats=len(ts)))
+    check = (f"{RELAX_IMPORTS}; import sys; "
+             f"print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r})))")
+    p = subprocess.run([sys.executable, "-c", check], env=env, check=True, capture_output=True, text=True)
+    rows[-1]["heavy_modules"] = p.stdout.strip()
+    child = _JOB_CHILD.format(workflow=str(workflow_dir), points=str(mesh_points), out=str(out_dir),
+                              relax=dict(relax_cfg or {"solver": "newton", "force_tol": 1e-6}),
+                              metrics=dict(metrics_cfg or {}), heavy=HEAVY)
+    ts, info = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        p = subprocess.run([sys.executable, "-c", child], env=env, check=True, capture_output=True, text=True)
+        ts.append(time.perf_counter() - t0)
+        info = json.loads(p.stdout.strip().splitlines()[-1])
+    row_df = pd.read_parquet(out_dir / "row.parquet")
+    solve = float(row_df["wall_s"].iloc[0])
+    rows.append(dict(what="relaxation job (relax_job, small mesh)", command="umbrella.jobs.relax_job",
+                     min_s=min(ts), median_s=float(np.median(ts)), repeats=len(ts),
+                     heavy_modules=",".join(info["heavy"]), solve_s=solve,
+                     n_points=int(row_df["n_points"].iloc[0]), import_s=info["import_s"]))
+    imp = importtime(RELAX_IMPORTS, env)
+    imports = pd.DataFrame(sorted(imp.items(), key=lambda kv: -kv[1]), columns=["package", "cumulative_us"])
+    imports["cumulative_s"] = imports["cumulative_us"] / 1e6
+    return pd.DataFrame(rows), imports
+
+
+def read_job_tsvs(root):
+    """All Snakemake ``benchmark:`` TSVs under ``root`` as one table (rule = first path part)."""
+    root = Path(root)
+    frames = []
+    for p in sorted(root.rglob("*.tsv")):
+        try:
+            d = pd.read_csv(p, sep="\t")
+        except Exception:  # noqa: BLE001 - a half-written file is skipped
+            continue
+        rel = p.relative_to(root)
+        d["rule"] = rel.parts[0]
+        d["job"] = str(rel.with_suffix(""))
+        frames.append(d)
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_s, cut_mesh_s,
+               cores=2, tsv=None, dag_s=None):
+    """Projected wall time of the shipped study.
+
+    From measured per-job numbers: every job pays ``per_job_overhead_s``
+    (process start, imports, I/O) plus its work; the jobs spread over
+    ``cores``.  When ``tsv`` (the per-job ``benchmark:`` TSVs) holds rows,
+    their measured mean per rule replaces the model for that rule.
+    Returns a table: one row per job kind and a total.
+    """
+    rows = []
+    kinds = (("base_mesh", "meshes/base", n_base, base_mesh_s),
+             ("cut_mesh", "meshes", n_meshes, cut_mesh_s),
+             ("relax", "runs", n_runs, solve_s))
+    for kind, prefix, count, work in kinds:
+        measured = math.nan
+        n_meas = 0
+        if tsv is not None and len(tsv):
+            if kind == "base_mesh":
+                sel = tsv["job"].str.startswith("meshes/base/")
+            elif kind == "cut_mesh":
+                sel = tsv["job"].str.startswith("meshes/") & ~tsv["job"].str.startswith("meshes/base/")
+            else:
+                sel = tsv["job"].str.startswith("runs/")
+            if sel.any():
+                measured = float(tsv.loc[sel, "s"].mean())
+                n_meas = int(sel.sum())
+        model_s = per_job_overhead_s + work
+        per = measured if n_meas else model_s
+        rows.append(dict(kind=kind, jobs=int(count), per_job_model_s=model_s,
+                         per_job_measured_s=measured, tsv_jobs=n_meas, per_job_used_s=per,
+                         source="benchmark TSVs" if n_meas else "model", cpu_s=per * count))
+    df = pd.DataFrame(rows)
+    total_cpu = float(df["cpu_s"].sum())
+    extra = float(dag_s or 0.0)
+    df = pd.concat([df, pd.DataFrame([dict(kind="total", jobs=int(df["jobs"].sum()), cpu_s=total_cpu,
+                                           source="", wall_s=total_cpu / cores + extra)])],
+                   ignore_index=True)
+    df["cores"] = cores
+    df["wall_s"] = df["wall_s"].fillna(df["cpu_s"] / cores)
+    return df
+
+
+# ----------------------------------------------------------------------------- text
+
+def md_table(df, cols=None, floatfmt="{:.3g}"):
+    """A small Markdown table (no tabulate dependency)."""
+    cols = list(cols or df.columns)
+
+    def f(v):
+        if isinstance(v, (float, np.floating)):
+            return "" if not np.isfinite(v) else floatfmt.format(v)
+        return str(v)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    lines += ["| " + " | ".join(f(r[c]) for c in cols) + " |" for _, r in df.iterrows()]
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- configuration
+
+DEFAULTS = {
+    "threads": 1,
+    "problems": {
+        "example": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 0.825, "lambdaR": 0.975},
+        "extensile": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 1.15, "lambdaR": 1.05},
+        "large_cut": {"cut": "linear", "angle": 180.0, "p": 2.0, "lambda0": 0.875, "lambdaR": 0.95},
+    },
+    "accuracy": {
+        "points_per_surface": None,   # None: the study's mesh.points_per_surface
+        "replicate": 0,
+        "alpha_tol": 1.0e-4,
+        "force_tol": 1.0e-6,
+        "repeats": 3,
+        "newton_tols": [1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7, 1.0e-8, 1.0e-9, 1.0e-10],
+        "overdamped": {"dt": 0.01, "tols": [1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7], "max_steps": 2000000,
+                       "wall_s": 150.0, "record_every": 2000},
+        "baselines": {
+            "lbfgs": {"force_tol": 1.0e-6, "wall_s": 60.0, "record_every": 25, "maxcor": 10, "repeats": 2},
+            "fire": {"force_tol": 1.0e-6, "wall_s": 60.0, "record_every": 50, "repeats": 2},
+            "euler": {"force_tol": 1.0e-6, "wall_s": 60.0, "record_every": 2000, "safety": 1.9},
+        },
+    },
+    "resolution": {
+        "problem": "example",
+        "points_per_surface": [250, 500, 1000, 2000, 4000, 8000, 16000],
+        "meshes": 3,
+        "alpha_tol": 0.01,
+    },
+    "scaling": {
+        "problem": "example",
+        "points_per_surface": [1000, 2000, 4000, 8000, 16000, 32000, 50000],
+        "fit_from": 2000,
+    },
+    "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000},
+    "overhead": {"repeats": 5, "points_per_surface": 500},
+    "targets": {"speedup_vs_overdamped": 100.0, "default_solve_s": 1.0, "solve_50k_s": 60.0,
+                "study_s": 900.0},
+}
+
+
+def _merge(base, extra):
+    out = dict(base)
+    for k, v in (extra or {}).items():
+        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+def bench_config(cfg):
+    """``config['benchmarks']`` laid over :data:`DEFAULTS` (a study config may omit it)."""
+    b = _merge(DEFAULTS, (cfg or {}).get("benchmarks", {}))
+    if b["accuracy"]["points_per_surface"] is None:
+        b["accuracy"]["points_per_surface"] = int((cfg or {}).get("mesh", {}).get("points_per_surface", 2000))
+    for study in ("resolution", "scaling"):
+        if b[study]["problem"] not in b["problems"]:
+            raise ValueError(f"benchmarks.{study}.problem: unknown problem {b[study]['problem']!r}; "
+                             f"accepted: {', '.join(b['problems'])}")
+    return b
+
+
+def angle_str(a):
+    """Path spelling of a cut angle (as :func:`umbrella.config.fmt`)."""
+    from .config import fmt
+
+    return fmt(a)
+
+
+# ----------------------------------------------------------------------------- figures
+
+SOLVER_STYLE = {
+    "newton": dict(color="C0", marker="o", label="implicit flow / Newton (default)"),
+    "overdamped": dict(color="C3", marker=None, label="overdamped, dt 0.01 (paper)"),
+    "euler": dict(color="C1", marker=None, label="explicit Euler, largest stable dt"),
+    "fire": dict(color="C2", marker=None, label="FIRE (JAX-MD parameters)"),
+    "lbfgs": dict(color="C4", marker=None, label="L-BFGS (scipy)"),
+}
+
+
+def _mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_accuracy(summary, trace, path, alpha_tol=1e-4, force_tol=1e-6, paper_tol=1e-6):
+    """Wall time against |alpha ratio - ref|, energy gap and max|F| (log-log), per problem."""
+    plt = _mpl()
+    probs = list(dict.fromkeys(trace["problem"]))
+    quantities = (("alpha_err", r"$|\alpha$ ratio $-$ reference$|$", alpha_tol),
+                  ("energy_gap", r"energy gap $E - E_{ref}$", None),
+                  ("max_force", r"max$_i |F_i|$", force_tol))
+    fig, axes = plt.subplots(len(quantities), len(probs), figsize=(4.6 * len(probs), 9.5),
+                             squeeze=False, sharex="col")
+    floor = 1e-16
+    for j, prob in enumerate(probs):
+        t = trace[trace["problem"] == prob]
+        s = summary[summary["problem"] == prob]
+        for i, (col, lab, thr) in enumerate(quantities):
+            ax = axes[i, j]
+            for solver, st in SOLVER_STYLE.items():
+                d = t[t["solver"] == solver].sort_values("wall_s")
+                if d.empty:
+                    continue
+                x = np.maximum(d["wall_s"].to_numpy(float), 1e-3)
+                y = np.maximum(np.abs(d[col].to_numpy(float)), floor)
+                ax.plot(x, y, color=st["color"], marker=st["marker"], ms=3, lw=1.4,
+                        label=st["label"] if (i == 0 and j == 0) else None)
+            # the paper's stopping rule on the overdamped curve
+            od = s[s["solver"] == "overdamped"]
+            for _, r in od.iterrows():
+                tol = r["tol"]
+                big = np.isclose(tol, paper_tol)
+                if r["reached"]:
+                    ax.plot(max(r["wall_s"], 1e-3), max(abs(r[col]), floor), marker="*" if big else "s",
+                            color="C3", ms=13 if big else 5, mec="k", zorder=5)
+                elif big and np.isfinite(r.get("projected_wall_s", np.nan)):
+                    ax.axvline(r["projected_wall_s"], color="C3", ls=":", lw=1)
+                    ax.annotate(f"paper's tol {tol:g}\n(projected)", (r["projected_wall_s"], 0.5),
+                                xycoords=("data", "axes fraction"), fontsize=7, color="C3",
+                                rotation=90, ha="right", va="center")
+            nd = s[(s["solver"] == "newton") & np.isclose(s["tol"], force_tol)]
+            for _, r in nd.iterrows():
+                ax.plot(max(r["wall_s"], 1e-3), max(abs(r[col]), floor), marker="D", color="C0",
+                        ms=8, mec="k", zorder=6)
+            if thr is not None:
+                ax.axhline(thr, color="0.5", ls="--", lw=0.8)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            if i == 0:
+                r0 = t.iloc[0]
+                ax.set_title(f"{prob}: {r0['cut']} {r0['angle']:g} deg, p {r0['p']:g}, "
+                             f"$\\lambda_0$ {r0['lambda0']:g}, $\\lambda_R$ {r0['lambdaR']:g}", fontsize=9)
+            if j == 0:
+                ax.set_ylabel(lab)
+            if i == len(quantities) - 1:
+                ax.set_xlabel("wall time (s, one core)")
+    axes[0, 0].plot([], [], "*", color="C3", mec="k", ms=11, label="paper's stopping rule (tol 1e-6)")
+    axes[0, 0].plot([], [], "s", color="C3", mec="k", ms=5, label="overdamped stops at tol 1e-4..1e-7")
+    axes[0, 0].plot([], [], "D", color="C0", mec="k", ms=7, label="Newton at default force_tol 1e-6")
+    fig.legend(loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_resolution(tab, runs, path, rec=None):
+    """Alpha, height and radius ratios (mean +- std over meshes) and solve time vs resolution."""
+    plt = _mpl()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    x = tab["points_per_surface"].to_numpy(float)
+    ax = axes[0]
+    ax.errorbar(x, tab["alpha_ratio_mean"], tab["alpha_ratio_std"], marker="o", capsize=3)
+    ax.scatter(runs["points_per_surface"], runs["alpha_ratio"], s=8, color="0.5", zorder=3)
+    ax.set_ylabel(r"$\alpha$ ratio")
+    ax = axes[1]
+    for c, lab in (("height_ratio", "height"), ("radius_rim_ratio", "rim radius"),
+                   ("radius_widest_ratio", "widest radius")):
+        ax.errorbar(x, tab[f"{c}_mean"], tab[f"{c}_std"], marker="o", capsize=3, label=lab)
+    ax.set_ylabel("ratio (final / initial)")
+    ax.legend(fontsize=8)
+    ax = axes[2]
+    ax.plot(x, tab["wall_s_mean"], marker="o", label="Newton solve (mean)")
+    ax.set_yscale("log")
+    ax.set_ylabel("wall time (s, one core)")
+    ax2 = ax.twinx()
+    err = np.maximum(tab["alpha_ratio_disc_err"].to_numpy(float), 1e-6)
+    ax2.plot(x[:-1], err[:-1], marker="s", color="C3", label=r"$|\Delta\alpha$ ratio$|$ vs finest")
+    ax2.set_yscale("log")
+    ax2.set_ylabel(r"discretisation error of $\alpha$ ratio", color="C3")
+    for a in axes:
+        a.set_xscale("log")
+        a.set_xlabel("points per surface")
+        if rec is not None:
+            a.axvline(rec, color="0.6", ls="--", lw=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_scaling(df, fits, path, target=None):
+    """Newton wall time by phase and peak memory against the number of points."""
+    plt = _mpl()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    x = df["n_points"].to_numpy(float)
+    ax = axes[0]
+    ax.plot(x, df["wall_s"], "o-", color="k", label="total")
+    for ph, c in (("factorisation_s", "C0"), ("assembly_s", "C1"), ("line_search_s", "C2"),
+                  ("triangular_solve_s", "C4"), ("other_s", "0.6")):
+        ax.plot(x, np.maximum(df[ph].to_numpy(float), 1e-4), ".--", color=c, label=ph[:-2].replace("_", " "))
+    f = fits[fits["quantity"] == "wall_s"]
+    if len(f):
+        b, a = float(f["exponent"].iloc[0]), float(f["prefactor"].iloc[0])
+        xx = np.geomspace(x.min(), x.max(), 50)
+        ax.plot(xx, a * xx ** b, color="k", lw=0.7, ls=":", label=f"fit: n$^{{{b:.2f}}}$")
+    if target is not None:
+        at = df[df["points_per_surface"] == target[0]]
+        if len(at):
+            ax.plot([float(at["n_points"].iloc[0])], [target[1]], marker="*", ms=12, color="C3", ls="none",
+                    label=f"target: {target[0]} per surface in {target[1]:g} s")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("points (both surfaces)")
+    ax.set_ylabel("wall time (s, one core)")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    ax.plot(x, df["peak_rss_mb"], "o-", label="peak RSS of the job")
+    ax.plot(x, df["rss_before_mb"], ".--", label="RSS before the solve")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("points (both surfaces)")
+    ax.set_ylabel("memory (MB)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------- gathering
+
+def _read(paths):
+    return pd.concat([pd.read_parquet(p) for p in paths], ignore_index=True)
+
+
+def gather(study, inp, out, params, log=print):
+    """Combine one study's job outputs into its tables and figure (called by bench_gather.py)."""
+    from .meshio import atomic_write_parquet
+
+    if study == "accuracy":
+        summary, trace = _read(inp.summaries), _read(inp.traces)
+        sp, same = speedups(summary), same_error_speedup(trace)
+        atomic_write_parquet(summary, out.summary)
+        atomic_write_parquet(trace, out.trace)
+        atomic_write_parquet(sp, out.speedups)
+        atomic_write_parquet(same, out.same_error)
+        plot_accuracy(summary, trace, out.figure, alpha_tol=params.alpha_tol, force_tol=params.force_tol)
+        log("\n" + md_table(sp))
+    elif study == "resolution":
+        runs = _read(inp.rows)
+        tab, rec = resolution_table(runs, alpha_tol=params.alpha_tol)
+        atomic_write_parquet(runs, out.runs)
+        atomic_write_parquet(tab, out.table)
+        plot_resolution(tab, runs, out.figure, rec)
+        log(f"recommended points_per_surface: {rec}\n" + md_table(tab))
+    elif study == "scaling":
+        rows = _read(inp.rows)
+        rows = rows[rows["replicate"] == 0]
+        df, fits = scaling_table(rows, fit_from=params.fit_from)
+        atomic_write_parquet(df, out.table)
+        atomic_write_parquet(fits, out.fits)
+        plot_scaling(df, fits, out.figure, target=params.target)
+        log("\n" + md_table(df) + "\n\n" + md_table(fits))
+    elif study == "cost":
+        from .meshio import read_parquet_checked
+
+        ov = pd.read_parquet(inp.overhead)
+        acc = pd.read_parquet(inp.accuracy)
+        _, meta = read_parquet_checked(inp.mesh)
+        by = ov.set_index("what")
+        job = by.loc["relaxation job (relax_job, small mesh)"]
+        bare = float(by.loc["python -c pass", "min_s"])
+        smk = float(by.loc["snakemake script preamble", "min_s"]) - bare if "snakemake script preamble" in by.index else 0.0
+        per_job = float(job["min_s"]) - float(job["solve_s"]) + max(smk, 0.0)
+        o3d = float(by.loc["import open3d", "min_s"]) - bare if "import open3d" in by.index else 0.0
+        newton = acc[(acc["solver"] == "newton") & np.isclose(acc["tol"], params.force_tol)]
+        solve_s = float(newton["wall_s"].mean())
+        tsv = read_job_tsvs(params.tsv_dir) if Path(params.tsv_dir).is_dir() else None
+        cost = study_cost(params.n_runs, params.n_meshes, params.n_base, per_job, solve_s,
+                          float(meta.get("base_mesh_s", math.nan)) + max(o3d, 0.0),
+                          float(meta.get("cut_mesh_s", math.nan)), cores=params.cores, tsv=tsv)
+        cost["per_job_overhead_s"] = per_job
+        cost["solve_model_s"] = solve_s
+        atomic_write_parquet(cost, out.table)
+        log(f"per-job overhead {per_job:.2f} s, Newton solve {solve_s:.2f} s\n" + md_table(cost))
+    else:
+        raise ValueError(f"unknown study {study!r}")
+
+
+def _fmt_s(v):
+    if v is None or not np.isfinite(v):
+        return "n/a"
+    return f"{v:.3g} s" if v < 100 else f"{v:.0f} s"
+
+
+def summary_markdown(inp, targets):
+    """The benchmark summary: the studies' key tables and the targets, as Markdown."""
+    acc = pd.read_parquet(inp.accuracy)
+    sp = pd.read_parquet(inp.speedups)
+    same = pd.read_parquet(inp.same_error)
+    res = pd.read_parquet(inp.resolution)
+    sc = pd.read_parquet(inp.scaling)
+    fits = pd.read_parquet(inp.scaling_fit)
+    ov = pd.read_parquet(inp.overhead)
+    imp = pd.read_parquet(inp.imports)
+    cost = pd.read_parquet(inp.cost)
+    L = ["# Benchmark summary (what accuracy costs)", "",
+         "Wall times on one core of a shared machine (noisy): Newton times are the min of repeated "
+         "solves; traced runs exclude the tracing.", ""]
+    L += ["## 1. Tolerance vs time vs error", ""]
+    cols = ["problem", "solver", "setting", "reached", "iterations", "wall_s", "projected_wall_s",
+            "alpha_err", "energy_gap", "max_force"]
+    L += [md_table(acc[[c for c in cols if c in acc.columns]]), ""]
+    L += ["Time to |alpha ratio - reference| < alpha_tol and to max|F| < force_tol "
+          "(speed-up = solver time / Newton time; *_bound = whole capped run / Newton: a lower bound; "
+          "*_projected = exponential-tail projection):", ""]
+    L += [md_table(sp), ""]
+    L += ["At the best error each slow solver reached (measured, no projection):", "", md_table(same), ""]
+    L += ["## 2. Mesh resolution", ""]
+    rc = ["points_per_surface", "n_points", "meshes", "metrics_defined", "alpha_ratio_mean", "alpha_ratio_std",
+          "alpha_ratio_disc_err", "height_ratio_mean", "height_ratio_std", "radius_rim_ratio_mean",
+          "radius_widest_ratio_mean", "wall_s_mean", "iterations_mean", "recommended"]
+    L += [md_table(res[[c for c in rc if c in res.columns]], floatfmt="{:.4g}"), ""]
+    L += ["## 3. Scaling", ""]
+    scc = ["points_per_surface", "n_points", "iterations", "factorisations", "wall_s", "factorisation_s",
+           "assembly_s", "line_search_s", "triangular_solve_s", "gradient_s", "other_s", "peak_rss_mb",
+           "rss_before_mb", "factor_nnz"]
+    L += [md_table(sc[[c for c in scc if c in sc.columns]]), "", md_table(fits), ""]
+    L += ["## 4. Whole-study cost", "", md_table(ov.drop(columns=["command"], errors="ignore")), "",
+          md_table(imp.head(10)), "", md_table(cost), ""]
+    # targets
+    L += ["## Targets", ""]
+    ex = sp[sp["problem"] == sp["problem"].iloc[0]]
+
+    def val(df, solver, col):
+        d = df[df["solver"] == solver]
+        return float(d[col].iloc[0]) if len(d) else math.nan
+
+    od_meas, od_bound, od_proj = (val(ex, "overdamped", "speedup_alpha"), val(ex, "overdamped", "speedup_alpha_bound"),
+                                  val(ex, "overdamped", "speedup_alpha_projected"))
+    same_ex = same[(same["problem"] == sp["problem"].iloc[0]) & (same["solver"] == "overdamped")]
+    same_sp = float(same_ex["speedup"].iloc[0]) if len(same_ex) else math.nan
+    default_n = acc["n_points"].iloc[0]
+    nt = acc[(acc["problem"] == sp["problem"].iloc[0]) & (acc["solver"] == "newton")
+             & np.isclose(acc["tol"], 1e-6)]
+    t_default = float(nt["wall_s"].iloc[0]) if len(nt) else math.nan
+    big = sc.iloc[-1]
+    total = cost[cost["kind"] == "total"]
+    t_study = float(total["wall_s"].iloc[0]) if len(total) else math.nan
+    spx = od_meas if np.isfinite(od_meas) else od_bound
+    L += [f"- fast solver >= {targets['speedup_vs_overdamped']:g}x faster than overdamped to the same alpha "
+          f"accuracy: measured {spx:.0f}x{' (lower bound: overdamped never got there)' if not np.isfinite(od_meas) else ''}"
+          f", {same_sp:.0f}x at the best error overdamped reached, projected {od_proj:.0f}x -> "
+          f"{'MET' if np.nanmax([spx, same_sp]) >= targets['speedup_vs_overdamped'] else 'NOT MET'}",
+          f"- default mesh ({default_n} points) solve <= {targets['default_solve_s']:g} s: {_fmt_s(t_default)} -> "
+          f"{'MET' if t_default <= targets['default_solve_s'] else 'NOT MET'}",
+          f"- {int(big['points_per_surface'])} points per surface ({int(big['n_points'])} points) <= "
+          f"{targets['solve_50k_s']:g} s: {_fmt_s(float(big['wall_s']))}, peak RSS {big['peak_rss_mb']:.0f} MB -> "
+          f"{'MET' if big['wall_s'] <= targets['solve_50k_s'] else 'NOT MET'}",
+          f"- whole study <= {targets['study_s']:g} s: projected {_fmt_s(t_study)} -> "
+          f"{'MET' if t_study <= targets['study_s'] else 'NOT MET'}", ""]
+    return "\n".join(L)
