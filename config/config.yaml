@@ -23,10 +23,13 @@ scenes:
     lambda_thetatheta: {lambda0: 1.1, lambdaR: 1.05, p: 1.0}
   contact:                      # cut faces cannot pass through each other
     effects: [contact]
+    contact: {distance: 0.25, stiffness: 10.0}   # range in mean spring lengths; push-back k*l
   pinned_apex:                  # apex ring held fixed instead of free floating
     effects: [pin]
-  trajectory:                   # save the relaxation path and animate it
+    pin: {apex_fraction: 0.05}  # points with r < 0.05 R (both surfaces)
+  trajectory:                   # save the relaxation path and animate it (GIF)
     effects: [trajectory]
+    trajectory: {frames: 40, grow: 1.5}
 
 sweeps:
   # Fig. 2c-e, Fig. 3, Supp. S1: 30 deg linear cut, contractile, p in {1,2,3,1/2}, 3 meshes

@@ -5,6 +5,9 @@
 mesh:
   points_per_surface: 400
 
+metrics:
+  tip_z: [0.02, 0.3]     # a coarse mesh needs a wider tip band to have cut-edge points on both sides
+
 scenes:
   baseline: {}
   circumferential:

@@ -20,6 +20,7 @@ from umbrella.solvers import relax  # noqa: E402
 
 N = 600  # points per surface (Delaunay: no open3d, ~0.1 s)
 RELAX = dict(solver="newton", force_tol=1e-6)
+PIPELINE = dict(solver="newton", force_tol=1e-6, path_rtol=0.1)   # the shipped relax: settings
 OVER = dict(lambda0=0.75, lambdaR=0.9, p=1.0)     # strongly over-closing without contact
 UNDER = dict(lambda0=0.9, lambdaR=1.0, p=1.0)     # under-closing: the faces never meet
 PROPER = dict(lambda0=0.825, lambdaR=0.975, p=1.0)
@@ -45,7 +46,7 @@ def contact(mesh):
 @pytest.fixture(scope="module")
 def over_runs(mesh):
     """The over-closing point without and with contact (shared by two tests)."""
-    return {name: relax_run(mesh, sc, OVER, RELAX, {}) for name, sc in
+    return {name: relax_run(mesh, sc, OVER, PIPELINE, {}) for name, sc in
             (("free", {}), ("contact", CONTACT))}
 
 

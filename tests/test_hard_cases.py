@@ -201,12 +201,10 @@ def test_thin_strip(base200, cut, alpha0):
         run_case(mesh, l0, lR, 1.0, known_nan=RIM_NAN)
 
 
-@pytest.mark.xfail(strict=True, reason="metrics.rim_stretch returns NaN (polyline of length 0) "
-                   "when a surface's rim band holds a single point, but the row keeps its "
-                   "closure class instead of flagging the metric undefined; fix in metrics.py")
 def test_thin_strip_rim_metrics_finite_or_flagged(base200):
-    """Reproducer: 200 points/surface, seed 7, linear cut of 330 deg -> the outer rim band
-    (z <= z_min + 2 widest_dz z_max) holds one point, rim_stretch = c1_measured = NaN."""
+    """200 points/surface, seed 7, linear cut of 330 deg -> the outer rim band
+    (z <= z_min + 2 widest_dz z_max) holds one point: the rim stretch comes
+    from the other surface (or the row is flagged undefined), never NaN."""
     mesh = apply_cut(base200, "linear", 330.0)
     run_case(mesh, 0.825, 0.975, 1.0)
 

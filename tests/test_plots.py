@@ -197,6 +197,10 @@ def test_sweep_summary_uses_only_the_sweeps_runs(workdir):
     assert (bad["n_converged"] == 1).all()           # one of two meshes did not converge
     one = P.select_runs(runs, P.grid_keys(cfg["sweeps"]["contractile"]))
     assert len(one) == 6 and (one["mesh"] == 0).all() and (one["p"] == 1.0).all()
+    keys = P.grid_keys(cfg["sweeps"]["contractile"])[:2] + [dict(keys[0], lambda0="0.5")]
+    got = P.rows_for(runs, keys)
+    assert list(got["lambda0"]) == [float(k["lambda0"]) for k in keys]
+    assert not got["converged"].iloc[-1] and np.isnan(got["alpha_ratio"].iloc[-1])
 
 
 # ----------------------------------------------------------------------------- missing values

@@ -229,14 +229,18 @@ def test_figure_save_is_atomic(tmp_path, monkeypatch):
 
 # ----------------------------------------------------------------------------- the pipeline
 
-def _cmd(workdir, cfgfile, cores):
-    return [SNAKEMAKE, "--cores", str(cores), "--directory", str(workdir), "--configfile",
-            str(cfgfile)]
+RUNS_TABLE = "results/tables/runs.parquet"
 
 
-def _run(workdir, cfgfile, cores):
-    p = subprocess.run(_cmd(workdir, cfgfile, cores), cwd=ROOT, capture_output=True, text=True,
-                       timeout=400)
+def _cmd(workdir, cfgfile, cores, *targets):
+    # targets first: --configfile takes several values
+    return [SNAKEMAKE, *targets, "--cores", str(cores), "--directory", str(workdir),
+            "--configfile", str(cfgfile)]
+
+
+def _run(workdir, cfgfile, cores, *targets):
+    p = subprocess.run(_cmd(workdir, cfgfile, cores, *targets), cwd=ROOT, capture_output=True,
+                       text=True, timeout=400)
     assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
     return p
 
@@ -299,7 +303,7 @@ def test_same_tables_with_two_cores(uninterrupted, cfgfile, tmp_path):
 
 def test_interrupt_and_resume(uninterrupted, cfgfile, tmp_path):
     work = tmp_path / "work"
-    proc = subprocess.Popen(_cmd(work, cfgfile, 1), cwd=ROOT, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(_cmd(work, cfgfile, 1, RUNS_TABLE), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         t0 = time.monotonic()
@@ -330,7 +334,7 @@ def test_interrupt_and_resume(uninterrupted, cfgfile, tmp_path):
     assert 1 <= len(done) < N_RUNS, sorted(done)
     assert not [p for p in (work / "results").rglob("*.tmp")], "temporary files left behind"
 
-    p = _run(work, cfgfile, 1)
+    p = _run(work, cfgfile, 2, RUNS_TABLE)
     pd.testing.assert_frame_equal(_table(work), _table(uninterrupted), check_exact=True)
     # the runs finished before the interrupt were kept, not recomputed
     kept = [q for q, m in done.items() if q.stat().st_mtime_ns == m]

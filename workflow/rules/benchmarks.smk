@@ -16,7 +16,6 @@ BENCH_SCALE_N = [int(n) for n in BENCH["scaling"]["points_per_surface"]]
 BENCH_LARGE_N = [n for n in BENCH_SCALE_N if n not in BENCH_RES_N]
 BENCH_RES_PROBLEM = BENCH_PROBLEMS[BENCH["resolution"]["problem"]]
 BENCH_SCALE_PROBLEM = BENCH_PROBLEMS[BENCH["scaling"]["problem"]]
-BENCH_MESH = "results/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}"
 BENCH_OVERHEAD_N = int(BENCH["overhead"]["points_per_surface"])
 BENCH_RES_FILES = [
     f"results/benchmarks/solve/n{n}/mesh{i}.parquet" for n in BENCH_RES_N for i in range(BENCH_RES_MESHES)
@@ -71,9 +70,9 @@ rule benchmarks:
 
 rule bench_mesh:
     output:
-        points=BENCH_MESH + ".points.parquet",
-        springs=BENCH_MESH + ".springs.parquet",
-        triangles=BENCH_MESH + ".triangles.parquet",
+        points="results/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.points.parquet",
+        springs="results/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.springs.parquet",
+        triangles="results/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.triangles.parquet",
     wildcard_constraints:
         npts=r"[0-9]+",
     params:
@@ -99,6 +98,7 @@ rule bench_accuracy:
     params:
         problem=lambda wc: BENCH_PROBLEMS[wc.problem],
         accuracy=BENCH["accuracy"],
+        relax=config["relax"],
         metrics=config["metrics"],
     threads: 1
     priority: 5
@@ -122,6 +122,7 @@ rule bench_solve:
         problem=BENCH_RES_PROBLEM,
         name=BENCH["resolution"]["problem"],
         solve=BENCH["solve"],
+        relax=config["relax"],
         metrics=config["metrics"],
     threads: 1
     log:
@@ -144,6 +145,7 @@ rule bench_solve_large:
         problem=BENCH_SCALE_PROBLEM,
         name=BENCH["scaling"]["problem"],
         solve=BENCH["solve"],
+        relax=config["relax"],
         metrics=config["metrics"],
     threads: 1
     priority: 10

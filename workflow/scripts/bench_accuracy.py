@@ -16,7 +16,7 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
 
     smk = snakemake  # noqa: F821
     mesh = load_mesh(mesh_prefix(smk.input.points))
-    summary, trace = accuracy_study(mesh, smk.params.problem, smk.params.accuracy, smk.params.metrics,
-                                    log=say, name=smk.wildcards.problem)
+    summary, trace = accuracy_study(mesh, smk.params.problem, smk.params.accuracy, smk.params.relax,
+                                    smk.params.metrics, log=say, name=smk.wildcards.problem)
     atomic_write_parquet(summary, smk.output.summary)
     atomic_write_parquet(trace, smk.output.trace)

@@ -178,25 +178,27 @@ def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, 
         if wall_limit is not None and time.perf_counter() - t0 > wall_limit:
             status = "wall"
             break
-        # velocity Verlet (mass 1)
-        dx = dt * V + 0.5 * dt * dt * F
-        xn = x + dx
-        Fn = -model.gradient(xn)
+        # velocity Verlet (mass 1); a step that overflows is undone
+        with np.errstate(over="ignore", invalid="ignore"):
+            dx = dt * V + 0.5 * dt * dt * F
+            xn = x + dx
+            Fn = -model.gradient(xn)
+            Vn = V + 0.5 * dt * (F + Fn)
+            f_norm = float(np.sqrt(np.sum(Fn * Fn)))
+            v_norm = float(np.sqrt(np.sum(Vn * Vn)))
+            fv = float(np.sum(Fn * Vn))
         step += 1
-        if not np.all(np.isfinite(Fn)):
+        if not (np.all(np.isfinite(xn)) and np.isfinite(f_norm) and np.isfinite(v_norm) and np.isfinite(fv)):
             V[:] = 0.0
             dt *= p["f_dec"]
             alpha, n_pos = p["alpha_start"], 0
             resets += 1
             continue
-        V = V + 0.5 * dt * (F + Fn)
-        x, F = xn, Fn
+        x, F, V = xn, Fn, Vn
         mean_step = float(np.mean(np.linalg.norm(dx, axis=1)))
         # FIRE mixing and adaptation
-        f_norm = np.sqrt(np.sum(F * F)) + 1e-300
-        v_norm = np.sqrt(np.sum(V * V))
-        fv = float(np.sum(F * V))
-        V = V + alpha * (F * (v_norm / f_norm) - V)
+        if f_norm > 0:
+            V = V + alpha * (F * (v_norm / f_norm) - V)
         if fv >= 0:
             n_pos += 1
         else:
@@ -260,15 +262,16 @@ def relax_euler(model, x0, force_tol=1e-6, dt=None, safety=1.9, max_steps=10_000
         if wall_limit is not None and time.perf_counter() - t0 > wall_limit:
             status = "wall"
             break
-        dx = -dt * g
-        x = x + dx
-        step += 1
-        g = model.gradient(x)
-        bad = not np.all(np.isfinite(g))
-        if not bad:
-            mean_step = float(np.mean(np.linalg.norm(dx, axis=1)))
-        if bad or step % check_every == 0:
-            E_new = model.energy(x)
+        with np.errstate(over="ignore", invalid="ignore"):
+            dx = -dt * g
+            x = x + dx
+            step += 1
+            g = model.gradient(x)
+            bad = not np.all(np.isfinite(g))
+            if not bad:
+                mean_step = float(np.mean(np.linalg.norm(dx, axis=1)))
+            E_new = model.energy(x) if bad or step % check_every == 0 else None
+        if E_new is not None:
             if bad or not np.isfinite(E_new) or E_new > saved[1] * (1 + 1e-12) + 1e-300:
                 x, E, step = saved[0].copy(), saved[1], saved[2]
                 g = model.gradient(x)

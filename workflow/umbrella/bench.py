@@ -4,13 +4,14 @@ Four studies (README "What accuracy costs"); each function returns pandas
 DataFrames and never writes files (the ``workflow/scripts/bench_*.py``
 adapters do that):
 
-1. :func:`accuracy_study` -- wall time against error for the paper's
+1. :func:`accuracy_study` -- solver time against error for the paper's
    overdamped flow (dt 0.01, its mean-step stopping rule), the default
-   implicit-flow/Newton solver across force tolerances, and three classic
+   implicit-flow/Newton solver across force tolerances (and plain Newton
+   without the flow-following step control), and three classic
    alternatives (:mod:`umbrella.baselines`: L-BFGS, FIRE, explicit Euler at
-   the largest stable dt), on one parameter point.  Reference = Newton at
-   its tightest tolerance.
-2. :func:`solve_benchmark` -- one Newton solve of one mesh with its time
+   the largest stable dt), on one parameter point.  Reference = the default
+   solver at its tightest tolerance.
+2. :func:`solve_benchmark` -- one default solve of one mesh with its time
    split into phases, peak memory and metrics; gathered over resolutions and
    replicates by :func:`resolution_table` (discretisation error against the
    finest level, recommended default) and over sizes by
@@ -19,16 +20,23 @@ adapters do that):
    and which heavy modules it loads.
 4. :func:`study_cost` -- projection of the shipped study's wall time.
 
-Timing conventions: ``time.perf_counter`` wall time of the solver call on
-one thread (the rules run with ``threads: 1``, so Snakemake sets the BLAS
-thread variables to 1); time spent in tracing callbacks (metrics of
-intermediate states) is measured and subtracted, so traced times are the
-solver's own.  The machines these run on are shared: repeated solves report
+Timing conventions.  The machines these run on are shared, so wall time
+depends on what else runs.  Solver times are therefore measured as the
+process's CPU time (``time.process_time``; every benchmark job runs on one
+thread -- Snakemake sets the BLAS thread variables to the rule's
+``threads: 1``), which contention hardly changes, and the wall time of
+whole solves is reported next to it.  Inside a solver the CPU clock is used
+by pointing the ``time`` name of :mod:`umbrella.solvers` and
+:mod:`umbrella.baselines` at a clock object for the duration of
+:func:`cpu_clock` -- from the outside, the solvers are not edited.  Time
+spent in tracing callbacks (metrics of intermediate states) is measured and
+subtracted, so traced times are the solver's own.  Repeated solves report
 min and median.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -40,12 +48,57 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from . import baselines as _baselines
+from . import solvers as _solvers
 from .baselines import relax_euler, relax_fire, relax_lbfgs
 from .metrics import compute as compute_metrics
 from .run import build_model, positions, strain_field, widest_radius
 from .solvers import max_force, relax_newton, relax_overdamped
 
 TRACE_METRICS = ("alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio")
+CLOCK = time.process_time
+NEWTON_KEYS = ("max_iter", "h0", "grow", "shrink", "max_rel_step", "cg_cond", "reuse_lu")
+
+
+class _CPUTime:
+    """Stands in for the ``time`` module inside the solvers: ``perf_counter`` is CPU time."""
+
+    perf_counter = staticmethod(time.process_time)
+    process_time = staticmethod(time.process_time)
+    time = staticmethod(time.time)
+
+
+@contextlib.contextmanager
+def cpu_clock():
+    """Make the solvers' own timers (history 'time', ``wall_s``) report CPU seconds."""
+    old = _solvers.time, _baselines.time
+    _solvers.time = _baselines.time = _CPUTime
+    try:
+        yield
+    finally:
+        _solvers.time, _baselines.time = old
+
+
+def timed(fn, *a, **k):
+    """``(result, cpu_s, wall_s)`` of one call, solver clocks on CPU time."""
+    with cpu_clock():
+        w0, c0 = time.perf_counter(), CLOCK()
+        r = fn(*a, **k)
+        return r, CLOCK() - c0, time.perf_counter() - w0
+
+
+def newton_options(relax_cfg, model, x0, plain=False):
+    """Keyword arguments of the pipeline's default solver, as :func:`umbrella.run.relax_run` builds them.
+
+    ``relax.path_rtol`` (fraction of the median spring length) becomes
+    ``path_tol``; ``plain=True`` leaves it out (growing-step Newton).
+    """
+    cfg = dict(relax_cfg or {})
+    opts = {k: cfg[k] for k in NEWTON_KEYS if k in cfg}
+    rtol = cfg.get("path_rtol")
+    if rtol and not plain:
+        opts["path_tol"] = float(rtol) * float(np.median(model.terms[0].lengths(x0)))
+    return opts
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -90,25 +143,23 @@ def metrics_of(mesh, x, metrics_cfg=None):
 class Tracer:
     """Records metrics of intermediate states; its own time is excluded.
 
-    ``t_start`` is set just before the solver call; every :meth:`add` stores
-    the solver's net elapsed time (wall time minus all time spent in the
-    tracer and in any other excluded work added to :attr:`overhead`).
+    :meth:`start` is called just before the solver; every :meth:`add`
+    stores the solver's net CPU time so far (CPU time minus all time spent
+    in the tracer and in other excluded work added to :attr:`overhead`).
     """
 
     def __init__(self, model, mesh, x_ref, metrics_cfg=None, ref_metrics=None):
         self.model, self.mesh, self.x_ref = model, mesh, x_ref
         self.metrics_cfg = metrics_cfg
         self.ref = ref_metrics
-        self.rows = []
-        self.overhead = 0.0
-        self.t_start = time.perf_counter()
+        self.start()
 
     def start(self):
         self.rows, self.overhead = [], 0.0
-        self.t_start = time.perf_counter()
+        self.t_start = CLOCK()
 
     def net(self):
-        return time.perf_counter() - self.t_start - self.overhead
+        return CLOCK() - self.t_start - self.overhead
 
     def state_row(self, x, g=None):
         g = self.model.gradient(x) if g is None else g
@@ -126,11 +177,11 @@ class Tracer:
 
     def add(self, it, x, **extra):
         t = self.net()
-        t_in = time.perf_counter()
-        row = dict(iteration=int(it), wall_s=t, **extra)
+        t_in = CLOCK()
+        row = dict(iteration=int(it), cpu_s=t, **extra)
         row.update(self.state_row(x))
         self.rows.append(row)
-        self.overhead += time.perf_counter() - t_in
+        self.overhead += CLOCK() - t_in
         return row
 
     def callback(self, it, x):
@@ -157,22 +208,21 @@ class StopWatchModel:
         self.pending = sorted((float(t) for t in tols), reverse=True)
         self.hits = {}
         self.calls = 0
-        self.last_mean_step = math.inf
 
     def __getattr__(self, name):
         return getattr(self.model, name)
 
     def gradient(self, x):
         g = self.model.gradient(x)
-        t_in = time.perf_counter()
+        t_in = CLOCK()
         self.calls += 1
-        ms = self.dt * float(np.mean(np.linalg.norm(g, axis=1)))
-        self.last_mean_step = ms
-        while self.pending and ms < self.pending[0]:
-            tol = self.pending.pop(0)
-            self.hits[tol] = dict(step=self.calls, x=x - self.dt * g,
-                                  wall_s=time.perf_counter() - self.tracer.t_start - self.tracer.overhead)
-        self.tracer.overhead += time.perf_counter() - t_in
+        if self.pending:
+            ms = self.dt * float(np.mean(np.linalg.norm(g, axis=1)))
+            while self.pending and ms < self.pending[0]:
+                tol = self.pending.pop(0)
+                self.hits[tol] = dict(step=self.calls, x=x - self.dt * g,
+                                      cpu_s=CLOCK() - self.tracer.t_start - self.tracer.overhead)
+        self.tracer.overhead += CLOCK() - t_in
         return g
 
 
@@ -180,7 +230,7 @@ def _tail_fit(steps, values, frac=0.5, min_points=4):
     """Slope and intercept of log(values) against steps over the last ``frac`` of the points."""
     steps = np.asarray(steps, float)
     values = np.asarray(values, float)
-    ok = np.isfinite(values) & (values > 0)
+    ok = np.isfinite(values) & (values > 0) & np.isfinite(steps)
     steps, values = steps[ok], values[ok]
     if len(steps) < min_points:
         return None
@@ -192,19 +242,24 @@ def _tail_fit(steps, values, frac=0.5, min_points=4):
 
 
 def _project(steps, values, target, sec_per_step, frac=0.5):
-    """Projected (steps, seconds) until ``values`` (decaying exponentially) reach ``target``."""
+    """Projected (steps, seconds) until ``values`` (decaying exponentially) reach ``target``.
+
+    The fit is to the last ``frac`` of the trajectory; relaxation slows down
+    as ever softer modes dominate, so the projection is optimistic for the
+    slow solver (a lower bound on its time, as far as the tail is
+    exponential).
+    """
     steps = np.asarray(steps, float)
     fit = _tail_fit(steps, values, frac)
     if fit is None:
         return math.nan, math.nan
     b, a = fit
-    s = (math.log(target) - a) / b
-    s = max(s, float(steps[-1]))
+    s = max((math.log(target) - a) / b, float(steps[-1]))
     return s, s * sec_per_step
 
 
-def first_below(df, col, thr, time_col="wall_s"):
-    """Net time (and row) of the first trace row with ``col <= thr``; NaN if none."""
+def first_below(df, col, thr, time_col="cpu_s"):
+    """Time (and row) of the first trace row with ``col <= thr``; NaN if none."""
     hit = df[df[col] <= thr]
     if hit.empty:
         return math.nan, None
@@ -214,72 +269,97 @@ def first_below(df, col, thr, time_col="wall_s"):
 
 # ----------------------------------------------------------------------------- study 1
 
-def accuracy_study(mesh, problem, cfg, metrics_cfg=None, log=print, name="problem"):
-    """Wall time against error of every solver on one parameter point.
+def _newton_sweep(model, x0, mesh, tr, opts, tols, repeats, label, metrics_cfg, log, name):
+    """Trace one Newton variant to the tightest tolerance; summary rows for every tolerance."""
+    ref_tol = tols[-1]
+    states = [(0, np.array(x0, dtype=float))]
+    first, _, _ = timed(relax_newton, model, x0, force_tol=ref_tol,
+                        callback=lambda it, x: states.append((it, x.copy())), **opts)
+    runs = [timed(relax_newton, model, x0, force_tol=ref_tol, **opts) for _ in range(repeats)]
+    for r, _, _ in runs:
+        if not np.array_equal(np.asarray(r.history["energy"]), np.asarray(first.history["energy"])):
+            log(f"[{name}] WARNING: {label} iterates differ between runs")
+    L = min(len(r.history["time"]) for r, _, _ in runs)
+    times = np.array([np.asarray(r.history["time"])[:L] for r, _, _ in runs])
+    hist = pd.DataFrame({k: np.asarray(v)[:L] for k, v in first.history.items()})
+    hist["cpu_min"], hist["cpu_median"] = times.min(axis=0), np.median(times, axis=0)
+    trace = pd.DataFrame([dict(iteration=it, **tr.state_row(x)) for it, x in states])
+    tmap = dict(zip(hist["iteration"], hist["cpu_min"]))
+    trace["cpu_s"] = [tmap.get(i, math.nan) for i in trace["iteration"]]
+    trace["solver"], trace["setting"] = label, f"force_tol {ref_tol:g}"
+    cpu = [c for _, c, _ in runs]
+    wall = [w for _, _, w in runs]
+    log(f"[{name}] {label}: {first.message}; {min(cpu):.3f} s CPU (min of {repeats}; median "
+        f"{np.median(cpu):.3f} s), wall {min(wall):.3f}-{max(wall):.3f} s")
+    rows = []
+    for tol in tols:
+        below = np.flatnonzero(hist["max_force"].to_numpy() <= tol)
+        if len(below) == 0:
+            rows.append(dict(solver=label, setting=f"force_tol {tol:g}", tol=tol, reached=False))
+            continue
+        k = int(below[0])
+        it = int(hist["iteration"].iloc[k])
+        st = trace[trace["iteration"] <= it].iloc[-1]
+        rows.append(dict(solver=label, setting=f"force_tol {tol:g}", tol=tol, reached=True,
+                         iterations=it, cpu_s=float(hist["cpu_min"].iloc[k]),
+                         cpu_median_s=float(hist["cpu_median"].iloc[k]),
+                         wall_s=min(wall) * float(hist["cpu_min"].iloc[k]) / max(min(cpu), 1e-12),
+                         **{c: float(st[c]) for c in ("max_force", "energy", "energy_gap", "alpha_ratio",
+                                                      "alpha_err", "height_ratio", "height_err")}))
+    return first, trace, rows, dict(cpu_min=min(cpu), cpu_median=float(np.median(cpu)), wall_min=min(wall),
+                                    message=first.message)
 
-    ``cfg`` is ``config['benchmarks']['accuracy']`` (see config.yaml).
+
+def accuracy_study(mesh, problem, cfg, relax_cfg=None, metrics_cfg=None, log=print, name="problem"):
+    """Solver time against error of every solver on one parameter point.
+
+    ``cfg`` is ``config['benchmarks']['accuracy']``, ``relax_cfg`` the
+    study's ``relax`` section (the default solver's options).
     Returns ``(summary, trace)``:
 
     ``trace``
         one row per recorded state: solver, setting, iteration (steps for
-        explicit schemes), wall_s (net), energy, energy_gap (E - E_ref,
-        without cancellation), max_force, the ratios and their errors.
+        explicit schemes), cpu_s (the solver's own CPU time so far), energy,
+        energy_gap (E - E_ref, without cancellation), max_force, mean_force,
+        the ratios and their errors against the reference.
     ``summary``
         one row per (solver, setting): the state the solver stops in (for
         the overdamped flow at each of the paper's tolerances, exactly, or
         ``reached=False`` with a projection from an exponential fit of the
-        trajectory's tail), its wall time, errors, and for each solver the
-        time to ``|alpha - ref| < alpha_tol`` and to ``max|F| < force_tol``.
+        trajectory's tail), its CPU and wall time, errors, and for each
+        solver the time to ``|alpha - ref| < alpha_tol`` and to
+        ``max|F| < force_tol``.
     """
     model, x0, _ = problem_model(mesh, problem)
     n = len(x0)
     alpha_tol = float(cfg.get("alpha_tol", 1e-4))
     ftol = float(cfg.get("force_tol", 1e-6))
     newton_tols = sorted((float(t) for t in cfg["newton_tols"]), reverse=True)
-    ref_tol = newton_tols[-1]
     repeats = max(int(cfg.get("repeats", 3)), 1)
     rows, traces = [], []
+    opts = newton_options(relax_cfg, model, x0)
+    log(f"[{name}] {n} points, {len(mesh['springs'])} springs; reference: default solver "
+        f"({', '.join(f'{k}={v:.4g}' for k, v in opts.items()) or 'no options'}) to max|F| <= {newton_tols[-1]:g}")
 
-    # reference: Newton at its tightest tolerance; its iterates are stored
-    # (copies only), the metrics computed afterwards; then untraced repeats
-    # give the time at which each iterate was reached.
-    log(f"[{name}] {n} points, {len(mesh['springs'])} springs; reference Newton to max|F| <= {ref_tol:g}")
-    states = [(0, np.array(x0, dtype=float))]
-    ref = relax_newton(model, x0, force_tol=ref_tol, callback=lambda it, x: states.append((it, x.copy())))
-    if not ref.success:
-        log(f"[{name}] WARNING: reference Newton did not converge: {ref.message}")
-    x_ref = ref.x
+    # reference: the default solver at its tightest tolerance (its iterates
+    # stored, metrics computed afterwards; untraced repeats give the times)
+    ref0, _, _ = timed(relax_newton, model, x0, force_tol=newton_tols[-1], **opts)
+    if not ref0.success:
+        log(f"[{name}] WARNING: reference did not converge: {ref0.message}")
+    x_ref = ref0.x
     ref_m = metrics_of(mesh, x_ref, metrics_cfg)
     tr = Tracer(model, mesh, x_ref, metrics_cfg, ref_m)
-    newton_trace = pd.DataFrame([dict(iteration=it, **tr.state_row(x)) for it, x in states])
-    runs = [relax_newton(model, x0, force_tol=ref_tol) for _ in range(repeats)]
-    for r in runs:
-        if not np.array_equal(np.asarray(r.history["energy"]), np.asarray(ref.history["energy"])):
-            log(f"[{name}] WARNING: Newton iterates differ between runs")
-    L = min(len(r.history["time"]) for r in runs)
-    times = np.array([np.asarray(r.history["time"])[:L] for r in runs])
-    hist = pd.DataFrame({k: np.asarray(v)[:L] for k, v in ref.history.items()})
-    hist["wall_min"], hist["wall_median"] = times.min(axis=0), np.median(times, axis=0)
-    tmap = dict(zip(hist["iteration"], hist["wall_min"]))
-    newton_trace["wall_s"] = [tmap.get(i, math.nan) for i in newton_trace["iteration"]]
-    newton_trace["solver"], newton_trace["setting"] = "newton", f"force_tol {ref_tol:g}"
-    traces.append(newton_trace)
-    total = [r.wall_s for r in runs]
-    log(f"[{name}] Newton: {ref.nit} iterations, {min(total):.3f} s (min of {repeats}, median "
-        f"{np.median(total):.3f} s), alpha ratio {ref_m['alpha_ratio']:.6f}")
-    for tol in newton_tols:
-        below = np.flatnonzero(hist["max_force"].to_numpy() <= tol)
-        if len(below) == 0:
-            rows.append(dict(solver="newton", setting=f"force_tol {tol:g}", tol=tol, reached=False))
-            continue
-        k = int(below[0])
-        it = int(hist["iteration"].iloc[k])
-        st = newton_trace[newton_trace["iteration"] <= it].iloc[-1]
-        rows.append(dict(solver="newton", setting=f"force_tol {tol:g}", tol=tol, reached=True,
-                         iterations=it, wall_s=float(hist["wall_min"].iloc[k]),
-                         wall_median_s=float(hist["wall_median"].iloc[k]),
-                         **{c: float(st[c]) for c in ("max_force", "energy", "energy_gap", "alpha_ratio",
-                                                      "alpha_err", "height_ratio", "height_err")}))
+    ref, trace, r, info = _newton_sweep(model, x0, mesh, tr, opts, newton_tols, repeats, "newton",
+                                        metrics_cfg, log, name)
+    traces.append(trace)
+    rows += r
+    log(f"[{name}] reference alpha ratio {ref_m['alpha_ratio']:.6f}, energy {ref.energy:.10g}")
+    if cfg.get("plain_newton", True) and "path_tol" in opts:
+        popts = newton_options(relax_cfg, model, x0, plain=True)
+        _, trace, r, _ = _newton_sweep(model, x0, mesh, tr, popts, newton_tols, repeats, "newton_plain",
+                                       metrics_cfg, log, name)
+        traces.append(trace)
+        rows += r
 
     # the paper's overdamped flow: one run at the smallest tol catches all stopping states
     od = cfg["overdamped"]
@@ -287,7 +367,7 @@ def accuracy_study(mesh, problem, cfg, metrics_cfg=None, log=print, name="proble
     od_tols = sorted((float(t) for t in od["tols"]), reverse=True)
     every = int(od.get("record_every", 2000))
     log(f"[{name}] overdamped dt {dt:g} to mean step < {od_tols[-1]:g} "
-        f"(caps: {od['max_steps']} steps, {od['wall_s']} s), tracing every {every} steps")
+        f"(caps: {od['max_steps']} steps, {od['cpu_s']} s CPU), tracing every {every} steps")
     tr.start()
     sw = StopWatchModel(model, dt, od_tols, tr)
     tr.add(0, x0)
@@ -295,69 +375,67 @@ def accuracy_study(mesh, problem, cfg, metrics_cfg=None, log=print, name="proble
     def od_cb(step, x):
         row = tr.add(step, x)
         if step % (every * 25) == 0:
-            log(f"[{name}]   overdamped step {step}: {row['wall_s']:.1f} s, alpha ratio "
+            log(f"[{name}]   overdamped step {step}: {row['cpu_s']:.1f} s, alpha ratio "
                 f"{row['alpha_ratio']:.5f} (ref {ref_m['alpha_ratio']:.5f}), max|F| {row['max_force']:.2e}")
 
-    od_res = relax_overdamped(sw, x0, dt=dt, tol=od_tols[-1], max_steps=int(od["max_steps"]),
-                              record_every=every, wall_limit=float(od["wall_s"]), callback=od_cb)
+    # wall_limit counts the solver's clock (CPU time here), tracing included
+    od_res, _, od_wall = timed(relax_overdamped, sw, x0, dt=dt, tol=od_tols[-1], max_steps=int(od["max_steps"]),
+                               record_every=every, wall_limit=float(od["cpu_s"]), callback=od_cb)
     od_net = tr.net()
     od_trace = tr.frame()
-    od_trace["solver"], od_trace["setting"] = "overdamped", f"dt {dt:g}"
-    # the final state as well
-    fin = dict(iteration=od_res.nit, wall_s=od_net, **tr.state_row(od_res.x),
-               solver="overdamped", setting=f"dt {dt:g}")
+    fin = dict(iteration=od_res.nit, cpu_s=od_net, **tr.state_row(od_res.x))
     od_trace = pd.concat([od_trace, pd.DataFrame([fin])], ignore_index=True)
     od_trace["mean_step"] = dt * od_trace["mean_force"]
+    od_trace["solver"], od_trace["setting"] = "overdamped", f"dt {dt:g}"
     traces.append(od_trace)
     sec_per_step = od_net / max(od_res.nit, 1)
-    log(f"[{name}] overdamped: {od_res.message}; {od_net:.1f} s net, {1e3 * sec_per_step:.3f} ms/step")
+    log(f"[{name}] overdamped: {od_res.message}; {od_net:.1f} s CPU net, {1e3 * sec_per_step:.3f} ms/step")
     for tol in od_tols:
         hit = sw.hits.get(tol)
         if hit is not None:
-            st = tr.state_row(hit["x"])
             rows.append(dict(solver="overdamped", setting=f"tol {tol:g}", tol=tol, reached=True,
-                             iterations=hit["step"], wall_s=hit["wall_s"], **st))
+                             iterations=hit["step"], cpu_s=hit["cpu_s"], **tr.state_row(hit["x"])))
         else:
-            s, t = _project(od_trace["iteration"].iloc[1:-1], od_trace["mean_step"].iloc[1:-1], tol, sec_per_step)
+            s, t = _project(od_trace["iteration"].iloc[1:], od_trace["mean_step"].iloc[1:], tol, sec_per_step)
             rows.append(dict(solver="overdamped", setting=f"tol {tol:g}", tol=tol, reached=False,
-                             iterations=od_res.nit, wall_s=od_net, projected_steps=s, projected_wall_s=t,
-                             **tr.state_row(od_res.x)))
+                             iterations=od_res.nit, cpu_s=od_net, projected_steps=s, projected_cpu_s=t,
+                             message=od_res.message, **tr.state_row(od_res.x)))
 
-    # baselines
+    # classic alternatives
     bl = cfg.get("baselines", {})
     funcs = dict(lbfgs=relax_lbfgs, fire=relax_fire, euler=relax_euler)
-    base_res = {}
     for solver in ("lbfgs", "fire", "euler"):
         if solver not in bl:
             continue
         b = dict(bl[solver])
-        wall = float(b.pop("wall_s", 60))
+        cap = float(b.pop("cpu_s", 60))
         every_b = int(b.pop("record_every", 100))
         brep = int(b.pop("repeats", 1))
         btol = float(b.pop("force_tol", ftol))
-        log(f"[{name}] {solver} to max|F| <= {btol:g} (cap {wall} s), tracing every {every_b}")
+        log(f"[{name}] {solver} to max|F| <= {btol:g} (cap {cap} s CPU), tracing every {every_b}")
         tr.start()
         tr.add(0, x0)
-        r = funcs[solver](model, x0, force_tol=btol, wall_limit=wall, record_every=every_b,
-                          callback=tr.callback, **b)
+        r, _, w = timed(funcs[solver], model, x0, force_tol=btol, wall_limit=cap, record_every=every_b,
+                        callback=tr.callback, **b)
         net = tr.net()
         t = tr.frame()
-        fin = dict(iteration=r.nit, wall_s=net, **tr.state_row(r.x))
+        fin = dict(iteration=r.nit, cpu_s=net, **tr.state_row(r.x))
         t = pd.concat([t, pd.DataFrame([fin])], ignore_index=True)
         t["solver"], t["setting"] = solver, f"force_tol {btol:g}"
         traces.append(t)
-        walls = [net]
+        cpus, walls = [net], []
         for _ in range(brep - 1 if r.success else 0):
-            walls.append(funcs[solver](model, x0, force_tol=btol, wall_limit=wall, record_every=0, **b).wall_s)
-        base_res[solver] = r
-        log(f"[{name}] {solver}: {r.message}; {min(walls):.2f} s net")
+            _, c, w2 = timed(funcs[solver], model, x0, force_tol=btol, wall_limit=cap, record_every=0, **b)
+            cpus.append(c)
+            walls.append(w2)
+        log(f"[{name}] {solver}: {r.message}; {min(cpus):.2f} s CPU net")
         row = dict(solver=solver, setting=f"force_tol {btol:g}", tol=btol, reached=bool(r.success),
-                   iterations=r.nit, wall_s=min(walls), wall_median_s=float(np.median(walls)),
-                   message=r.message, **tr.state_row(r.x))
+                   iterations=r.nit, cpu_s=min(cpus), cpu_median_s=float(np.median(cpus)),
+                   wall_s=min(walls) if walls else math.nan, message=r.message, **tr.state_row(r.x))
         if not r.success:
             spi = net / max(r.nit, 1)
             s, tp = _project(t["iteration"].iloc[1:], t["max_force"].iloc[1:], btol, spi)
-            row.update(projected_steps=s, projected_wall_s=tp)
+            row.update(projected_steps=s, projected_cpu_s=tp)
         rows.append(row)
 
     trace = pd.concat(traces, ignore_index=True)
@@ -365,11 +443,11 @@ def accuracy_study(mesh, problem, cfg, metrics_cfg=None, log=print, name="proble
     # time to accuracy, per solver (from the traces; projected where not reached)
     tta = []
     for solver, t in trace.groupby("solver", sort=False):
-        t = t.sort_values("wall_s")
+        t = t.sort_values("cpu_s")
         ta, _ = first_below(t, "alpha_err", alpha_tol)
         tf, _ = first_below(t, "max_force", ftol)
         last = t.iloc[-1]
-        spi = float(last["wall_s"]) / max(float(last["iteration"]), 1)
+        spi = float(last["cpu_s"]) / max(float(last["iteration"]), 1)
         pa = pf = math.nan
         if not np.isfinite(ta):
             pa = _project(t["iteration"].iloc[1:], t["alpha_err"].iloc[1:], alpha_tol, spi)[1]
@@ -377,8 +455,9 @@ def accuracy_study(mesh, problem, cfg, metrics_cfg=None, log=print, name="proble
             pf = _project(t["iteration"].iloc[1:], t["max_force"].iloc[1:], ftol, spi)[1]
         tta.append(dict(solver=solver, time_to_alpha_s=ta, projected_time_to_alpha_s=pa,
                         time_to_force_s=tf, projected_time_to_force_s=pf,
-                        final_wall_s=float(last["wall_s"]), final_alpha_err=float(last["alpha_err"]),
-                        final_max_force=float(last["max_force"]), best_alpha_err=float(t["alpha_err"].min())))
+                        final_cpu_s=float(last["cpu_s"]), final_iterations=int(last["iteration"]),
+                        final_alpha_err=float(last["alpha_err"]), final_max_force=float(last["max_force"]),
+                        best_alpha_err=float(t["alpha_err"].min())))
     tta = pd.DataFrame(tta)
     summary = summary.merge(tta, on="solver", how="left")
     for df in (summary, trace):
@@ -393,13 +472,12 @@ def accuracy_study(mesh, problem, cfg, metrics_cfg=None, log=print, name="proble
 
 
 def speedups(summary):
-    """Per problem: each solver's time to accuracy, and Newton's speed-up over it.
+    """Per problem: each solver's CPU time to accuracy, and the default's speed-up over it.
 
-    ``*_s`` columns are measured (NaN if not reached within the caps),
-    ``*_bound`` is a measured lower bound on the speed-up when a solver never
-    reached the accuracy (its whole capped run, or the time it reached its
-    best error, against Newton's time to that same error), ``*_projected``
-    uses the exponential-tail projections.
+    ``time_to_*_s`` are measured (NaN if not reached within the caps);
+    ``speedup_*_bound`` is a measured lower bound when a solver never
+    reached the accuracy (its whole capped run against the default's time),
+    ``speedup_*_projected`` uses the exponential-tail projections.
     """
     out = []
     for prob, s in summary.groupby("problem", sort=False):
@@ -408,36 +486,36 @@ def speedups(summary):
             continue
         na, nf = t.loc["newton", "time_to_alpha_s"], t.loc["newton", "time_to_force_s"]
         for solver, r in t.iterrows():
-            ta = r["time_to_alpha_s"] if np.isfinite(r["time_to_alpha_s"]) else math.nan
-            tf = r["time_to_force_s"] if np.isfinite(r["time_to_force_s"]) else math.nan
+            ta, tf = r["time_to_alpha_s"], r["time_to_force_s"]
             out.append(dict(problem=prob, solver=solver, time_to_alpha_s=ta,
                             projected_time_to_alpha_s=r["projected_time_to_alpha_s"],
                             time_to_force_s=tf, projected_time_to_force_s=r["projected_time_to_force_s"],
-                            final_wall_s=r["final_wall_s"], best_alpha_err=r["best_alpha_err"],
+                            final_cpu_s=r["final_cpu_s"], final_iterations=r["final_iterations"],
+                            best_alpha_err=r["best_alpha_err"],
                             speedup_alpha=ta / na if np.isfinite(ta) else math.nan,
-                            speedup_alpha_bound=(r["final_wall_s"] / na) if not np.isfinite(ta) else math.nan,
+                            speedup_alpha_bound=(r["final_cpu_s"] / na) if not np.isfinite(ta) else math.nan,
                             speedup_alpha_projected=r["projected_time_to_alpha_s"] / na,
                             speedup_force=tf / nf if np.isfinite(tf) else math.nan,
-                            speedup_force_bound=(r["final_wall_s"] / nf) if not np.isfinite(tf) else math.nan,
+                            speedup_force_bound=(r["final_cpu_s"] / nf) if not np.isfinite(tf) else math.nan,
                             speedup_force_projected=r["projected_time_to_force_s"] / nf))
     return pd.DataFrame(out)
 
 
 def same_error_speedup(trace):
-    """Newton's speed-up at the best error the overdamped flow reached (measured, no projection).
+    """The default's speed-up at the best error each other solver reached (measured, no projection).
 
-    For each problem and slow solver: its time to its own smallest
-    ``|alpha - ref|`` divided by Newton's time to reach that error.
+    For each problem and solver: its CPU time to its own smallest
+    ``|alpha - ref|`` divided by the default solver's time to that error.
     """
     out = []
     for prob, t in trace.groupby("problem", sort=False):
-        nt = t[t["solver"] == "newton"].sort_values("wall_s")
+        nt = t[t["solver"] == "newton"].sort_values("cpu_s")
         for solver, s in t.groupby("solver", sort=False):
             if solver == "newton":
                 continue
-            s = s.sort_values("wall_s")
+            s = s.sort_values("cpu_s")
             i = s["alpha_err"].idxmin()
-            err, ts = float(s.loc[i, "alpha_err"]), float(s.loc[i, "wall_s"])
+            err, ts = float(s.loc[i, "alpha_err"]), float(s.loc[i, "cpu_s"])
             tn, _ = first_below(nt, "alpha_err", err)
             out.append(dict(problem=prob, solver=solver, alpha_err=err, solver_s=ts, newton_s=tn,
                             speedup=ts / tn if tn and np.isfinite(tn) else math.nan))
@@ -447,38 +525,42 @@ def same_error_speedup(trace):
 # ----------------------------------------------------------------------------- studies 2, 3
 
 class PhaseTimer:
-    """Times the phases of :func:`relax_newton` from the outside.
+    """Times the phases of :func:`relax_newton` from the outside (CPU seconds).
 
     Wraps the model's ``hessian`` (assembly), ``energy_change`` (line
-    search), ``gradient`` and ``energy`` as instance attributes, and
-    ``scipy.sparse.linalg.splu`` (factorisation; its ``solve`` is timed as
-    'triangular solve') for the duration of a ``with`` block.  'other' is
-    the rest (shifted-matrix build and CSC conversion, bookkeeping).
+    search), ``gradient`` and ``energy`` as instance attributes,
+    ``scipy.sparse.linalg.splu`` (factorisation; its ``solve`` outside CG is
+    'triangular solve') and :func:`umbrella.solvers._pcg` ('cg', including
+    the LU-preconditioner applications inside it) for the duration of a
+    ``with`` block.  'other' is the rest (shifted-matrix build and CSC
+    conversion, Gershgorin bound, bookkeeping).
     """
 
-    PHASES = ("assembly", "factorisation", "triangular_solve", "line_search", "gradient", "energy")
+    PHASES = ("assembly", "factorisation", "triangular_solve", "cg", "line_search", "gradient", "energy")
 
     def __init__(self, model):
         self.model = model
         self.t = dict.fromkeys(self.PHASES, 0.0)
         self.n = dict.fromkeys(self.PHASES, 0)
         self.fill = []
+        self.in_cg = False
 
     def _wrap(self, fn, phase):
-        def timed(*a, **k):
-            t0 = time.perf_counter()
+        def wrapped(*a, **k):
+            t0 = CLOCK()
             try:
                 return fn(*a, **k)
             finally:
-                self.t[phase] += time.perf_counter() - t0
+                self.t[phase] += CLOCK() - t0
                 self.n[phase] += 1
-        return timed
+        return wrapped
 
     def __enter__(self):
         import scipy.sparse.linalg as spla
 
         self._spla = spla
         self._splu = spla.splu
+        self._pcg = getattr(_solvers, "_pcg", None)
         timer = self
 
         class _LU:
@@ -489,24 +571,38 @@ class PhaseTimer:
                 return getattr(self._lu, name)
 
             def solve(self, *a, **k):
-                t0 = time.perf_counter()
+                if timer.in_cg:
+                    return self._lu.solve(*a, **k)
+                t0 = CLOCK()
                 try:
                     return self._lu.solve(*a, **k)
                 finally:
-                    timer.t["triangular_solve"] += time.perf_counter() - t0
+                    timer.t["triangular_solve"] += CLOCK() - t0
                     timer.n["triangular_solve"] += 1
 
         def splu(*a, **k):
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             try:
                 lu = timer._splu(*a, **k)
             finally:
-                timer.t["factorisation"] += time.perf_counter() - t0
+                timer.t["factorisation"] += CLOCK() - t0
                 timer.n["factorisation"] += 1
             timer.fill.append(int(lu.L.nnz + lu.U.nnz))
             return _LU(lu)
 
+        def pcg(*a, **k):
+            t0 = CLOCK()
+            timer.in_cg = True
+            try:
+                return timer._pcg(*a, **k)
+            finally:
+                timer.in_cg = False
+                timer.t["cg"] += CLOCK() - t0
+                timer.n["cg"] += 1
+
         spla.splu = splu
+        if self._pcg is not None:
+            _solvers._pcg = pcg
         m = self.model
         for attr, phase in (("hessian", "assembly"), ("energy_change", "line_search"),
                             ("gradient", "gradient"), ("energy", "energy")):
@@ -515,6 +611,8 @@ class PhaseTimer:
 
     def __exit__(self, *exc):
         self._spla.splu = self._splu
+        if self._pcg is not None:
+            _solvers._pcg = self._pcg
         for attr in ("hessian", "energy_change", "gradient", "energy"):
             self.model.__dict__.pop(attr, None)
         return False
@@ -537,22 +635,25 @@ def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def solve_benchmark(mesh, problem, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print):
-    """One Newton solve of ``mesh`` at ``problem``: time, phases, memory, metrics.
+def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print):
+    """One default solve of ``mesh`` at ``problem``: CPU and wall time, phases, memory, metrics.
 
     The first solve is timed by phase (:class:`PhaseTimer`); ``repeats - 1``
-    further untimed-by-phase solves give min and median wall time.  Memory:
-    RSS before the solve and the process's peak RSS after it (run it in a
-    fresh process -- a Snakemake job -- for a meaningful peak).
+    further solves give min and median.  Memory: RSS before the solve and
+    the process's peak RSS after it (run it in a fresh process -- a
+    Snakemake job -- for a meaningful peak).
     """
     model, x0, _ = problem_model(mesh, problem)
+    opts = newton_options(relax_cfg, model, x0)
     rss0 = rss_mb()
     with PhaseTimer(model) as pt:
-        res = relax_newton(model, x0, force_tol=force_tol)
+        res, cpu0, wall0 = timed(relax_newton, model, x0, force_tol=force_tol, **opts)
     peak = peak_rss_mb()
-    walls = [res.wall_s]
+    cpus, walls = [cpu0], [wall0]
     for _ in range(max(int(repeats), 1) - 1):
-        walls.append(relax_newton(model, x0, force_tol=force_tol).wall_s)
+        _, c, w = timed(relax_newton, model, x0, force_tol=force_tol, **opts)
+        cpus.append(c)
+        walls.append(w)
     try:
         m = metrics_of(mesh, res.x, metrics_cfg)
         note = ""
@@ -565,31 +666,32 @@ def solve_benchmark(mesh, problem, force_tol=1e-6, repeats=1, metrics_cfg=None, 
                points_per_surface=int(mesh["meta"].get("points_per_surface", -1)),
                replicate=int(mesh["meta"].get("index", -1)),
                converged=bool(res.success), message=res.message + note, iterations=res.nit,
-               factorisations=pt.n["factorisation"], max_force=res.max_force, energy=res.energy,
-               wall_s=min(walls), wall_first_s=walls[0], wall_median_s=float(np.median(walls)),
-               repeats=len(walls), rss_before_mb=rss0, peak_rss_mb=peak,
+               factorisations=pt.n["factorisation"], cg_solves=pt.n["cg"], max_force=res.max_force,
+               energy=res.energy, cpu_s=min(cpus), cpu_first_s=cpus[0], cpu_median_s=float(np.median(cpus)),
+               wall_s=min(walls), wall_median_s=float(np.median(walls)),
+               repeats=len(cpus), rss_before_mb=rss0, peak_rss_mb=peak,
                factor_nnz=max(pt.fill) if pt.fill else 0,
                base_mesh_s=float(mesh["meta"].get("base_mesh_s", math.nan)),
                cut_mesh_s=float(mesh["meta"].get("cut_mesh_s", math.nan)))
     for ph in PhaseTimer.PHASES:
         row[f"{ph}_s"] = pt.t[ph]
-    row["other_s"] = walls[0] - sum(pt.t.values())
+    row["other_s"] = cpus[0] - sum(pt.t.values())
     for k in ("alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio",
               "d3d_ratio", "closure_class"):
         row[k] = m[k]
-    log(f"{row['n_points']} points: {res.message}; {row['wall_s']:.3f} s (min of {len(walls)}), "
-        f"factorisation {pt.t['factorisation']:.3f} s in {pt.n['factorisation']} calls, "
-        f"peak RSS {peak:.0f} MB; alpha ratio {m['alpha_ratio']:.5f}")
+    log(f"{row['n_points']} points: {res.message}; {row['cpu_s']:.3f} s CPU (min of {len(cpus)}), "
+        f"wall {row['wall_s']:.3f} s, factorisation {pt.t['factorisation']:.3f} s in "
+        f"{pt.n['factorisation']} calls, peak RSS {peak:.0f} MB; alpha ratio {m['alpha_ratio']:.5f}")
     return row
 
 
-def resolution_table(rows, alpha_tol=0.01, max_default_s=1.0):
+def resolution_table(rows, alpha_tol=0.01):
     """Per resolution: mean and std over replicates, error against the finest level.
 
     Returns ``(table, recommended points_per_surface)``: the smallest level
     whose mean alpha ratio is within ``alpha_tol`` of the finest level's and
-    whose replicate spread is within ``alpha_tol`` too (ties broken towards
-    a solve time <= ``max_default_s``).
+    whose replicate spread is within ``alpha_tol`` too and whose metrics
+    are defined on every mesh.
     """
     df = pd.DataFrame(rows)
     cols = ["alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio"]
@@ -599,8 +701,9 @@ def resolution_table(rows, alpha_tol=0.01, max_default_s=1.0):
     tab["meshes"] = g.size()
     tab["metrics_defined"] = g["alpha_ratio"].count()
     tab["n_points"] = g["n_points"].mean()
+    tab["cpu_s_mean"] = g["cpu_s"].mean()
+    tab["cpu_s_min"] = g["cpu_s"].min()
     tab["wall_s_mean"] = g["wall_s"].mean()
-    tab["wall_s_min"] = g["wall_s"].min()
     tab["iterations_mean"] = g["iterations"].mean()
     tab["converged"] = g["converged"].all()
     finest = tab.index.max()
@@ -624,8 +727,8 @@ def scaling_table(rows, fit_from=2000):
     df["per_factorisation_s"] = df["factorisation_s"] / df["factorisations"].clip(lower=1)
     sel = df["points_per_surface"] >= fit_from
     fits = []
-    for col in ("wall_s", "factorisation_s", "per_factorisation_s", "assembly_s", "line_search_s",
-                "peak_rss_mb", "factor_nnz", "iterations"):
+    for col in ("cpu_s", "wall_s", "factorisation_s", "per_factorisation_s", "assembly_s", "cg_s",
+                "line_search_s", "peak_rss_mb", "factor_nnz", "iterations"):
         y = df.loc[sel, col].to_numpy(float)
         x = df.loc[sel, "n_points"].to_numpy(float)
         ok = np.isfinite(y) & (y > 0)
@@ -662,13 +765,29 @@ print(json.dumps(dict(import_s=t_import, total_s=time.perf_counter() - t0, heavy
 """
 
 
+def _children_cpu():
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _run_timed(cmd, env=None, capture=False):
+    """``(completed process, wall s, CPU s of the child)``."""
+    w0, c0 = time.perf_counter(), _children_cpu()
+    p = subprocess.run(cmd, check=True, env=env, capture_output=capture, text=True,
+                       stdout=None if capture else subprocess.DEVNULL,
+                       stderr=None if capture else subprocess.DEVNULL)
+    return p, time.perf_counter() - w0, _children_cpu() - c0
+
+
 def _time_cmd(cmd, env=None, repeats=5):
-    ts = []
+    walls, cpus = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        ts.append(time.perf_counter() - t0)
-    return ts
+        _, w, c = _run_timed(cmd, env)
+        walls.append(w)
+        cpus.append(c)
+    return walls, cpus
 
 
 def importtime(stmt, env=None):
@@ -697,11 +816,14 @@ def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_c
     """Per-job cost of a relaxation job outside the solve.
 
     Returns ``(table, imports)``: ``table`` has one row per measured command
-    (min/median over ``repeats`` fresh processes): bare interpreter, the
-    relaxation job's imports, and a complete relaxation job (the pipeline's
-    ``relax_job`` on the given small mesh, outside Snakemake) with the heavy
-    modules it loaded; ``imports`` the cumulative import time of each
-    top-level package (``-X importtime``).
+    (wall and CPU time of fresh processes, min and median over
+    ``repeats``): bare interpreter, numpy + scipy.sparse, the imports of
+    Snakemake's script preamble, open3d (base-mesh jobs only), the
+    relaxation job's imports (with the heavy modules they load), and a
+    complete relaxation job (the pipeline's ``relax_job`` on the given
+    small mesh, outside Snakemake) with its solve time and the heavy modules
+    loaded by then; ``imports`` the import time per top-level package of
+    the relaxation job (``-X importtime``).
     """
     env = dict(os.environ, PYTHONPATH=str(workflow_dir))
     out_dir = Path(out_dir)
@@ -713,33 +835,37 @@ def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_c
                         ("import open3d", "import open3d"),
                         ("relaxation job imports", RELAX_IMPORTS)):
         try:
-            ts = _time_cmd([sys.executable, "-c", stmt], env, repeats)
+            walls, cpus = _time_cmd([sys.executable, "-c", stmt], env, repeats)
         except subprocess.CalledProcessError:
             continue
-        rows.append(dict(what=label, command=f"python -c {stmt!r}", min_s=min(ts),
-                         median_s=float(np.median(ts)), repeats=len(ts)))
+        rows.append(dict(what=label, command=f"python -c {stmt!r}", wall_min_s=min(walls),
+                         wall_median_s=float(np.median(walls)), cpu_min_s=min(cpus),
+                         cpu_median_s=float(np.median(cpus)), repeats=len(walls)))
     check = (f"{RELAX_IMPORTS}; import sys; "
-             f"print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r})))")
+             f"print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r})) or 'none')")
     p = subprocess.run([sys.executable, "-c", check], env=env, check=True, capture_output=True, text=True)
-    rows[-1]["heavy_modules"] = p.stdout.strip()
+    for r in rows:
+        if r["what"] == "relaxation job imports":
+            r["heavy_modules"] = p.stdout.strip()
     child = _JOB_CHILD.format(workflow=str(workflow_dir), points=str(mesh_points), out=str(out_dir),
                               relax=dict(relax_cfg or {"solver": "newton", "force_tol": 1e-6}),
                               metrics=dict(metrics_cfg or {}), heavy=HEAVY)
-    ts, info = [], None
+    walls, cpus, info = [], [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        p = subprocess.run([sys.executable, "-c", child], env=env, check=True, capture_output=True, text=True)
-        ts.append(time.perf_counter() - t0)
+        p, w, c = _run_timed([sys.executable, "-c", child], env, capture=True)
+        walls.append(w)
+        cpus.append(c)
         info = json.loads(p.stdout.strip().splitlines()[-1])
     row_df = pd.read_parquet(out_dir / "row.parquet")
-    solve = float(row_df["wall_s"].iloc[0])
     rows.append(dict(what="relaxation job (relax_job, small mesh)", command="umbrella.jobs.relax_job",
-                     min_s=min(ts), median_s=float(np.median(ts)), repeats=len(ts),
-                     heavy_modules=",".join(info["heavy"]), solve_s=solve,
-                     n_points=int(row_df["n_points"].iloc[0]), import_s=info["import_s"]))
+                     wall_min_s=min(walls), wall_median_s=float(np.median(walls)), cpu_min_s=min(cpus),
+                     cpu_median_s=float(np.median(cpus)), repeats=len(walls),
+                     heavy_modules=",".join(info["heavy"]) or "none",
+                     solve_s=float(row_df["wall_s"].iloc[0]), n_points=int(row_df["n_points"].iloc[0]),
+                     import_s=info["import_s"]))
     imp = importtime(RELAX_IMPORTS, env)
-    imports = pd.DataFrame(sorted(imp.items(), key=lambda kv: -kv[1]), columns=["package", "cumulative_us"])
-    imports["cumulative_s"] = imports["cumulative_us"] / 1e6
+    imports = pd.DataFrame(sorted(imp.items(), key=lambda kv: -kv[1]), columns=["package", "import_us"])
+    imports["import_s"] = imports["import_us"] / 1e6
     return pd.DataFrame(rows), imports
 
 
@@ -833,13 +959,14 @@ DEFAULTS = {
         "alpha_tol": 1.0e-4,
         "force_tol": 1.0e-6,
         "repeats": 3,
+        "plain_newton": True,
         "newton_tols": [1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7, 1.0e-8, 1.0e-9, 1.0e-10],
         "overdamped": {"dt": 0.01, "tols": [1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7], "max_steps": 2000000,
-                       "wall_s": 150.0, "record_every": 2000},
+                       "cpu_s": 120.0, "record_every": 2000},
         "baselines": {
-            "lbfgs": {"force_tol": 1.0e-6, "wall_s": 60.0, "record_every": 25, "maxcor": 10, "repeats": 2},
-            "fire": {"force_tol": 1.0e-6, "wall_s": 60.0, "record_every": 50, "repeats": 2},
-            "euler": {"force_tol": 1.0e-6, "wall_s": 60.0, "record_every": 2000, "safety": 1.9},
+            "lbfgs": {"force_tol": 1.0e-6, "cpu_s": 60.0, "record_every": 25, "maxcor": 10, "repeats": 2},
+            "fire": {"force_tol": 1.0e-6, "cpu_s": 60.0, "record_every": 50, "repeats": 2},
+            "euler": {"force_tol": 1.0e-6, "cpu_s": 45.0, "record_every": 2000, "safety": 1.9},
         },
     },
     "resolution": {
@@ -889,7 +1016,8 @@ def angle_str(a):
 # ----------------------------------------------------------------------------- figures
 
 SOLVER_STYLE = {
-    "newton": dict(color="C0", marker="o", label="implicit flow / Newton (default)"),
+    "newton": dict(color="C0", marker="o", label="implicit flow / Newton (default, path_rtol)"),
+    "newton_plain": dict(color="C9", marker=".", label="plain growing-step Newton (path_rtol null)"),
     "overdamped": dict(color="C3", marker=None, label="overdamped, dt 0.01 (paper)"),
     "euler": dict(color="C1", marker=None, label="explicit Euler, largest stable dt"),
     "fire": dict(color="C2", marker=None, label="FIRE (JAX-MD parameters)"),
@@ -922,10 +1050,10 @@ def plot_accuracy(summary, trace, path, alpha_tol=1e-4, force_tol=1e-6, paper_to
         for i, (col, lab, thr) in enumerate(quantities):
             ax = axes[i, j]
             for solver, st in SOLVER_STYLE.items():
-                d = t[t["solver"] == solver].sort_values("wall_s")
+                d = t[t["solver"] == solver].sort_values("cpu_s")
                 if d.empty:
                     continue
-                x = np.maximum(d["wall_s"].to_numpy(float), 1e-3)
+                x = np.maximum(d["cpu_s"].to_numpy(float), 1e-3)
                 y = np.maximum(np.abs(d[col].to_numpy(float)), floor)
                 ax.plot(x, y, color=st["color"], marker=st["marker"], ms=3, lw=1.4,
                         label=st["label"] if (i == 0 and j == 0) else None)
@@ -935,16 +1063,16 @@ def plot_accuracy(summary, trace, path, alpha_tol=1e-4, force_tol=1e-6, paper_to
                 tol = r["tol"]
                 big = np.isclose(tol, paper_tol)
                 if r["reached"]:
-                    ax.plot(max(r["wall_s"], 1e-3), max(abs(r[col]), floor), marker="*" if big else "s",
+                    ax.plot(max(r["cpu_s"], 1e-3), max(abs(r[col]), floor), marker="*" if big else "s",
                             color="C3", ms=13 if big else 5, mec="k", zorder=5)
-                elif big and np.isfinite(r.get("projected_wall_s", np.nan)):
-                    ax.axvline(r["projected_wall_s"], color="C3", ls=":", lw=1)
-                    ax.annotate(f"paper's tol {tol:g}\n(projected)", (r["projected_wall_s"], 0.5),
+                elif big and np.isfinite(r.get("projected_cpu_s", np.nan)):
+                    ax.axvline(r["projected_cpu_s"], color="C3", ls=":", lw=1)
+                    ax.annotate(f"paper's tol {tol:g}\n(projected)", (r["projected_cpu_s"], 0.5),
                                 xycoords=("data", "axes fraction"), fontsize=7, color="C3",
                                 rotation=90, ha="right", va="center")
             nd = s[(s["solver"] == "newton") & np.isclose(s["tol"], force_tol)]
             for _, r in nd.iterrows():
-                ax.plot(max(r["wall_s"], 1e-3), max(abs(r[col]), floor), marker="D", color="C0",
+                ax.plot(max(r["cpu_s"], 1e-3), max(abs(r[col]), floor), marker="D", color="C0",
                         ms=8, mec="k", zorder=6)
             if thr is not None:
                 ax.axhline(thr, color="0.5", ls="--", lw=0.8)
@@ -957,7 +1085,7 @@ def plot_accuracy(summary, trace, path, alpha_tol=1e-4, force_tol=1e-6, paper_to
             if j == 0:
                 ax.set_ylabel(lab)
             if i == len(quantities) - 1:
-                ax.set_xlabel("wall time (s, one core)")
+                ax.set_xlabel("solver CPU time (s, one core)")
     axes[0, 0].plot([], [], "*", color="C3", mec="k", ms=11, label="paper's stopping rule (tol 1e-6)")
     axes[0, 0].plot([], [], "s", color="C3", mec="k", ms=5, label="overdamped stops at tol 1e-4..1e-7")
     axes[0, 0].plot([], [], "D", color="C0", mec="k", ms=7, label="Newton at default force_tol 1e-6")
@@ -983,9 +1111,9 @@ def plot_resolution(tab, runs, path, rec=None):
     ax.set_ylabel("ratio (final / initial)")
     ax.legend(fontsize=8)
     ax = axes[2]
-    ax.plot(x, tab["wall_s_mean"], marker="o", label="Newton solve (mean)")
+    ax.plot(x, tab["cpu_s_mean"], marker="o", label="default solve (mean)")
     ax.set_yscale("log")
-    ax.set_ylabel("wall time (s, one core)")
+    ax.set_ylabel("solve CPU time (s, one core)")
     ax2 = ax.twinx()
     err = np.maximum(tab["alpha_ratio_disc_err"].to_numpy(float), 1e-6)
     ax2.plot(x[:-1], err[:-1], marker="s", color="C3", label=r"$|\Delta\alpha$ ratio$|$ vs finest")
@@ -1007,11 +1135,12 @@ def plot_scaling(df, fits, path, target=None):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     x = df["n_points"].to_numpy(float)
     ax = axes[0]
-    ax.plot(x, df["wall_s"], "o-", color="k", label="total")
-    for ph, c in (("factorisation_s", "C0"), ("assembly_s", "C1"), ("line_search_s", "C2"),
+    ax.plot(x, df["cpu_s"], "o-", color="k", label="total (CPU)")
+    ax.plot(x, df["wall_s"], "x:", color="k", lw=0.8, label="total (wall)")
+    for ph, c in (("factorisation_s", "C0"), ("assembly_s", "C1"), ("cg_s", "C5"), ("line_search_s", "C2"),
                   ("triangular_solve_s", "C4"), ("other_s", "0.6")):
         ax.plot(x, np.maximum(df[ph].to_numpy(float), 1e-4), ".--", color=c, label=ph[:-2].replace("_", " "))
-    f = fits[fits["quantity"] == "wall_s"]
+    f = fits[fits["quantity"] == "cpu_s"]
     if len(f):
         b, a = float(f["exponent"].iloc[0]), float(f["prefactor"].iloc[0])
         xx = np.geomspace(x.min(), x.max(), 50)
@@ -1024,7 +1153,7 @@ def plot_scaling(df, fits, path, target=None):
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("points (both surfaces)")
-    ax.set_ylabel("wall time (s, one core)")
+    ax.set_ylabel("time (s, one core)")
     ax.legend(fontsize=7)
     ax = axes[1]
     ax.plot(x, df["peak_rss_mb"], "o-", label="peak RSS of the job")
@@ -1081,12 +1210,13 @@ def gather(study, inp, out, params, log=print):
         _, meta = read_parquet_checked(inp.mesh)
         by = ov.set_index("what")
         job = by.loc["relaxation job (relax_job, small mesh)"]
-        bare = float(by.loc["python -c pass", "min_s"])
-        smk = float(by.loc["snakemake script preamble", "min_s"]) - bare if "snakemake script preamble" in by.index else 0.0
-        per_job = float(job["min_s"]) - float(job["solve_s"]) + max(smk, 0.0)
-        o3d = float(by.loc["import open3d", "min_s"]) - bare if "import open3d" in by.index else 0.0
+        col = "cpu_min_s"
+        bare = float(by.loc["python -c pass", col])
+        smk = float(by.loc["snakemake script preamble", col]) - bare if "snakemake script preamble" in by.index else 0.0
+        per_job = float(job[col]) - float(job["solve_s"]) + max(smk, 0.0)
+        o3d = float(by.loc["import open3d", col]) - bare if "import open3d" in by.index else 0.0
         newton = acc[(acc["solver"] == "newton") & np.isclose(acc["tol"], params.force_tol)]
-        solve_s = float(newton["wall_s"].mean())
+        solve_s = float(newton["cpu_s"].mean())
         tsv = read_job_tsvs(params.tsv_dir) if Path(params.tsv_dir).is_dir() else None
         cost = study_cost(params.n_runs, params.n_meshes, params.n_base, per_job, solve_s,
                           float(meta.get("base_mesh_s", math.nan)) + max(o3d, 0.0),
@@ -1117,32 +1247,33 @@ def summary_markdown(inp, targets):
     imp = pd.read_parquet(inp.imports)
     cost = pd.read_parquet(inp.cost)
     L = ["# Benchmark summary (what accuracy costs)", "",
-         "Wall times on one core of a shared machine (noisy): Newton times are the min of repeated "
-         "solves; traced runs exclude the tracing.", ""]
+         "Times are CPU seconds of one thread (robust on a shared machine); wall times beside them. "
+         "Default-solver times are the min of repeated solves; traced runs exclude the tracing.", ""]
     L += ["## 1. Tolerance vs time vs error", ""]
-    cols = ["problem", "solver", "setting", "reached", "iterations", "wall_s", "projected_wall_s",
-            "alpha_err", "energy_gap", "max_force"]
+    cols = ["problem", "solver", "setting", "reached", "iterations", "cpu_s", "wall_s", "projected_cpu_s",
+            "alpha_ratio", "alpha_err", "energy_gap", "max_force"]
     L += [md_table(acc[[c for c in cols if c in acc.columns]]), ""]
-    L += ["Time to |alpha ratio - reference| < alpha_tol and to max|F| < force_tol "
-          "(speed-up = solver time / Newton time; *_bound = whole capped run / Newton: a lower bound; "
-          "*_projected = exponential-tail projection):", ""]
+    L += ["CPU time to |alpha ratio - reference| < alpha_tol and to max|F| < force_tol; speed-up = "
+          "solver time / default solver time (`*_bound`: the whole capped run / default, a lower "
+          "bound; `*_projected`: exponential-tail projection):", ""]
     L += [md_table(sp), ""]
-    L += ["At the best error each slow solver reached (measured, no projection):", "", md_table(same), ""]
+    L += ["At the best error each other solver reached (measured, no projection):", "", md_table(same), ""]
     L += ["## 2. Mesh resolution", ""]
     rc = ["points_per_surface", "n_points", "meshes", "metrics_defined", "alpha_ratio_mean", "alpha_ratio_std",
           "alpha_ratio_disc_err", "height_ratio_mean", "height_ratio_std", "radius_rim_ratio_mean",
-          "radius_widest_ratio_mean", "wall_s_mean", "iterations_mean", "recommended"]
+          "radius_widest_ratio_mean", "cpu_s_mean", "wall_s_mean", "iterations_mean", "recommended"]
     L += [md_table(res[[c for c in rc if c in res.columns]], floatfmt="{:.4g}"), ""]
     L += ["## 3. Scaling", ""]
-    scc = ["points_per_surface", "n_points", "iterations", "factorisations", "wall_s", "factorisation_s",
-           "assembly_s", "line_search_s", "triangular_solve_s", "gradient_s", "other_s", "peak_rss_mb",
-           "rss_before_mb", "factor_nnz"]
+    scc = ["points_per_surface", "n_points", "iterations", "factorisations", "cg_solves", "cpu_s", "wall_s",
+           "factorisation_s", "assembly_s", "cg_s", "line_search_s", "triangular_solve_s", "gradient_s",
+           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz"]
     L += [md_table(sc[[c for c in scc if c in sc.columns]]), "", md_table(fits), ""]
     L += ["## 4. Whole-study cost", "", md_table(ov.drop(columns=["command"], errors="ignore")), "",
           md_table(imp.head(10)), "", md_table(cost), ""]
     # targets
     L += ["## Targets", ""]
-    ex = sp[sp["problem"] == sp["problem"].iloc[0]]
+    prob0 = sp["problem"].iloc[0]
+    ex = sp[sp["problem"] == prob0]
 
     def val(df, solver, col):
         d = df[df["solver"] == solver]
@@ -1150,25 +1281,30 @@ def summary_markdown(inp, targets):
 
     od_meas, od_bound, od_proj = (val(ex, "overdamped", "speedup_alpha"), val(ex, "overdamped", "speedup_alpha_bound"),
                                   val(ex, "overdamped", "speedup_alpha_projected"))
-    same_ex = same[(same["problem"] == sp["problem"].iloc[0]) & (same["solver"] == "overdamped")]
+    same_ex = same[(same["problem"] == prob0) & (same["solver"] == "overdamped")]
     same_sp = float(same_ex["speedup"].iloc[0]) if len(same_ex) else math.nan
-    default_n = acc["n_points"].iloc[0]
-    nt = acc[(acc["problem"] == sp["problem"].iloc[0]) & (acc["solver"] == "newton")
-             & np.isclose(acc["tol"], 1e-6)]
-    t_default = float(nt["wall_s"].iloc[0]) if len(nt) else math.nan
+    default_n = int(acc["n_points"].iloc[0])
+    nt = acc[(acc["problem"] == prob0) & (acc["solver"] == "newton") & np.isclose(acc["tol"], 1e-6)]
+    t_default = float(nt["cpu_s"].iloc[0]) if len(nt) else math.nan
+    w_default = float(nt["wall_s"].iloc[0]) if len(nt) else math.nan
     big = sc.iloc[-1]
     total = cost[cost["kind"] == "total"]
     t_study = float(total["wall_s"].iloc[0]) if len(total) else math.nan
-    spx = od_meas if np.isfinite(od_meas) else od_bound
-    L += [f"- fast solver >= {targets['speedup_vs_overdamped']:g}x faster than overdamped to the same alpha "
-          f"accuracy: measured {spx:.0f}x{' (lower bound: overdamped never got there)' if not np.isfinite(od_meas) else ''}"
-          f", {same_sp:.0f}x at the best error overdamped reached, projected {od_proj:.0f}x -> "
-          f"{'MET' if np.nanmax([spx, same_sp]) >= targets['speedup_vs_overdamped'] else 'NOT MET'}",
-          f"- default mesh ({default_n} points) solve <= {targets['default_solve_s']:g} s: {_fmt_s(t_default)} -> "
+    measured = od_meas if np.isfinite(od_meas) else od_bound
+    best = np.nanmax([measured, same_sp]) if np.isfinite([measured, same_sp]).any() else math.nan
+    L += [f"- default solver >= {targets['speedup_vs_overdamped']:g}x faster than overdamped to the same alpha "
+          f"accuracy ({prob0}): "
+          + (f"measured {od_meas:.0f}x" if np.isfinite(od_meas) else
+             f"overdamped never reached it within its cap (>= {od_bound:.0f}x)")
+          + f"; {same_sp:.0f}x at the best error overdamped reached; projected {od_proj:.0f}x -> "
+          + ("MET" if best >= targets["speedup_vs_overdamped"] else
+             ("MET by projection only" if od_proj >= targets["speedup_vs_overdamped"] else "NOT MET")),
+          f"- default mesh ({default_n} points) solve <= {targets['default_solve_s']:g} s on one core: "
+          f"{_fmt_s(t_default)} CPU ({_fmt_s(w_default)} wall) -> "
           f"{'MET' if t_default <= targets['default_solve_s'] else 'NOT MET'}",
           f"- {int(big['points_per_surface'])} points per surface ({int(big['n_points'])} points) <= "
-          f"{targets['solve_50k_s']:g} s: {_fmt_s(float(big['wall_s']))}, peak RSS {big['peak_rss_mb']:.0f} MB -> "
-          f"{'MET' if big['wall_s'] <= targets['solve_50k_s'] else 'NOT MET'}",
+          f"{targets['solve_50k_s']:g} s: {_fmt_s(float(big['cpu_s']))} CPU ({_fmt_s(float(big['wall_s']))} wall), "
+          f"peak RSS {big['peak_rss_mb']:.0f} MB -> {'MET' if big['cpu_s'] <= targets['solve_50k_s'] else 'NOT MET'}",
           f"- whole study <= {targets['study_s']:g} s: projected {_fmt_s(t_study)} -> "
           f"{'MET' if t_study <= targets['study_s'] else 'NOT MET'}", ""]
     return "\n".join(L)

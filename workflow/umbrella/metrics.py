@@ -148,6 +148,8 @@ def rim_stretch(x0, x1, rim, nbins=90):
     edges = np.linspace(0, th_u.max() + 1e-12, nbins + 1)
     b = np.clip(np.searchsorted(edges, th_u, side="right") - 1, 0, nbins - 1)
     used = np.unique(b)
+    if len(used) < 2:
+        return float("nan")  # one occupied azimuth bin: no arc to measure
 
     def length(x):
         xy = np.stack([np.bincount(b, weights=x[rim, c], minlength=nbins)[used]
@@ -220,7 +222,10 @@ def compute(points, x_final, cut, alpha0_deg, pitch_deg=45.0, core=0.1, R=None,
     # radius), c1 = k R - rho with k the rim material's circumferential stretch
     rim_r0 = float(np.mean([m0[s]["radius_rim"] for s in SURFACES]))
     rho = float(np.mean([m1[s]["radius_rim"] for s in SURFACES]))
-    k = float(np.mean([rim_stretch(x0, x1, sets[s]["rim"]) for s in SURFACES]))
+    ks = [rim_stretch(x0, x1, sets[s]["rim"]) for s in SURFACES]
+    if not np.any(np.isfinite(ks)):
+        raise ValueError("rim band too small on both surfaces: rim stretch undefined")
+    k = float(np.nanmean(ks))
     row.update(rim_radius_initial=rim_r0, rim_radius_final=rho, rim_stretch=k,
                c1_measured=k * rim_r0 - rho, c2_measured=rho)
     return row

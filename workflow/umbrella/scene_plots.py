@@ -549,7 +549,13 @@ def write_gif(mesh, states, info, curve, path, title="", fps=6, dpi=100):
     ax.set_ylabel(r"$\alpha_\mathrm{final}/\alpha_\mathrm{initial}$")
     head = ax.set_title("", fontsize=7)
     writer = PillowWriter(fps=fps)
-    with writer.saving(fig, path, dpi):
+    _save_atomic(lambda tmp: _animate(writer, fig, tmp, dpi, xs, live, done, dot, head, t, a, ok, info, fps),
+                 path)
+    plt.close(fig)
+
+
+def _animate(writer, fig, tmp, dpi, xs, live, done, dot, head, t, a, ok, info, fps):
+    with writer.saving(fig, tmp, dpi):
         order = list(range(len(xs))) + [len(xs) - 1] * max(1, fps)  # hold the final state ~1 s
         for k in order:
             for lv in live:
@@ -560,7 +566,6 @@ def write_gif(mesh, states, info, curve, path, title="", fps=6, dpi=100):
             head.set_text(f"frame {int(info['frame'].iloc[k])}: step {int(info['step'].iloc[k])}, "
                           f"t = {t[k]:.3g}, alpha ratio {a[k]:.3f}")
             writer.grab_frame()
-    plt.close(fig)
 
 
 def fig_trajectory_strip(mesh, states, info, curve, title=""):
@@ -669,9 +674,30 @@ def render(inputs, params, out_png, out_gif=None, log=print):
         raise ValueError(f"unknown scene figure kind {kind!r}; accepted: {', '.join(KINDS)}")
     from .plots import DPI
 
-    fig.savefig(out_png, dpi=DPI)
+    _save_atomic(lambda tmp: fig.savefig(tmp, dpi=DPI, format="png"), out_png)
     plt.close(fig)
     log(f"wrote {out_png}")
+
+
+def _save_atomic(write, path):
+    """``write(tmp)`` to a temporary name beside ``path``, then rename it over ``path``."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes 0600; give the usual mode
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def render_job(smk, log):

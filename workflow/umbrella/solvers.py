@@ -199,7 +199,7 @@ def _gershgorin(H):
     return float(np.max(np.asarray(abs(H).sum(axis=1)).ravel())) if H.shape[0] else 0.0
 
 
-def _pcg(A, b, precond, rtol=1e-8, maxiter=200):
+def _pcg(A, b, precond, rtol=1e-7, maxiter=200):
     """Preconditioned conjugate gradients for SPD ``A``; ``precond(r) ~ A^-1 r``.
 
     Returns None on negative curvature (A not positive definite along a
@@ -263,7 +263,7 @@ def _cg_solver(H, shift, free, n, precond=None, maxiter=200):
 
 def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shrink=0.25,
                  h_max=1e12, rigid_shift=1e-9, max_rel_step=None, path_tol=None, cg_cond=1e3,
-                 reuse_lu=20, log=None, callback=None):
+                 reuse_lu=6, log=None, callback=None):
     """Implicit gradient flow with growing step, ending as Newton's method.
 
     Solves ``(H + I/h) d = -g`` (sparse LU) and accepts ``x + t d`` for the
