@@ -117,10 +117,27 @@ class Springs:
 
     def gradient(self, x):
         dx = self.D @ x
-        l = np.linalg.norm(dx, axis=1)
-        ok = l > _TINY * np.maximum(self.rest, 1.0)
-        coef = np.where(ok, self.k * (l - self.rest) / np.where(ok, l, 1.0), 0.0)
-        return self.D.T @ (coef[:, None] * dx)
+        l = np.sqrt(np.einsum("ij,ij->i", dx, dx))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            coef = self.k * (1.0 - self.rest / l)
+        coef[l <= self._floor] = 0.0
+        return self._DT @ (coef[:, None] * dx)
+
+    @property
+    def _floor(self):
+        f = self.__dict__.get("_floor_")
+        if f is None:
+            f = _TINY * np.maximum(self.rest, 1.0)
+            object.__setattr__(self, "_floor_", f)
+        return f
+
+    @property
+    def _DT(self):
+        t = self.__dict__.get("_DT_")
+        if t is None:
+            t = self.D.T.tocsr()
+            object.__setattr__(self, "_DT_", t)
+        return t
 
     def energy_change(self, x0, x1):
         """``E(x1) - E(x0)`` computed without cancellation.
