@@ -160,6 +160,23 @@ def _free_index(n, pinned):
     return np.repeat(~np.asarray(pinned, bool), 3)
 
 
+def _on_free_dofs(solve_free, free, n):
+    """Lift a solver of free-DOF vectors to (n,3) arrays (pinned DOFs stay 0)."""
+
+    def solve(rhs):
+        r = np.asarray(rhs, float).ravel()
+        out = solve_free(r if free is None else r[free])
+        if out is None:
+            return None
+        if free is None:
+            return out.reshape(n, 3)
+        d = np.zeros(3 * n)
+        d[free] = out
+        return d.reshape(n, 3)
+
+    return solve
+
+
 def _factor_shifted(H, shift, free, n):
     """Factorise ``H + shift I`` on the free DOFs; report positive-definiteness.
 
@@ -179,18 +196,12 @@ def _factor_shifted(H, shift, free, n):
         return None, False
     pd = bool(np.all(lu.U.diagonal() > 0)) and np.array_equal(lu.perm_r, lu.perm_c)
 
-    def solve(rhs):
-        r = np.asarray(rhs, float).ravel()
-        out = lu.solve(r if free is None else r[free])
-        if not np.all(np.isfinite(out)):
-            return None
-        if free is None:
-            return out.reshape(n, 3)
-        d = np.zeros(3 * n)
-        d[free] = out
-        return d.reshape(n, 3)
+    def raw(r):
+        out = lu.solve(r)
+        return out if np.all(np.isfinite(out)) else None
 
-    solve.raw = lambda r: (lambda o: o if np.all(np.isfinite(o)) else None)(lu.solve(r))
+    solve = _on_free_dofs(raw, free, n)
+    solve.raw = raw
     return solve, pd
 
 
@@ -247,18 +258,7 @@ def _cg_solver(H, shift, free, n, precond=None, maxiter=200):
         dinv = 1.0 / A.diagonal()
         precond = lambda r: dinv * r  # noqa: E731
 
-    def solve(rhs):
-        r = np.asarray(rhs, float).ravel()
-        out = _pcg(A, r if free is None else r[free], precond, maxiter=maxiter)
-        if out is None:
-            return None
-        if free is None:
-            return out.reshape(n, 3)
-        d = np.zeros(3 * n)
-        d[free] = out
-        return d.reshape(n, 3)
-
-    return solve
+    return _on_free_dofs(lambda r: _pcg(A, r, precond, maxiter=maxiter), free, n)
 
 
 def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shrink=0.25,
