@@ -170,13 +170,13 @@ def _default_relax(**over):
     return {**cfg["relax"], **over}
 
 
-def test_default_solver_and_overdamped_reach_the_same_equilibrium(mesh200):
+def test_flow_following_newton_and_overdamped_reach_the_same_equilibrium(mesh200):
     """On this coarse mesh the energy has a lower minimum (E = 64.3) than the
-    one the flow reaches (E = 101.0): the default solver (path-controlled
-    implicit flow) must land where the paper's flow does."""
+    one the flow reaches (E = 101.0): Newton with path control (relax.path_rtol)
+    must land where the paper's flow does; plain Newton does not."""
     key = dict(lambda0=0.825, lambdaR=0.975, p=1.0)
     wide = {**METRICS, "tip_z": [0.02, 0.5]}
-    row_a, a = relax_run(mesh200, BASELINE, key, _default_relax(force_tol=1e-9), wide)
+    row_a, a = relax_run(mesh200, BASELINE, key, _default_relax(force_tol=1e-9, path_rtol=0.1), wide)
     row_b, b = relax_run(mesh200, BASELINE, key, _default_relax(solver="overdamped", dt=0.15, tol=1e-8,
                                                                  max_steps=300_000), wide)
     assert a.success and b.success, (a.message, b.message)

@@ -267,9 +267,9 @@ rule bench_study_cost:
         n_runs=len(RUNS),
         n_meshes=len(MESHES),
         n_base=N_REPLICATES,
-        cores=2,
+        cores=BENCH["cost"]["cores"],
         force_tol=BENCH["accuracy"]["force_tol"],
-        tsv_dir="results/benchmarks/jobs",
+        tsv_dir=BENCH["cost"]["tsv_dir"],
     log:
         "results/logs/benchmarks/study_cost.log",
     conda:

@@ -90,11 +90,13 @@ properties:
         description: >
           newton only: local error bound of each implicit flow step, as a
           fraction of the median spring length, so the solver follows the
-          overdamped flow into the flow's minimum; null = plain growing-step
-          Newton (faster, may end in another minimum of the non-convex energy)
+          overdamped flow into the flow's minimum (2-5x more iterations);
+          null = growing-step implicit flow/Newton, which lands in the flow's
+          minimum at the default resolution (measured) but can end in another
+          minimum of the non-convex energy on very coarse meshes
         type: [number, "null"]
         exclusiveMinimum: 0
-        default: 0.1
+        default: null
       max_iter: {type: integer, minimum: 1, default: 500}
       dt: {type: number, exclusiveMinimum: 0, default: 0.01}
       tol: {type: number, exclusiveMinimum: 0, default: 1.0e-6}

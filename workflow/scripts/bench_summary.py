@@ -6,9 +6,9 @@ sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
 from umbrella.jobs import open_log  # noqa: E402
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.bench import summary_markdown
+    from umbrella.bench import summary_markdown, write_text_atomic
 
     text = summary_markdown(snakemake.input, snakemake.params.targets)  # noqa: F821
-    Path(snakemake.output[0]).write_text(text)  # noqa: F821
+    write_text_atomic(snakemake.output[0], text)  # noqa: F821
     log(text)
     print(text, flush=True)

@@ -42,6 +42,7 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -750,6 +751,8 @@ t0 = time.perf_counter()
 sys.path.insert(0, {workflow!r})
 from umbrella.jobs import open_log, relax_job
 t_import = time.perf_counter() - t0
+import umbrella.solvers as S
+S.time = types.SimpleNamespace(perf_counter=time.process_time)  # the row's wall_s: solve CPU time
 wc = types.SimpleNamespace(scene="baseline", cut="linear", angle="30", mesh="0",
                            lambda0="0.825", lambdaR="0.975", p="1")
 smk = types.SimpleNamespace(
@@ -812,7 +815,8 @@ def importtime(stmt, env=None):
     return cum
 
 
-def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repeats=5):
+def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repeats=5,
+                   snakefile=None):
     """Per-job cost of a relaxation job outside the solve.
 
     Returns ``(table, imports)``: ``table`` has one row per measured command
@@ -822,8 +826,10 @@ def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_c
     relaxation job's imports (with the heavy modules they load), and a
     complete relaxation job (the pipeline's ``relax_job`` on the given
     small mesh, outside Snakemake) with its solve time and the heavy modules
-    loaded by then; ``imports`` the import time per top-level package of
-    the relaxation job (``-X importtime``).
+    loaded by then (its ``solve_s`` is the solve's CPU time); with
+    ``snakefile``, the dry run of the shipped study (DAG construction);
+    ``imports`` the import time per top-level package of the relaxation job
+    (``-X importtime``).
     """
     env = dict(os.environ, PYTHONPATH=str(workflow_dir))
     out_dir = Path(out_dir)
@@ -863,6 +869,17 @@ def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_c
                      heavy_modules=",".join(info["heavy"]) or "none",
                      solve_s=float(row_df["wall_s"].iloc[0]), n_points=int(row_df["n_points"].iloc[0]),
                      import_s=info["import_s"]))
+    if snakefile is not None and Path(snakefile).is_file():
+        # building the shipped study's DAG (every job missing): paid once per invocation
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [sys.executable, "-m", "snakemake", "-s", str(snakefile), "-n", "--quiet", "rules",
+                   "--nolock", "--directory", tmp]
+            try:
+                _, w, c = _run_timed(cmd, env)
+                rows.append(dict(what="snakemake -n (shipped study DAG)", command=" ".join(cmd[2:]),
+                                 wall_min_s=w, wall_median_s=w, cpu_min_s=c, cpu_median_s=c, repeats=1))
+            except subprocess.CalledProcessError:
+                pass
     imp = importtime(RELAX_IMPORTS, env)
     imports = pd.DataFrame(sorted(imp.items(), key=lambda kv: -kv[1]), columns=["package", "import_us"])
     imports["import_s"] = imports["import_us"] / 1e6
@@ -887,44 +904,54 @@ def read_job_tsvs(root):
 
 def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_s, cut_mesh_s,
                cores=2, tsv=None, dag_s=None):
-    """Projected wall time of the shipped study.
+    """Projected wall time of the shipped study on ``cores`` otherwise idle cores.
 
-    From measured per-job numbers: every job pays ``per_job_overhead_s``
-    (process start, imports, I/O) plus its work; the jobs spread over
-    ``cores``.  When ``tsv`` (the per-job ``benchmark:`` TSVs) holds rows,
-    their measured mean per rule replaces the model for that rule.
+    Model (CPU seconds, i.e. an idle machine): every job pays
+    ``per_job_overhead_s`` (process start, imports, I/O) plus its work
+    (``solve_s`` per relaxation, ``base_mesh_s``/``cut_mesh_s`` per mesh
+    job); the jobs spread over ``cores``; ``dag_s`` (building the DAG) is
+    paid once.  When ``tsv`` (the per-job ``benchmark:`` TSVs of a run of
+    the pipeline) has jobs of a kind, their mean CPU time (``cpu_time``
+    column) replaces the model for that kind, and their mean wall time
+    (``s``) gives a second, as-observed projection.
     Returns a table: one row per job kind and a total.
     """
     rows = []
-    kinds = (("base_mesh", "meshes/base", n_base, base_mesh_s),
-             ("cut_mesh", "meshes", n_meshes, cut_mesh_s),
-             ("relax", "runs", n_runs, solve_s))
-    for kind, prefix, count, work in kinds:
-        measured = math.nan
+    kinds = (("base_mesh", n_base, base_mesh_s), ("cut_mesh", n_meshes, cut_mesh_s),
+             ("relax", n_runs, solve_s))
+    for kind, count, work in kinds:
+        cpu_m = wall_m = math.nan
         n_meas = 0
         if tsv is not None and len(tsv):
+            job = tsv["job"]
             if kind == "base_mesh":
-                sel = tsv["job"].str.startswith("meshes/base/")
+                sel = job.str.startswith("meshes/base/")
             elif kind == "cut_mesh":
-                sel = tsv["job"].str.startswith("meshes/") & ~tsv["job"].str.startswith("meshes/base/")
+                sel = job.str.startswith("meshes/") & ~job.str.startswith("meshes/base/")
             else:
-                sel = tsv["job"].str.startswith("runs/")
+                sel = job.str.startswith("runs/")
             if sel.any():
-                measured = float(tsv.loc[sel, "s"].mean())
                 n_meas = int(sel.sum())
+                wall_m = float(tsv.loc[sel, "s"].mean())
+                if "cpu_time" in tsv:
+                    cpu_m = float(pd.to_numeric(tsv.loc[sel, "cpu_time"], errors="coerce").mean())
         model_s = per_job_overhead_s + work
-        per = measured if n_meas else model_s
-        rows.append(dict(kind=kind, jobs=int(count), per_job_model_s=model_s,
-                         per_job_measured_s=measured, tsv_jobs=n_meas, per_job_used_s=per,
-                         source="benchmark TSVs" if n_meas else "model", cpu_s=per * count))
+        per = cpu_m if np.isfinite(cpu_m) else model_s
+        rows.append(dict(kind=kind, jobs=int(count), per_job_model_cpu_s=model_s, tsv_jobs=n_meas,
+                         per_job_tsv_cpu_s=cpu_m, per_job_tsv_wall_s=wall_m, per_job_used_s=per,
+                         source=f"benchmark TSVs ({n_meas} of {count} jobs)" if np.isfinite(cpu_m) else "model",
+                         cpu_s=per * count,
+                         observed_wall_s=(wall_m * count / cores) if np.isfinite(wall_m) else math.nan))
     df = pd.DataFrame(rows)
     total_cpu = float(df["cpu_s"].sum())
     extra = float(dag_s or 0.0)
+    obs = float(df["observed_wall_s"].sum()) if df["observed_wall_s"].notna().all() else math.nan
+    df["wall_s"] = df["cpu_s"] / cores
     df = pd.concat([df, pd.DataFrame([dict(kind="total", jobs=int(df["jobs"].sum()), cpu_s=total_cpu,
-                                           source="", wall_s=total_cpu / cores + extra)])],
+                                           source=f"+ {extra:.1f} s DAG", wall_s=total_cpu / cores + extra,
+                                           observed_wall_s=obs + extra if np.isfinite(obs) else math.nan)])],
                    ignore_index=True)
     df["cores"] = cores
-    df["wall_s"] = df["wall_s"].fillna(df["cpu_s"] / cores)
     return df
 
 
@@ -947,7 +974,6 @@ def md_table(df, cols=None, floatfmt="{:.3g}"):
 # ----------------------------------------------------------------------------- configuration
 
 DEFAULTS = {
-    "threads": 1,
     "problems": {
         "example": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 0.825, "lambdaR": 0.975},
         "extensile": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 1.15, "lambdaR": 1.05},
@@ -982,6 +1008,7 @@ DEFAULTS = {
     },
     "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000},
     "overhead": {"repeats": 5, "points_per_surface": 500},
+    "cost": {"tsv_dir": "results/benchmarks/jobs", "cores": 2},
     "targets": {"speedup_vs_overdamped": 100.0, "default_solve_s": 1.0, "solve_50k_s": 60.0,
                 "study_s": 900.0},
 }
@@ -1023,6 +1050,36 @@ SOLVER_STYLE = {
     "fire": dict(color="C2", marker=None, label="FIRE (JAX-MD parameters)"),
     "lbfgs": dict(color="C4", marker=None, label="L-BFGS (scipy)"),
 }
+
+
+def save_figure(fig, path, **kw):
+    """``fig.savefig`` to a temporary name in the same directory, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, **kw)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path, text):
+    """Write ``text`` to a temporary name in the same directory, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
 
 
 def _mpl():
@@ -1091,7 +1148,7 @@ def plot_accuracy(summary, trace, path, alpha_tol=1e-4, force_tol=1e-6, paper_to
     axes[0, 0].plot([], [], "D", color="C0", mec="k", ms=7, label="Newton at default force_tol 1e-6")
     fig.legend(loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -1125,7 +1182,7 @@ def plot_resolution(tab, runs, path, rec=None):
         if rec is not None:
             a.axvline(rec, color="0.6", ls="--", lw=0.8)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -1164,7 +1221,7 @@ def plot_scaling(df, fits, path, target=None):
     ax.set_ylabel("memory (MB)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 
@@ -1218,9 +1275,12 @@ def gather(study, inp, out, params, log=print):
         newton = acc[(acc["solver"] == "newton") & np.isclose(acc["tol"], params.force_tol)]
         solve_s = float(newton["cpu_s"].mean())
         tsv = read_job_tsvs(params.tsv_dir) if Path(params.tsv_dir).is_dir() else None
+        dag = "snakemake -n (shipped study DAG)"
+        dag_s = float(by.loc[dag, "cpu_min_s"]) if dag in by.index else 0.0
         cost = study_cost(params.n_runs, params.n_meshes, params.n_base, per_job, solve_s,
                           float(meta.get("base_mesh_s", math.nan)) + max(o3d, 0.0),
-                          float(meta.get("cut_mesh_s", math.nan)), cores=params.cores, tsv=tsv)
+                          float(meta.get("cut_mesh_s", math.nan)), cores=params.cores, tsv=tsv, dag_s=dag_s)
+        cost["dag_s"] = dag_s
         cost["per_job_overhead_s"] = per_job
         cost["solve_model_s"] = solve_s
         atomic_write_parquet(cost, out.table)

@@ -977,14 +977,14 @@ def fig_heatmap(summary, quantity="alpha_ratio", band=None, marked=None, title="
     """Figs. 3a (mean, phase lines, marked points) and 3b (``std=True``)."""
     _theme()
     value = "alpha_ratio_std" if std else _summary_value(quantity)
-    fig, ax = plt.subplots(layout="constrained", figsize=(4.4, 4.6))
+    fig, ax = plt.subplots(layout="constrained", figsize=(5.0, 4.7))
     Z = draw_heatmap(ax, summary.assign(converged=True), value, quantity, band=band, marked=marked,
                      missing_text="n<2" if std else "n.c.")
     _colorbar(fig, ax, quantity, cax=False, fraction=0.05, pad=0.04)
     if band is not None:
-        title += (f"; white lines: ${ALPHA}={band[0]:g}$ and ${band[1]:g}$ separate over- "
-                  "(below), proper and under-closure (above)")
-    ax.set_title(wrap(title, 62), fontsize=7)
+        title += (f"; white lines at ${ALPHA}={band[0]:g}$ and ${band[1]:g}$: "
+                  "over- (below) | proper | under-closure (above)")
+    ax.set_title(wrap(title, 78), fontsize=7)
     _notes(fig, summary, [Z], "no value (n<2)" if std else "no converged run")
     return fig
 

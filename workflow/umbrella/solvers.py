@@ -200,9 +200,7 @@ def _factor_shifted(H, shift, free, n):
         out = lu.solve(r)
         return out if np.all(np.isfinite(out)) else None
 
-    solve = _on_free_dofs(raw, free, n)
-    solve.raw = raw
-    return solve, pd
+    return _on_free_dofs(raw, free, n), pd
 
 
 def _gershgorin(H):
@@ -248,8 +246,9 @@ def _cg_solver(H, shift, free, n, precond=None, maxiter=200):
     """A ``solve`` like :func:`_factor_shifted`'s, by PCG.
 
     ``precond`` acts on free-DOF vectors (default Jacobi).  Used for the
-    well-conditioned early flow steps and, with the last factorisation as
-    preconditioner, for Newton steps whose Hessian changed little.
+    well-conditioned early flow steps.  (Preconditioning later Newton steps
+    with the previous factorisation was measured and dropped: it needed more
+    triangular solves than a fresh factorisation costs.)
     """
     A = (H + shift * sp.identity(H.shape[0], format="csr")).tocsr()
     if free is not None:
@@ -263,7 +262,7 @@ def _cg_solver(H, shift, free, n, precond=None, maxiter=200):
 
 def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shrink=0.25,
                  h_max=1e12, rigid_shift=1e-9, max_rel_step=None, path_tol=None, cg_cond=1e3,
-                 reuse_lu=6, log=None, callback=None):
+                 log=None, callback=None):
     """Implicit gradient flow with growing step, ending as Newton's method.
 
     Solves ``(H + I/h) d = -g`` (sparse LU) and accepts ``x + t d`` for the
@@ -302,8 +301,8 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     it = 0
     rejects = 0
     n_projected = 0
-    n_cg = n_lu = n_reused = 0
-    last_lu = None
+    n_cg = n_lu = 0
+    sticky_projected = False
     last_step = 0.0
     msg, ok = None, False
     while True:
@@ -329,16 +328,14 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             solve = _cg_solver(H, shift, free, n)
             d = solve(-g)
             n_cg += d is not None
-        elif reuse_lu and last_lu is not None:
-            # Newton phase: the last factorisation preconditions CG on the
-            # new system; a handful of iterations replace a refactorisation
-            solve = _cg_solver(H, shift, free, n, precond=last_lu, maxiter=reuse_lu)
-            d = solve(-g)
-            n_reused += d is not None
-        if d is None:
+        if d is None and sticky_projected and h < 1e4:
+            # the true Hessian was indefinite last time and we are still in
+            # the flow phase: go straight to the projected blocks
+            pd = False
+        elif d is None:
             solve, pd = _factor_shifted(H, shift, free, n)
             n_lu += 1
-            last_lu = solve.raw if (solve is not None and pd) else None
+            sticky_projected = not pd
         else:
             pd = True
         if not pd:
@@ -347,7 +344,6 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             solve, pd = _factor_shifted(model.hessian(x, projected=True), shift, free, n)
             n_projected += 1
             n_lu += 1
-            last_lu = solve.raw if solve is not None else None
             d = solve(-g) if solve is not None else None
         elif d is None:
             d = solve(-g) if solve is not None else None
@@ -405,7 +401,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             msg = (f"stalled: no acceptable step (round-off level) at "
                    f"max|F| {fmax:.3e} > force_tol {force_tol:g}")
             break
-    msg += f"; {n_lu} factorisations, {n_cg + n_reused} CG solves"
+    msg += f"; {n_lu} factorisations, {n_cg} CG solves"
     if n_projected:
         msg += f"; {n_projected} projected-Hessian steps"
     if rejects:
@@ -419,7 +415,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
 def relax(model, x0, solver="newton", **kw):
     """Dispatch to :func:`relax_newton` or :func:`relax_overdamped` by name."""
     if solver == "newton":
-        keys = {"force_tol", "max_iter", "h0", "grow", "shrink", "max_rel_step", "path_tol", "cg_cond", "reuse_lu",
+        keys = {"force_tol", "max_iter", "h0", "grow", "shrink", "max_rel_step", "path_tol", "cg_cond",
                 "log", "callback"}
         return relax_newton(model, x0, **{k: v for k, v in kw.items() if k in keys})
     if solver == "overdamped":
