@@ -200,9 +200,6 @@ def test_figure_and_benchmark_writers_are_atomic():
     assert not hits, "non-atomic writes:\n" + "\n".join(hits)
 
 
-@pytest.mark.xfail(strict=True, reason="umbrella.plots.save calls fig.savefig(png/pdf) on the "
-                   "final names: an error mid-write leaves a partial figure (fix in plots.py: "
-                   "savefig to a temporary file in the same directory, then os.replace)")
 def test_figure_save_is_atomic(tmp_path, monkeypatch):
     import matplotlib
 

@@ -16,6 +16,7 @@ file under the final name.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -45,6 +46,31 @@ def _json_default(o):
     raise TypeError(f"meta value of type {type(o).__name__} is not JSON-serialisable")
 
 
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path beside ``path``; rename it over ``path`` on success.
+
+    The one primitive behind every output of the workflow (tables, meshes,
+    figures, text): the data go to ``.<name>.<random><suffix>`` in the same
+    directory and are moved into place with ``os.replace`` only when the
+    block finished, so an interrupted or failing job never leaves a
+    half-written file under the final name (and never leaves the temporary).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
 def atomic_write_parquet(df, path, metadata: dict | None = None) -> None:
     """Write ``df`` (a DataFrame, index dropped, or a pyarrow Table) to ``path`` atomically.
 
@@ -65,19 +91,10 @@ def atomic_write_parquet(df, path, metadata: dict | None = None) -> None:
                 raise ValueError(f"metadata key {k!r} is reserved")
             kv[key] = json.dumps(v, default=_json_default).encode()
         table = table.replace_schema_metadata(kv)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            pq.write_table(table, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        pq.write_table(table, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def read_parquet_checked(path, columns=None) -> tuple[pd.DataFrame, dict]:

@@ -170,9 +170,12 @@ def _suptitle(fig, text, fontsize=8):
 
 
 def save(fig, png, pdf):
-    """Write ``fig`` as PNG and PDF and close it."""
-    fig.savefig(png, dpi=DPI)
-    fig.savefig(pdf, dpi=DPI)
+    """Write ``fig`` as PNG and PDF (each atomically) and close it."""
+    from .meshio import atomic_path
+
+    for path, fmt in ((png, "png"), (pdf, "pdf")):
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=DPI, format=fmt)
     plt.close(fig)
 
 
