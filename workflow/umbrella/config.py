@@ -205,6 +205,13 @@ def validate(cfg):
             raise ConfigError(f"metrics.{key}: fractions of z_max must lie in [0, 1], got [{a}, {b}]")
     _check_path_spelling(cfg)
     _check_outline(cfg["geometry"])
+    # a scene carries only the settings of the effects it uses, so that a
+    # default of an unused effect is not a parameter of its runs (changing
+    # the contact defaults must not rerun the baseline)
+    for scene in cfg["scenes"].values():
+        for effect in ("contact", "pin", "trajectory"):
+            if effect not in scene["effects"]:
+                scene.pop(effect, None)
     return cfg
 
 
