@@ -137,7 +137,8 @@ benchmarks:
     alpha_tol: 1.0e-4           # "same accuracy": |alpha ratio - reference| below this
     force_tol: 1.0e-6
     repeats: 3                  # untraced repeats of each Newton variant (min and median)
-    plain_newton: true          # also growing-step Newton without path control
+    plain_newton: true          # variant if relax.path_rtol is set: plain growing-step Newton
+    path_rtol: 0.1              # variant if relax.path_rtol is null: path-controlled implicit flow
     newton_tols: [1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7, 1.0e-8, 1.0e-9, 1.0e-10]
     overdamped: {dt: 0.01, tols: [1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7], max_steps: 2000000,
                  cpu_s: 120.0, record_every: 2000}

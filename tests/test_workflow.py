@@ -184,9 +184,6 @@ def test_only_atomic_writers():
     assert not hits, "non-atomic writes:\n" + "\n".join(hits)
 
 
-@pytest.mark.xfail(strict=True, reason="figure and benchmark outputs are written straight to "
-                   "their final names (fig.savefig(path), Path.write_text) in plots.py, "
-                   "scene_plots.py, bench.py, scripts/bench_summary.py")
 def test_figure_and_benchmark_writers_are_atomic():
     """Same rule for the figure and benchmark modules: a direct write must go to a
     temporary name (then os.replace)."""

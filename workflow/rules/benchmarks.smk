@@ -86,6 +86,16 @@ rule bench_mesh:
         "../scripts/bench_mesh.py"
 
 
+# the meshes of the scaling-only sizes, so their long solves can start first
+ruleorder: bench_mesh_large > bench_mesh
+
+
+use rule bench_mesh as bench_mesh_large with:
+    wildcard_constraints:
+        npts=BENCH_LARGE_RE,
+    priority: 10
+
+
 # study 1: one job per parameter point
 rule bench_accuracy:
     input:

@@ -355,9 +355,16 @@ def accuracy_study(mesh, problem, cfg, relax_cfg=None, metrics_cfg=None, log=pri
     traces.append(trace)
     rows += r
     log(f"[{name}] reference alpha ratio {ref_m['alpha_ratio']:.6f}, energy {ref.energy:.10g}")
-    if cfg.get("plain_newton", True) and "path_tol" in opts:
-        popts = newton_options(relax_cfg, model, x0, plain=True)
-        _, trace, r, _ = _newton_sweep(model, x0, mesh, tr, popts, newton_tols, repeats, "newton_plain",
+    # the other Newton variant: plain growing steps if the default follows the
+    # flow (relax.path_rtol set), else path control at `path_rtol`
+    variant = None
+    if "path_tol" in opts and cfg.get("plain_newton", True):
+        variant = ("newton_plain", newton_options(relax_cfg, model, x0, plain=True))
+    elif "path_tol" not in opts and cfg.get("path_rtol"):
+        variant = ("newton_path", newton_options({**dict(relax_cfg or {}), "path_rtol": cfg["path_rtol"]},
+                                                 model, x0))
+    if variant is not None:
+        _, trace, r, _ = _newton_sweep(model, x0, mesh, tr, variant[1], newton_tols, repeats, variant[0],
                                        metrics_cfg, log, name)
         traces.append(trace)
         rows += r
@@ -985,7 +992,8 @@ DEFAULTS = {
         "alpha_tol": 1.0e-4,
         "force_tol": 1.0e-6,
         "repeats": 3,
-        "plain_newton": True,
+        "plain_newton": True,         # variant when the default has path control
+        "path_rtol": 0.1,             # variant when it has not (relax.path_rtol: null)
         "newton_tols": [1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7, 1.0e-8, 1.0e-9, 1.0e-10],
         "overdamped": {"dt": 0.01, "tols": [1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7], "max_steps": 2000000,
                        "cpu_s": 120.0, "record_every": 2000},
@@ -1043,8 +1051,9 @@ def angle_str(a):
 # ----------------------------------------------------------------------------- figures
 
 SOLVER_STYLE = {
-    "newton": dict(color="C0", marker="o", label="implicit flow / Newton (default, path_rtol)"),
+    "newton": dict(color="C0", marker="o", label="implicit flow / Newton (default solver)"),
     "newton_plain": dict(color="C9", marker=".", label="plain growing-step Newton (path_rtol null)"),
+    "newton_path": dict(color="C9", marker=".", label="implicit flow with path control (path_rtol 0.1)"),
     "overdamped": dict(color="C3", marker=None, label="overdamped, dt 0.01 (paper)"),
     "euler": dict(color="C1", marker=None, label="explicit Euler, largest stable dt"),
     "fire": dict(color="C2", marker=None, label="FIRE (JAX-MD parameters)"),
@@ -1053,33 +1062,19 @@ SOLVER_STYLE = {
 
 
 def save_figure(fig, path, **kw):
-    """``fig.savefig`` to a temporary name in the same directory, then ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
+    """``fig.savefig`` through :func:`umbrella.meshio.atomic_path` (temporary name, then rename)."""
+    from .meshio import atomic_path
+
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, **kw)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def write_text_atomic(path, text):
-    """Write ``text`` to a temporary name in the same directory, then ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    """Write ``text`` through :func:`umbrella.meshio.atomic_path`."""
+    from .meshio import atomic_path
+
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
 
 
 def _mpl():

@@ -681,23 +681,10 @@ def render(inputs, params, out_png, out_gif=None, log=print):
 
 def _save_atomic(write, path):
     """``write(tmp)`` to a temporary name beside ``path``, then rename it over ``path``."""
-    import os
-    import tempfile
-    from pathlib import Path
+    from .meshio import atomic_path
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def render_job(smk, log):
