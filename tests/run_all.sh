@@ -8,6 +8,7 @@ export MPLBACKEND=Agg
 python -m pytest -q -p no:cacheprovider tests
 # the workflow itself: dry run of the full paper config, lint, tiny end-to-end run
 snakemake -n --quiet rules > /dev/null
+snakemake benchmarks -n --quiet rules > /dev/null
 snakemake --lint
 out=$(mktemp -d)
 snakemake --cores 2 --configfile config/test.yaml --directory "$out" --quiet rules
