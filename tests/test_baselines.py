@@ -104,3 +104,55 @@ def test_unknown_baseline_is_refused(tiny):
     _, model, x0, _ = tiny
     with pytest.raises(ValueError, match="accepted: lbfgs, fire, euler"):
         B.relax_baseline(model, x0, "gd")
+
+
+# ----------------------------------------------------------------------------- benchmark helpers
+
+def test_stopwatch_catches_the_papers_stopping_states_exactly(tiny):
+    """One overdamped run at the smallest tol gives the states the paper's rule stops in
+    for every larger tol (what the accuracy study relies on)."""
+    from umbrella import bench
+    from umbrella.solvers import relax_overdamped
+
+    _, model, x0, _ = tiny
+    tols = [3e-3, 1e-3]
+    tr = bench.Tracer(model, None, None)
+    sw = bench.StopWatchModel(model, 0.01, tols, tr)
+    relax_overdamped(sw, x0, dt=0.01, tol=tols[-1], max_steps=50_000)
+    for tol in tols:
+        alone = relax_overdamped(model, x0, dt=0.01, tol=tol, max_steps=50_000)
+        assert alone.success
+        assert sw.hits[tol]["step"] == alone.nit
+        np.testing.assert_allclose(sw.hits[tol]["x"], alone.x, rtol=0, atol=1e-12)
+
+
+def test_cpu_clock_is_restored_and_phase_timer_unpatches(tiny):
+    import scipy.sparse.linalg as spla
+
+    from umbrella import bench, solvers
+
+    _, model, x0, _ = tiny
+    before = (solvers.time, B.time, spla.splu, solvers._pcg)
+    with bench.PhaseTimer(model) as pt:
+        r, cpu, wall = bench.timed(relax_newton, model, x0, force_tol=1e-6)
+    assert (solvers.time, B.time, spla.splu, solvers._pcg) == before
+    assert "hessian" not in model.__dict__ and "gradient" not in model.__dict__
+    assert r.success and cpu > 0 and wall > 0
+    assert pt.n["factorisation"] >= 1 and pt.t["factorisation"] > 0
+    assert sum(pt.t.values()) <= cpu * 1.05 + 1e-3
+
+
+def test_resolution_and_scaling_tables():
+    from umbrella import bench
+
+    rows = [dict(points_per_surface=n, replicate=i, n_points=2 * n, alpha_ratio=a + 0.001 * i,
+                 height_ratio=1.0, radius_rim_ratio=0.9, radius_widest_ratio=0.9, cpu_s=1e-4 * n,
+                 wall_s=1e-4 * n, iterations=10, converged=True, factorisations=10, factorisation_s=5e-5 * n,
+                 assembly_s=1e-5 * n, cg_s=0.0, line_search_s=1e-6 * n, peak_rss_mb=0.1 * n, factor_nnz=50 * n)
+            for n, a in ((500, 0.3), (1000, 0.05), (2000, 0.012), (4000, 0.01)) for i in range(3)]
+    tab, rec = bench.resolution_table(rows, alpha_tol=0.01)
+    assert rec == 2000 and tab.loc[tab["recommended"], "points_per_surface"].tolist() == [2000]
+    assert bench.resolution_table(rows, alpha_tol=1e-4)[1] is None   # not converged: no recommendation
+    df, fits = bench.scaling_table([r for r in rows if r["replicate"] == 0], fit_from=500)
+    b = fits.set_index("quantity").loc["cpu_s", "exponent"]
+    assert b == pytest.approx(1.0)

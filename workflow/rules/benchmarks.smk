@@ -220,6 +220,7 @@ rule bench_gather_accuracy:
 rule bench_resolution:
     input:
         rows=BENCH_RES_FILES,
+        extra=[f"results/benchmarks/solve/n{n}/mesh0.parquet" for n in BENCH_LARGE_N],
     output:
         table="results/benchmarks/resolution.parquet",
         runs="results/benchmarks/resolution_runs.parquet",
@@ -277,6 +278,11 @@ rule bench_study_cost:
         n_runs=len(RUNS),
         n_meshes=len(MESHES),
         n_base=N_REPLICATES,
+        jobs=(
+            [f"runs/{C.run_stem(r)}" for r in RUNS]
+            + [f"meshes/{c}_{a}/mesh{i}" for c, a, i in MESHES]
+            + [f"meshes/base/mesh{i}" for i in range(N_REPLICATES)]
+        ),
         cores=BENCH["cost"]["cores"],
         force_tol=BENCH["accuracy"]["force_tol"],
         tsv_dir=BENCH["cost"]["tsv_dir"],

@@ -643,22 +643,54 @@ def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print):
+class _CPUCap(Exception):
+    pass
+
+
+def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print,
+                    cpu_cap_s=None):
     """One default solve of ``mesh`` at ``problem``: CPU and wall time, phases, memory, metrics.
 
-    The first solve is timed by phase (:class:`PhaseTimer`); ``repeats - 1``
-    further solves give min and median.  Memory: RSS before the solve and
+    The first solve is timed by phase (:class:`PhaseTimer`) and logs every
+    iteration; ``repeats - 1`` further solves give min and median.
+    ``cpu_cap_s`` stops the first solve (from its per-iteration log hook)
+    once it has used that much CPU time: the row then has
+    ``converged=False``, the iterations and phase times so far and the
+    metrics of the last accepted state.  Memory: RSS before the solve and
     the process's peak RSS after it (run it in a fresh process -- a
     Snakemake job -- for a meaningful peak).
     """
     model, x0, _ = problem_model(mesh, problem)
     opts = newton_options(relax_cfg, model, x0)
     rss0 = rss_mb()
+    last = {"x": np.array(x0, dtype=float), "it": 0}
+    c_start = CLOCK()
+
+    def progress(msg):
+        log(msg)
+        if cpu_cap_s is not None and CLOCK() - c_start > cpu_cap_s:
+            raise _CPUCap(msg)
+
+    def keep(it, x):
+        last["x"], last["it"] = x.copy(), it
+
+    capped = None
     with PhaseTimer(model) as pt:
-        res, cpu0, wall0 = timed(relax_newton, model, x0, force_tol=force_tol, **opts)
+        w0 = time.perf_counter()
+        try:
+            res, cpu0, wall0 = timed(relax_newton, model, x0, force_tol=force_tol, log=progress,
+                                     callback=keep, **opts)
+        except _CPUCap as stop:
+            cpu0, wall0 = CLOCK() - c_start, time.perf_counter() - w0
+            g = model.gradient(last["x"])
+            capped = (f"CPU cap {cpu_cap_s:g} s hit ({stop}); metrics of the state after "
+                      f"iteration {last['it']}")
+            res = _solvers.RelaxResult(x=last["x"], success=False, message=capped, nit=last["it"],
+                                       energy=model.energy(last["x"]), max_force=max_force(g), mean_step=math.nan,
+                                       wall_s=wall0, solver="newton")
     peak = peak_rss_mb()
     cpus, walls = [cpu0], [wall0]
-    for _ in range(max(int(repeats), 1) - 1):
+    for _ in range(0 if capped else max(int(repeats), 1) - 1):
         _, c, w = timed(relax_newton, model, x0, force_tol=force_tol, **opts)
         cpus.append(c)
         walls.append(w)
@@ -674,6 +706,7 @@ def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, me
                points_per_surface=int(mesh["meta"].get("points_per_surface", -1)),
                replicate=int(mesh["meta"].get("index", -1)),
                converged=bool(res.success), message=res.message + note, iterations=res.nit,
+               cpu_capped=capped is not None,
                factorisations=pt.n["factorisation"], cg_solves=pt.n["cg"], max_force=res.max_force,
                energy=res.energy, cpu_s=min(cpus), cpu_first_s=cpus[0], cpu_median_s=float(np.median(cpus)),
                wall_s=min(walls), wall_median_s=float(np.median(walls)),
@@ -696,10 +729,12 @@ def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, me
 def resolution_table(rows, alpha_tol=0.01):
     """Per resolution: mean and std over replicates, error against the finest level.
 
-    Returns ``(table, recommended points_per_surface)``: the smallest level
-    whose mean alpha ratio is within ``alpha_tol`` of the finest level's and
-    whose replicate spread is within ``alpha_tol`` too and whose metrics
-    are defined on every mesh.
+    Returns ``(table, recommended points_per_surface or None)``: the
+    smallest level below the finest whose mean alpha ratio is within
+    ``alpha_tol`` of the finest level's, whose replicate spread is within
+    ``alpha_tol`` too and whose metrics are defined on every mesh; None when
+    no level qualifies (the alpha ratio is not converged in resolution over
+    the levels studied).
     """
     df = pd.DataFrame(rows)
     cols = ["alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio"]
@@ -720,8 +755,8 @@ def resolution_table(rows, alpha_tol=0.01):
     tab = tab.reset_index()
     ok = (tab["alpha_ratio_disc_err"] <= alpha_tol) & (tab["alpha_ratio_std"].fillna(0) <= alpha_tol)
     ok &= (tab["points_per_surface"] < finest) & (tab["metrics_defined"] == tab["meshes"])
-    rec = int(tab.loc[ok, "points_per_surface"].min()) if ok.any() else int(finest)
-    tab["recommended"] = tab["points_per_surface"] == rec
+    rec = int(tab.loc[ok, "points_per_surface"].min()) if ok.any() else None
+    tab["recommended"] = tab["points_per_surface"] == rec if rec is not None else False
     return tab, rec
 
 
@@ -734,6 +769,8 @@ def scaling_table(rows, fit_from=2000):
     df = pd.DataFrame(rows).sort_values("n_points").reset_index(drop=True)
     df["per_factorisation_s"] = df["factorisation_s"] / df["factorisations"].clip(lower=1)
     sel = df["points_per_surface"] >= fit_from
+    if "cpu_capped" in df:  # a solve stopped by its CPU cap has no total time to fit
+        sel &= ~df["cpu_capped"].astype(bool)
     fits = []
     for col in ("cpu_s", "wall_s", "factorisation_s", "per_factorisation_s", "assembly_s", "cg_s",
                 "line_search_s", "peak_rss_mb", "factor_nnz", "iterations"):
@@ -910,7 +947,7 @@ def read_job_tsvs(root):
 
 
 def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_s, cut_mesh_s,
-               cores=2, tsv=None, dag_s=None):
+               cores=2, tsv=None, dag_s=None, jobs=None):
     """Projected wall time of the shipped study on ``cores`` otherwise idle cores.
 
     Model (CPU seconds, i.e. an idle machine): every job pays
@@ -924,6 +961,9 @@ def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_
     Returns a table: one row per job kind and a total.
     """
     rows = []
+    cores = int(cores)
+    if tsv is not None and len(tsv) and jobs is not None:
+        tsv = tsv[tsv["job"].isin(set(jobs))]  # only the jobs of this study
     kinds = (("base_mesh", n_base, base_mesh_s), ("cut_mesh", n_meshes, cut_mesh_s),
              ("relax", n_runs, solve_s))
     for kind, count, work in kinds:
@@ -1014,7 +1054,7 @@ DEFAULTS = {
         "points_per_surface": [1000, 2000, 4000, 8000, 16000, 32000, 50000],
         "fit_from": 2000,
     },
-    "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000},
+    "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "cpu_cap_s": 900.0},
     "overhead": {"repeats": 5, "points_per_surface": 500},
     "cost": {"tsv_dir": "results/benchmarks/jobs", "cores": 2},
     "targets": {"speedup_vs_overdamped": 100.0, "default_solve_s": 1.0, "solve_50k_s": 60.0,
@@ -1147,14 +1187,25 @@ def plot_accuracy(summary, trace, path, alpha_tol=1e-4, force_tol=1e-6, paper_to
     plt.close(fig)
 
 
-def plot_resolution(tab, runs, path, rec=None):
-    """Alpha, height and radius ratios (mean +- std over meshes) and solve time vs resolution."""
+def plot_resolution(tab, runs, path, rec=None, extra=None):
+    """Alpha, height and radius ratios (mean +- std over meshes) and solve time vs resolution.
+
+    ``extra``: single-mesh solves at further resolutions (the scaling-only
+    sizes), drawn as open markers.
+    """
     plt = _mpl()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     x = tab["points_per_surface"].to_numpy(float)
     ax = axes[0]
-    ax.errorbar(x, tab["alpha_ratio_mean"], tab["alpha_ratio_std"], marker="o", capsize=3)
-    ax.scatter(runs["points_per_surface"], runs["alpha_ratio"], s=8, color="0.5", zorder=3)
+    ax.errorbar(x, tab["alpha_ratio_mean"], tab["alpha_ratio_std"], marker="o", capsize=3,
+                label="mean +- std over meshes")
+    ax.scatter(runs["points_per_surface"], runs["alpha_ratio"], s=8, color="0.5", zorder=3, label="single meshes")
+    if extra is not None and len(extra):
+        ax.scatter(extra["points_per_surface"], extra["alpha_ratio"], s=30, facecolors="none",
+                   edgecolors="C0", zorder=3, label="single mesh (scaling sizes)")
+        axes[2].plot(extra["points_per_surface"], extra["cpu_s"], "o", mfc="none", color="C0")
+    ax.axhspan(-0.1, 0.1, color="0.9", zorder=0, label="proper closure band")
+    ax.legend(fontsize=7)
     ax.set_ylabel(r"$\alpha$ ratio")
     ax = axes[1]
     for c, lab in (("height_ratio", "height"), ("radius_rim_ratio", "rim radius"),
@@ -1242,10 +1293,12 @@ def gather(study, inp, out, params, log=print):
     elif study == "resolution":
         runs = _read(inp.rows)
         tab, rec = resolution_table(runs, alpha_tol=params.alpha_tol)
+        extra = _read(inp.extra) if len(inp.extra) else None
         atomic_write_parquet(runs, out.runs)
         atomic_write_parquet(tab, out.table)
-        plot_resolution(tab, runs, out.figure, rec)
-        log(f"recommended points_per_surface: {rec}\n" + md_table(tab))
+        plot_resolution(tab, runs, out.figure, rec, extra=extra)
+        log(f"recommended points_per_surface: {rec} (alpha_tol {params.alpha_tol:g}; None: not converged "
+            "over the levels studied)\n" + md_table(tab))
     elif study == "scaling":
         rows = _read(inp.rows)
         rows = rows[rows["replicate"] == 0]
@@ -1274,7 +1327,8 @@ def gather(study, inp, out, params, log=print):
         dag_s = float(by.loc[dag, "cpu_min_s"]) if dag in by.index else 0.0
         cost = study_cost(params.n_runs, params.n_meshes, params.n_base, per_job, solve_s,
                           float(meta.get("base_mesh_s", math.nan)) + max(o3d, 0.0),
-                          float(meta.get("cut_mesh_s", math.nan)), cores=params.cores, tsv=tsv, dag_s=dag_s)
+                          float(meta.get("cut_mesh_s", math.nan)), cores=params.cores, tsv=tsv, dag_s=dag_s,
+                          jobs=list(params.jobs))
         cost["dag_s"] = dag_s
         cost["per_job_overhead_s"] = per_job
         cost["solve_model_s"] = solve_s
@@ -1318,8 +1372,14 @@ def summary_markdown(inp, targets):
           "alpha_ratio_disc_err", "height_ratio_mean", "height_ratio_std", "radius_rim_ratio_mean",
           "radius_widest_ratio_mean", "cpu_s_mean", "wall_s_mean", "iterations_mean", "recommended"]
     L += [md_table(res[[c for c in rc if c in res.columns]], floatfmt="{:.4g}"), ""]
+    if "recommended" in res and res["recommended"].any():
+        L += [f"Smallest resolution within tolerance of the finest: "
+              f"{int(res.loc[res['recommended'], 'points_per_surface'].iloc[0])} points per surface.", ""]
+    else:
+        L += ["No resolution below the finest is within tolerance of it: the alpha ratio is not "
+              "converged in resolution over the levels studied.", ""]
     L += ["## 3. Scaling", ""]
-    scc = ["points_per_surface", "n_points", "iterations", "factorisations", "cg_solves", "cpu_s", "wall_s",
+    scc = ["points_per_surface", "n_points", "converged", "iterations", "factorisations", "cg_solves", "cpu_s", "wall_s",
            "factorisation_s", "assembly_s", "cg_s", "line_search_s", "triangular_solve_s", "gradient_s",
            "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz"]
     L += [md_table(sc[[c for c in scc if c in sc.columns]]), "", md_table(fits), ""]
@@ -1358,8 +1418,14 @@ def summary_markdown(inp, targets):
           f"{_fmt_s(t_default)} CPU ({_fmt_s(w_default)} wall) -> "
           f"{'MET' if t_default <= targets['default_solve_s'] else 'NOT MET'}",
           f"- {int(big['points_per_surface'])} points per surface ({int(big['n_points'])} points) <= "
-          f"{targets['solve_50k_s']:g} s: {_fmt_s(float(big['cpu_s']))} CPU ({_fmt_s(float(big['wall_s']))} wall), "
-          f"peak RSS {big['peak_rss_mb']:.0f} MB -> {'MET' if big['cpu_s'] <= targets['solve_50k_s'] else 'NOT MET'}",
-          f"- whole study <= {targets['study_s']:g} s: projected {_fmt_s(t_study)} -> "
-          f"{'MET' if t_study <= targets['study_s'] else 'NOT MET'}", ""]
+          f"{targets['solve_50k_s']:g} s: {_fmt_s(float(big['cpu_s']))} CPU ({_fmt_s(float(big['wall_s']))} wall)"
+          + (" -- stopped by the CPU cap, not converged" if bool(big.get("cpu_capped", False)) else "")
+          + f", {int(big['iterations'])} iterations, {int(big['factorisations'])} factorisations, "
+          f"peak RSS {big['peak_rss_mb']:.0f} MB -> "
+          f"{'MET' if big['cpu_s'] <= targets['solve_50k_s'] and big['converged'] else 'NOT MET'}",
+          f"- whole study <= {targets['study_s']:g} s: projected {_fmt_s(t_study)} on {int(cost['cores'].iloc[0])} "
+          f"idle cores from CPU times ({total['source'].iloc[0] if len(total) else ''}; "
+          f"{'; '.join(cost.loc[cost['kind'] != 'total', 'source'].astype(str))}); "
+          f"as observed (wall, shared machine): {_fmt_s(float(total['observed_wall_s'].iloc[0]) if len(total) else math.nan)}"
+          f" -> {'MET' if t_study <= targets['study_s'] else 'NOT MET'}", ""]
     return "\n".join(L)
