@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 
-from .solvers import RelaxResult, _record, max_force
+from .solvers import RelaxResult, _record, max_force, stop_message
 
 BASELINES = ("lbfgs", "fire", "euler")
 
@@ -220,12 +220,8 @@ def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, 
             log(f"fire step {step}: max|F| {max_force(-F):.3e}, dt {dt:.3g}, resets {resets}")
     E = model.energy(x)
     fmax = max_force(-F)
-    if status == "ok":
-        ok, msg = True, f"max|F| {fmax:.3e} <= force_tol {force_tol:g} after {step} steps ({resets} restarts)"
-    elif status == "wall":
-        ok, msg = False, f"wall-time limit hit after {step} steps with max|F| {fmax:.3e} > force_tol {force_tol:g}"
-    else:
-        ok, msg = False, f"step cap {max_steps} hit with max|F| {fmax:.3e} > force_tol {force_tol:g}"
+    ok, msg = stop_message(status, step, max_steps, f"max|F| {fmax:.3e} <= force_tol {force_tol:g}",
+                           f"max|F| {fmax:.3e} > force_tol {force_tol:g}", f" ({resets} restarts)")
     return _finish(x, -F, E, ok, msg, step, mean_step, t0, "fire", hist)
 
 
@@ -294,14 +290,8 @@ def relax_euler(model, x0, force_tol=1e-6, dt=None, safety=1.9, max_steps=10_000
     fmax = max_force(g)
     lam_s = f", lambda_max {lam:.4g}" if lam is not None else ""
     note = f" (dt {dt0:.4g}{lam_s}" + (f", halved {halvings}x after energy rose)" if halvings else ")")
-    if status == "ok":
-        ok, msg = True, f"max|F| {fmax:.3e} <= force_tol {force_tol:g} after {step} steps" + note
-    elif status == "wall":
-        ok, msg = False, f"wall-time limit hit after {step} steps with max|F| {fmax:.3e} > force_tol {force_tol:g}" + note
-    elif status is None:
-        ok, msg = False, f"step cap {max_steps} hit with max|F| {fmax:.3e} > force_tol {force_tol:g}" + note
-    else:
-        ok, msg = False, status + note
+    ok, msg = stop_message(status, step, max_steps, f"max|F| {fmax:.3e} <= force_tol {force_tol:g}",
+                           f"max|F| {fmax:.3e} > force_tol {force_tol:g}", note)
     hist["dt_initial"] = [dt0]
     return _finish(x, g, E, ok, msg, step, mean_step, t0, "euler", hist)
 

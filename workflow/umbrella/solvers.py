@@ -74,6 +74,21 @@ def max_force(g):
     return float(np.sqrt(np.max(np.einsum("ij,ij->i", g, g)))) if len(g) else 0.0
 
 
+def stop_message(status, step, max_steps, met, unmet, note=""):
+    """``(success, message)`` of an explicit iteration from how its loop ended.
+
+    ``status`` is "ok" (criterion met), "wall" (wall-time limit), None (step
+    cap) or a reason string; ``met``/``unmet`` describe the criterion.
+    """
+    if status == "ok":
+        return True, f"{met} after {step} steps{note}"
+    if status == "wall":
+        return False, f"wall-time limit hit after {step} steps ({unmet}){note}"
+    if status is None:
+        return False, f"step cap {max_steps} hit ({unmet}){note}"
+    return False, status + note
+
+
 def _record(hist, **kw):
     for k, v in kw.items():
         hist.setdefault(k, []).append(v)
@@ -141,14 +156,8 @@ def relax_overdamped(model, x0, dt=0.01, tol=1e-6, max_steps=1_000_000, check_ev
     g = model.gradient(x)
     E = model.energy(x)
     notes = f"; dt reduced to {dt_notes[-1]:g} after energy rose ({len(dt_notes)}x)" if dt_notes else ""
-    if status == "ok":
-        ok, msg = True, f"mean step {mean_step:.3e} < tol {tol:g} after {step} steps" + notes
-    elif status == "wall":
-        ok, msg = False, f"wall-time limit hit after {step} steps (mean step {mean_step:.3e} >= tol {tol:g})" + notes
-    elif status is None:
-        ok, msg = False, f"step cap {max_steps} hit (mean step {mean_step:.3e} >= tol {tol:g})" + notes
-    else:
-        ok, msg = False, status + notes
+    ok, msg = stop_message(status, step, max_steps, f"mean step {mean_step:.3e} < tol {tol:g}",
+                           f"mean step {mean_step:.3e} >= tol {tol:g}", notes)
     return RelaxResult(x=x, success=ok, message=msg, nit=step, energy=E, max_force=max_force(g),
                        mean_step=mean_step, wall_s=time.perf_counter() - t0, solver="overdamped",
                        history=hist)
