@@ -5,16 +5,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
 from umbrella.jobs import open_log  # noqa: E402
 
-with open_log(snakemake.log[0]) as log:  # noqa: F821
+with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     import pandas as pd
 
     from umbrella.bench import solve_benchmark
     from umbrella.jobs import mesh_prefix
     from umbrella.meshio import atomic_write_parquet, load_mesh
-
-    def say(msg):
-        log(msg)
-        print(msg, flush=True)
 
     smk = snakemake  # noqa: F821
     scfg = smk.params.solve

@@ -13,8 +13,9 @@ import traceback
 
 
 @contextlib.contextmanager
-def open_log(path):
-    """Context giving a ``log(str)`` callable that appends timestamped lines.
+def open_log(path, echo=False):
+    """Context giving a ``log(str)`` callable that appends timestamped lines
+    (and prints them too with ``echo``, for long benchmark jobs).
 
     An exception inside the block is written to the log with its traceback
     and re-raised, so the job fails with the reason in its log file.
@@ -25,6 +26,8 @@ def open_log(path):
     def log(msg):
         fh.write(f"[{time.perf_counter() - t0:9.3f}s] {msg}\n")
         fh.flush()
+        if echo:
+            print(msg, flush=True)
 
     try:
         yield log
