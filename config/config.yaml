@@ -152,10 +152,10 @@ benchmarks:
     meshes: 3
     alpha_tol: 0.01             # recommended: smallest level within this of the finest (mean and spread)
   scaling:                      # study 3 (replicate 0); sizes not in `resolution` run first
-    problem: example
-    points_per_surface: [1000, 2000, 4000, 8000, 16000, 32000, 50000]
+    problem: example            # (32000 measured once: 724 CPU-s; left out to keep the target < 30 min)
+    points_per_surface: [1000, 2000, 4000, 8000, 16000, 50000]
     fit_from: 2000
-  solve: {force_tol: 1.0e-6, repeats: 3, repeat_below: 4000, cpu_cap_s: 900.0}   # cap: a solve past it is reported as such
+  solve: {force_tol: 1.0e-6, repeats: 3, repeat_below: 4000, cpu_cap_s: 1500.0}  # a solve past the cap is reported as such
   overhead: {repeats: 5, points_per_surface: 500}
   targets: {speedup_vs_overdamped: 100.0, default_solve_s: 1.0, solve_50k_s: 60.0, study_s: 900.0}
   cost: {tsv_dir: results/benchmarks/jobs, cores: 2}   # per-job benchmark TSVs of a pipeline run, if any

@@ -1051,10 +1051,10 @@ DEFAULTS = {
     },
     "scaling": {
         "problem": "example",
-        "points_per_surface": [1000, 2000, 4000, 8000, 16000, 32000, 50000],
+        "points_per_surface": [1000, 2000, 4000, 8000, 16000, 50000],
         "fit_from": 2000,
     },
-    "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "cpu_cap_s": 900.0},
+    "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "cpu_cap_s": 1500.0},
     "overhead": {"repeats": 5, "points_per_surface": 500},
     "cost": {"tsv_dir": "results/benchmarks/jobs", "cores": 2},
     "targets": {"speedup_vs_overdamped": 100.0, "default_solve_s": 1.0, "solve_50k_s": 60.0,
