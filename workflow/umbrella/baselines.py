@@ -149,6 +149,18 @@ def relax_lbfgs(model, x0, force_tol=1e-6, max_iter=200_000, maxcor=10, wall_lim
                    t0, "lbfgs", hist)
 
 
+def _should_stop(fmax, force_tol, step, max_steps, t0, wall_limit):
+    """``(stop, status)`` at the head of an explicit loop: "ok" when max|F| <= force_tol,
+    None at the step cap, "wall" past the wall-time limit (see solvers.stop_message)."""
+    if fmax <= force_tol:
+        return True, "ok"
+    if step >= max_steps:
+        return True, None
+    if wall_limit is not None and time.perf_counter() - t0 > wall_limit:
+        return True, "wall"
+    return False, None
+
+
 def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, record_every=100,
                callback=None, log=None, log_every=10_000, **params):
     """FIRE descent (JAX-MD's ``fire_descent``, unit masses) until ``max|F| <= force_tol``.
@@ -170,13 +182,8 @@ def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, 
     mean_step = np.inf
     while True:
         fmax = max_force(-F)
-        if fmax <= force_tol:
-            status = "ok"
-            break
-        if step >= max_steps:
-            break
-        if wall_limit is not None and time.perf_counter() - t0 > wall_limit:
-            status = "wall"
+        stop, status = _should_stop(fmax, force_tol, step, max_steps, t0, wall_limit)
+        if stop:
             break
         # velocity Verlet (mass 1); a step that overflows is undone
         with np.errstate(over="ignore", invalid="ignore"):
@@ -250,13 +257,8 @@ def relax_euler(model, x0, force_tol=1e-6, dt=None, safety=1.9, max_steps=10_000
     mean_step = np.inf
     while True:
         fmax = max_force(g)
-        if fmax <= force_tol:
-            status = "ok"
-            break
-        if step >= max_steps:
-            break
-        if wall_limit is not None and time.perf_counter() - t0 > wall_limit:
-            status = "wall"
+        stop, status = _should_stop(fmax, force_tol, step, max_steps, t0, wall_limit)
+        if stop:
             break
         with np.errstate(over="ignore", invalid="ignore"):
             dx = -dt * g
