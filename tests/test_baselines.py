@@ -129,13 +129,15 @@ def test_stopwatch_catches_the_papers_stopping_states_exactly(tiny):
 def test_cpu_clock_is_restored_and_phase_timer_unpatches(tiny):
     import scipy.sparse.linalg as spla
 
-    from umbrella import bench, solvers
+    from umbrella import bench, cholesky, solvers
 
     _, model, x0, _ = tiny
-    before = (solvers.time, B.time, spla.splu, solvers._pcg)
+    CA = cholesky.CholeskyAnalysis
+    before = (solvers.time, B.time, spla.splu, solvers._pcg, CA.factor, CA.__init__)
     with bench.PhaseTimer(model) as pt:
         r, cpu, wall = bench.timed(relax_newton, model, x0, force_tol=1e-6)
-    assert (solvers.time, B.time, spla.splu, solvers._pcg) == before
+    assert (solvers.time, B.time, spla.splu, solvers._pcg, CA.factor, CA.__init__) == before
+    assert pt.n["analysis"] == 1 and pt.fill and min(pt.fill) > 0
     assert "hessian" not in model.__dict__ and "gradient" not in model.__dict__
     assert r.success and cpu > 0 and wall > 0
     assert pt.n["factorisation"] >= 1 and pt.t["factorisation"] > 0

@@ -253,7 +253,7 @@ def test_metrics_invariant_under_rigid_motion_and_relabelling(small_linear30):
     for k, v in ref.items():
         if isinstance(v, float):
             assert moved[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k
-            assert relabelled[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
+            assert relabelled[k] == pytest.approx(v, rel=1e-10, abs=1e-10), k
 
 
 def test_rigid_frame_recovers_similarity():

@@ -97,6 +97,14 @@ properties:
         type: [number, "null"]
         exclusiveMinimum: 0
         default: null
+      linear_solver:
+        description: >
+          newton only: how each implicit step's linear system is solved --
+          cholesky (multifrontal sparse Cholesky, proves positive
+          definiteness; default) or superlu (scipy's sparse LU, the slower
+          reference)
+        enum: [cholesky, superlu]
+        default: cholesky
       max_iter: {type: integer, minimum: 1, default: 500}
       dt: {type: number, exclusiveMinimum: 0, default: 0.01}
       tol: {type: number, exclusiveMinimum: 0, default: 1.0e-6}

@@ -58,7 +58,7 @@ from .solvers import max_force, relax_newton, relax_overdamped
 
 TRACE_METRICS = ("alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio")
 CLOCK = time.process_time
-NEWTON_KEYS = ("max_iter", "h0", "grow", "shrink", "max_rel_step", "cg_cond", "reuse_lu")
+NEWTON_KEYS = ("max_iter", "h0", "grow", "shrink", "max_rel_step", "cg_cond", "linear_solver")
 
 
 class _CPUTime:
@@ -536,15 +536,17 @@ class PhaseTimer:
     """Times the phases of :func:`relax_newton` from the outside (CPU seconds).
 
     Wraps the model's ``hessian`` (assembly), ``energy_change`` (line
-    search), ``gradient`` and ``energy`` as instance attributes,
-    ``scipy.sparse.linalg.splu`` (factorisation; its ``solve`` outside CG is
-    'triangular solve') and :func:`umbrella.solvers._pcg` ('cg', including
-    the LU-preconditioner applications inside it) for the duration of a
-    ``with`` block.  'other' is the rest (shifted-matrix build and CSC
-    conversion, Gershgorin bound, bookkeeping).
+    search), ``gradient`` and ``energy`` as instance attributes, and for the
+    duration of a ``with`` block the linear algebra: the Cholesky's symbolic
+    analysis ('analysis', once per run) and numeric factorisation
+    ('factorisation'; SuperLU's ``splu`` too when that solver is chosen),
+    their ``solve`` outside CG ('triangular_solve') and
+    :func:`umbrella.solvers._pcg` ('cg').  'other' is the rest
+    (shifted-matrix build, Gershgorin bound, bookkeeping).
     """
 
-    PHASES = ("assembly", "factorisation", "triangular_solve", "cg", "line_search", "gradient", "energy")
+    PHASES = ("assembly", "analysis", "factorisation", "triangular_solve", "cg", "line_search", "gradient",
+              "energy")
 
     def __init__(self, model):
         self.model = model
@@ -563,53 +565,66 @@ class PhaseTimer:
                 self.n[phase] += 1
         return wrapped
 
-    def __enter__(self):
-        import scipy.sparse.linalg as spla
-
-        self._spla = spla
-        self._splu = spla.splu
-        self._pcg = getattr(_solvers, "_pcg", None)
+    def _wrap_factor(self, fn, nnz):
+        """A factorisation wrapper whose result's ``solve`` counts as triangular solve outside CG."""
         timer = self
 
-        class _LU:
-            def __init__(self, lu):
-                self._lu = lu
+        class _Timed:
+            def __init__(self, f):
+                self._f = f
 
             def __getattr__(self, name):
-                return getattr(self._lu, name)
+                return getattr(self._f, name)
 
             def solve(self, *a, **k):
                 if timer.in_cg:
-                    return self._lu.solve(*a, **k)
+                    return self._f.solve(*a, **k)
                 t0 = CLOCK()
                 try:
-                    return self._lu.solve(*a, **k)
+                    return self._f.solve(*a, **k)
                 finally:
                     timer.t["triangular_solve"] += CLOCK() - t0
                     timer.n["triangular_solve"] += 1
 
-        def splu(*a, **k):
+        def wrapped(*a, **k):
             t0 = CLOCK()
             try:
-                lu = timer._splu(*a, **k)
+                f = fn(*a, **k)
             finally:
                 timer.t["factorisation"] += CLOCK() - t0
                 timer.n["factorisation"] += 1
-            timer.fill.append(int(lu.L.nnz + lu.U.nnz))
-            return _LU(lu)
+            if f is None:
+                return None
+            timer.fill.append(nnz(f))
+            return _Timed(f)
+
+        return wrapped
+
+    def __enter__(self):
+        import scipy.sparse.linalg as spla
+
+        from . import cholesky
+
+        self._spla, self._chol = spla, cholesky
+        self._saved = (spla.splu, cholesky.CholeskyAnalysis.factor, cholesky.CholeskyAnalysis.__init__,
+                       getattr(_solvers, "_pcg", None))
+        timer = self
+        spla.splu = self._wrap_factor(self._saved[0], lambda lu: int(lu.L.nnz + lu.U.nnz))
+        factor = self._wrap_factor(self._saved[1], lambda f: f.nnz)
+        cholesky.CholeskyAnalysis.factor = lambda an, A: factor(an, A)
+        cholesky.CholeskyAnalysis.__init__ = self._wrap(self._saved[2], "analysis")
 
         def pcg(*a, **k):
             t0 = CLOCK()
             timer.in_cg = True
             try:
-                return timer._pcg(*a, **k)
+                return timer._saved[3](*a, **k)
             finally:
                 timer.in_cg = False
                 timer.t["cg"] += CLOCK() - t0
                 timer.n["cg"] += 1
 
-        spla.splu = splu
-        if self._pcg is not None:
+        if self._saved[3] is not None:
             _solvers._pcg = pcg
         m = self.model
         for attr, phase in (("hessian", "assembly"), ("energy_change", "line_search"),
@@ -618,9 +633,12 @@ class PhaseTimer:
         return self
 
     def __exit__(self, *exc):
-        self._spla.splu = self._splu
-        if self._pcg is not None:
-            _solvers._pcg = self._pcg
+        spla_splu, factor, init, pcg = self._saved
+        self._spla.splu = spla_splu
+        self._chol.CholeskyAnalysis.factor = factor
+        self._chol.CholeskyAnalysis.__init__ = init
+        if pcg is not None:
+            _solvers._pcg = pcg
         for attr in ("hessian", "energy_change", "gradient", "energy"):
             self.model.__dict__.pop(attr, None)
         return False

@@ -186,30 +186,79 @@ def _on_free_dofs(solve_free, free, n):
     return solve
 
 
-def _factor_shifted(H, shift, free, n):
-    """Factorise ``H + shift I`` on the free DOFs; report positive-definiteness.
+LINEAR_SOLVERS = ("cholesky", "superlu")
 
-    SuperLU in symmetric mode without pivoting computes ``P A P^T = L U`` with
-    ``U``'s diagonal the pivots of ``L D L^T``, so all-positive pivots prove
-    the shifted matrix positive definite (as a Cholesky factorisation would).
-    Returns ``(solve, positive_definite)`` where ``solve(rhs (n,3)) -> (n,3)``
-    or None if singular / not finite.
+
+class ShiftedFactoriser:
+    """Factorises ``H + shift I`` on the free DOFs and says whether it is positive definite.
+
+    ``method='cholesky'`` (default): the multifrontal sparse Cholesky of
+    :mod:`umbrella.cholesky`; its symbolic analysis is done on the first
+    call and kept for every later matrix with a pattern inside it (the
+    Hessian's pattern is fixed by the springs and contact pairs), so each
+    Newton step pays only the numeric factorisation.  A completed
+    factorisation proves positive definiteness; a failed one stops at the
+    first non-positive front.
+    ``method='superlu'``: scipy's SuperLU in symmetric mode without pivoting
+    (``P A P^T = L U``, ``U``'s diagonal the pivots of ``L D L^T``: all
+    positive proves positive definiteness), the solver used before the
+    Cholesky; kept for comparison in the benchmarks.
+    Calling it returns ``(solve, positive_definite)`` with
+    ``solve(rhs (n,3)) -> (n,3)`` or ``None``.
     """
-    A = (H + shift * sp.identity(H.shape[0], format="csr")).tocsc()
-    if free is not None:
-        A = A[free][:, free]
+
+    def __init__(self, method="cholesky"):
+        if method not in LINEAR_SOLVERS:
+            raise ValueError(f"unknown linear_solver {method!r}; accepted: {', '.join(LINEAR_SOLVERS)}")
+        self.method = method
+        self.analysis = None
+        self.n_analyses = 0
+        self.last = None  # free-DOF solve of the last positive definite factorisation
+
+    def __call__(self, H, shift, free, n):
+        A = H + shift * sp.identity(H.shape[0], format="csr")
+        if free is not None:
+            A = A[free][:, free]
+        if self.method == "superlu":
+            solve, pd, raw = _superlu_shifted(A.tocsc(), free, n)
+            if pd:
+                self.last = raw
+            return solve, pd
+        A = A.tocsr()
+        from .cholesky import CholeskyAnalysis, node_graph
+
+        try:
+            if self.analysis is None:
+                raise ValueError("no analysis yet")
+            F = self.analysis.factor(A)
+        except ValueError:  # first call, or a pattern outside the analysed one
+            self.analysis = CholeskyAnalysis(node_graph(A))
+            self.n_analyses += 1
+            F = self.analysis.factor(A)
+        if F is None:
+            return None, False
+
+        def raw(r):
+            out = F.solve(r)
+            return out if np.all(np.isfinite(out)) else None
+
+        self.last = raw
+        return _on_free_dofs(raw, free, n), True
+
+
+def _superlu_shifted(A, free, n):
     try:
         lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options=dict(SymmetricMode=True))
     except RuntimeError:  # exactly singular pivot
-        return None, False
+        return None, False, None
     pd = bool(np.all(lu.U.diagonal() > 0)) and np.array_equal(lu.perm_r, lu.perm_c)
 
     def raw(r):
         out = lu.solve(r)
         return out if np.all(np.isfinite(out)) else None
 
-    return _on_free_dofs(raw, free, n), pd
+    return _on_free_dofs(raw, free, n), pd, raw
 
 
 def _gershgorin(H):
@@ -217,13 +266,19 @@ def _gershgorin(H):
     return float(np.max(np.asarray(abs(H).sum(axis=1)).ravel())) if H.shape[0] else 0.0
 
 
-def _pcg(A, b, precond, rtol=1e-7, maxiter=200):
+def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
     """Preconditioned conjugate gradients for SPD ``A``; ``precond(r) ~ A^-1 r``.
 
     Returns None on negative curvature (A not positive definite along a
     search direction), a failed preconditioner, or when ``maxiter`` is
-    reached, so the caller falls back to a fresh factorisation.
+    reached, so the caller falls back to a fresh factorisation.  With
+    ``truncate=True`` negative curvature or ``maxiter`` return the last
+    iterate instead when there is one (Steihaug: every CG iterate from 0 is
+    a descent direction for ``b = -g``).  ``stats`` (a dict) receives the
+    iteration count ``it`` and whether the tolerance was met (``met``).
     """
+    stats = {} if stats is None else stats
+    stats.update(it=0, met=False)
     x = np.zeros_like(b)
     r = b.copy()
     z = precond(r)
@@ -232,15 +287,17 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200):
     p = z.copy()
     rz = float(r @ z)
     bnorm = float(np.linalg.norm(b)) or 1.0
-    for _ in range(maxiter):
+    for k in range(maxiter):
         Ap = A @ p
         pAp = float(p @ Ap)
         if not pAp > 0 or not rz > 0:
-            return None
+            return x if truncate and k else None
         a = rz / pAp
         x += a * p
         r -= a * Ap
+        stats["it"] = k + 1
         if np.linalg.norm(r) <= rtol * bnorm:
+            stats["met"] = True
             return x
         z = precond(r)
         if z is None:
@@ -248,16 +305,15 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200):
         rz_new = float(r @ z)
         p = z + (rz_new / rz) * p
         rz = rz_new
-    return None
+    return x if truncate else None
 
 
-def _cg_solver(H, shift, free, n, precond=None, maxiter=200):
-    """A ``solve`` like :func:`_factor_shifted`'s, by PCG.
+def _cg_solver(H, shift, free, n, precond=None, maxiter=200, **pcg_kw):
+    """A ``solve`` like :class:`ShiftedFactoriser`'s, by PCG (:func:`_pcg`; ``pcg_kw`` passed on).
 
     ``precond`` acts on free-DOF vectors (default Jacobi).  Used for the
-    well-conditioned early flow steps.  (Preconditioning later Newton steps
-    with the previous factorisation was measured and dropped: it needed more
-    triangular solves than a fresh factorisation costs.)
+    well-conditioned early flow steps, and with an earlier step's Cholesky
+    factor as preconditioner for the next systems (``reuse_factor``).
     """
     A = (H + shift * sp.identity(H.shape[0], format="csr")).tocsr()
     if free is not None:
@@ -266,15 +322,15 @@ def _cg_solver(H, shift, free, n, precond=None, maxiter=200):
         dinv = 1.0 / A.diagonal()
         precond = lambda r: dinv * r  # noqa: E731
 
-    return _on_free_dofs(lambda r: _pcg(A, r, precond, maxiter=maxiter), free, n)
+    return _on_free_dofs(lambda r: _pcg(A, r, precond, maxiter=maxiter, **pcg_kw), free, n)
 
 
 def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shrink=0.25,
                  h_max=1e12, rigid_shift=1e-9, max_rel_step=None, path_tol=None, cg_cond=1e3,
-                 log=None, callback=None):
+                 linear_solver="cholesky", reuse_factor=True, reuse_maxiter=8, log=None, callback=None):
     """Implicit gradient flow with growing step, ending as Newton's method.
 
-    Solves ``(H + I/h) d = -g`` (sparse LU) and accepts ``x + t d`` for the
+    Solves ``(H + I/h) d = -g`` (sparse Cholesky) and accepts ``x + t d`` for the
     first ``t`` in 1, 1/2, ... that satisfies Armijo's condition with the
     energy difference computed by ``model.energy_change``.  An accepted full
     step multiplies ``h`` by ``grow``; a rejected direction (singular, not
@@ -295,9 +351,19 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     ``0.5 |(I + hH)^-1 (F_new - F_old) h|`` (max over points) is below
     ``path_tol``, and h adapts to it -- the strict way to follow the flow
     into its basin under extreme strains, at the price of more iterations.
+    ``linear_solver``: 'cholesky' (sparse multifrontal Cholesky, default) or
+    'superlu' (see :class:`ShiftedFactoriser`).
+    ``reuse_factor``: before factorising a new matrix, try PCG on it with
+    the last factorisation as preconditioner (at most ``reuse_maxiter``
+    iterations, relative residual ``min(0.1, sqrt(|g|/|g0|))``: an inexact
+    Newton step whose accuracy rises as the force falls, and stays a descent
+    direction when the matrix is indefinite (Steihaug truncation)).  A PCG
+    solve that needs more than half the cap, misses the tolerance or gives
+    a rejected step means the factor is stale: the next step refactorises.
     Stops with ``success=True`` when max|F| <= force_tol.
     """
     t0 = time.perf_counter()
+    factorise = ShiftedFactoriser(linear_solver)
     x = np.array(x0, dtype=float)
     n = x.shape[0]
     free = _free_index(n, getattr(model, "pinned", None))
@@ -312,6 +378,9 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     n_projected = 0
     n_cg = n_lu = 0
     sticky_projected = False
+    n_reuse = 0
+    stale = True  # no factorisation to reuse yet
+    g0 = float(np.linalg.norm(g)) or 1.0
     last_step = 0.0
     msg, ok = None, False
     while True:
@@ -337,22 +406,34 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             solve = _cg_solver(H, shift, free, n)
             d = solve(-g)
             n_cg += d is not None
+        reused = False
+        if d is None and reuse_factor and not stale and factorise.last is not None:
+            st: dict = {}
+            rtol = min(0.1, float(np.sqrt(np.linalg.norm(g) / g0)))
+            solve = _cg_solver(H, shift, free, n, precond=factorise.last, maxiter=reuse_maxiter, rtol=rtol,
+                               truncate=True, stats=st)
+            d = solve(-g)
+            reused = d is not None
+            n_reuse += reused
+            stale = not (st["met"] and 2 * st["it"] <= reuse_maxiter)
         if d is None and sticky_projected and h < 1e4:
             # the true Hessian was indefinite last time and we are still in
             # the flow phase: go straight to the projected blocks
             pd = False
         elif d is None:
-            solve, pd = _factor_shifted(H, shift, free, n)
+            solve, pd = factorise(H, shift, free, n)
             n_lu += 1
             sticky_projected = not pd
+            stale = False
         else:
             pd = True
         if not pd:
             # true Hessian + shift is indefinite: use the PSD-projected spring
             # blocks (always a descent direction), as in projected Newton
-            solve, pd = _factor_shifted(model.hessian(x, projected=True), shift, free, n)
+            solve, pd = factorise(model.hessian(x, projected=True), shift, free, n)
             n_projected += 1
             n_lu += 1
+            stale = False
             d = solve(-g) if solve is not None else None
         elif d is None:
             d = solve(-g) if solve is not None else None
@@ -405,12 +486,16 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         else:
             rejects += 1
             h *= shrink
+        if reused and not (accepted and t == 1.0):
+            stale = True
         if h < 1e-14:
             fmax = max_force(g)
             msg = (f"stalled: no acceptable step (round-off level) at "
                    f"max|F| {fmax:.3e} > force_tol {force_tol:g}")
             break
     msg += f"; {n_lu} factorisations, {n_cg} CG solves"
+    if n_reuse:
+        msg += f", {n_reuse} solves preconditioned by an earlier factorisation"
     if n_projected:
         msg += f"; {n_projected} projected-Hessian steps"
     if rejects:
@@ -425,7 +510,7 @@ def relax(model, x0, solver="newton", **kw):
     """Dispatch to :func:`relax_newton` or :func:`relax_overdamped` by name."""
     if solver == "newton":
         keys = {"force_tol", "max_iter", "h0", "grow", "shrink", "max_rel_step", "path_tol", "cg_cond",
-                "log", "callback"}
+                "linear_solver", "reuse_factor", "reuse_maxiter", "log", "callback"}
         return relax_newton(model, x0, **{k: v for k, v in kw.items() if k in keys})
     if solver == "overdamped":
         keys = {"dt", "tol", "max_steps", "check_every", "log", "log_every", "record_every",

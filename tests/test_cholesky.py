@@ -1,0 +1,173 @@
+"""The sparse Cholesky: exact against dense linear algebra, definiteness against eigenvalues,
+and the Newton solver gives the same iterates with it as with SuperLU."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from umbrella.cholesky import CholeskyAnalysis, node_graph
+from umbrella.energy import Model
+from umbrella.solvers import ShiftedFactoriser, relax_newton
+
+
+def _spring_hessian(mesh, shift=0.0, seed=0):
+    """Hessian of the umbrella's springs at a randomly perturbed state (indefinite in general)."""
+    from umbrella.run import positions, spring_term
+    from umbrella.strain import StrainField
+
+    x0 = positions(mesh)
+    term = spring_term(mesh, StrainField.radial(0.8, 0.95, 1.0), 208.0)
+    x = x0 + np.random.default_rng(seed).normal(scale=0.3, size=x0.shape)
+    H = term.hessian(x)
+    return (H + shift * sp.identity(H.shape[0])).tocsr(), term, x
+
+
+def _random_block_spd(n, block, seed, density=0.02):
+    """A random SPD matrix with a random point graph (several components when sparse)."""
+    rng = np.random.default_rng(seed)
+    G = sp.random(n, n, density=density, random_state=rng, format="coo")
+    G = ((G + G.T) > 0).astype(float)
+    B = sp.kron(G, np.ones((block, block))).tocsr()
+    B.data[:] = rng.normal(size=B.nnz)
+    B = B + B.T
+    A = B @ B.T + sp.kron(sp.identity(n), np.eye(block)) * 0.5  # SPD, pattern of G^2
+    return sp.csr_matrix(A)
+
+
+@pytest.mark.parametrize("n,block,density,seed", [(1, 3, 1.0, 0), (7, 1, 0.3, 1), (60, 3, 0.05, 2),
+                                                  (200, 3, 0.005, 3), (150, 2, 0.02, 4)])
+def test_solve_matches_dense_on_random_spd(n, block, density, seed):
+    A = _random_block_spd(n, block, seed, density)
+    an = CholeskyAnalysis(node_graph(A, block), block=block)
+    F = an.factor(A)
+    assert F is not None
+    b = np.random.default_rng(seed).normal(size=A.shape[0])
+    x_ref = np.linalg.solve(A.toarray(), b)
+    np.testing.assert_allclose(F.solve(b), x_ref, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
+
+
+def test_umbrella_hessian_solve_and_fill(small_linear30):
+    H, _, _ = _spring_hessian(small_linear30, shift=0.0)
+    lam_min = np.linalg.eigvalsh(H.toarray())[0]
+    A = (H + (abs(lam_min) + 1e-2) * sp.identity(H.shape[0])).tocsr()
+    an = CholeskyAnalysis(node_graph(A))
+    F = an.factor(A)
+    b = np.random.default_rng(1).normal(size=A.shape[0])
+    x = F.solve(b)
+    assert np.linalg.norm(A @ x - b) <= 1e-10 * np.linalg.norm(b) * np.linalg.cond(A.toarray()) ** 0.5
+    # a fill-reducing ordering: far below the dense triangle
+    m = A.shape[0]
+    assert F.nnz < 0.25 * m * (m + 1) / 2
+    assert an.flops() > 0
+
+
+def test_definiteness_decided_like_the_eigenvalues(small_linear30):
+    """factor() is None exactly when the smallest eigenvalue is negative (margin 1e-6 relative)."""
+    H, _, _ = _spring_hessian(small_linear30, seed=3)
+    ev = np.linalg.eigvalsh(H.toarray())
+    assert ev[0] < 0 < ev[-1]  # the perturbed state is not a minimum
+    an = CholeskyAnalysis(node_graph(H))
+    scale = ev[-1]
+    for margin in (-1e-2, -1e-6, 1e-6, 1e-2, 1.0):
+        A = (H + (-ev[0] + margin * scale) * sp.identity(H.shape[0])).tocsr()
+        assert (an.factor(A) is not None) == (margin > 0), margin
+    # the PSD-projected Hessian is positive definite after any positive shift
+    _, term, x = _spring_hessian(small_linear30, seed=3)
+    P = term.hessian(x, projected=True)
+    assert an.factor((P + 1e-8 * scale * sp.identity(P.shape[0])).tocsr()) is not None
+
+
+def test_pattern_subsets_reuse_the_analysis_and_outsiders_are_refused():
+    A = _random_block_spd(40, 3, 5, 0.05)
+    an = CholeskyAnalysis(node_graph(A))
+    # dropping off-diagonal entries (explicit zeros removed) stays inside the analysed pattern
+    B = A.tolil()
+    rows, cols = A.nonzero()
+    off = np.flatnonzero(rows // 3 != cols // 3)[:10]
+    for k in off:
+        B[rows[k], cols[k]] = 0.0
+        B[cols[k], rows[k]] = 0.0
+    B = (B.tocsr() + 5.0 * sp.identity(A.shape[0])).tocsr()
+    B.eliminate_zeros()
+    assert an.covers(B)
+    b = np.arange(A.shape[0], dtype=float)
+    np.testing.assert_allclose(an.factor(B).solve(b), np.linalg.solve(B.toarray(), b), rtol=1e-9)
+    # two separate components: no fill between them, so a coupling entry is outside
+    A = sp.block_diag([A, _random_block_spd(30, 3, 7, 0.05)], format="csr")
+    an = CholeskyAnalysis(node_graph(A))
+    C = A.tolil()
+    C[0, 3 * 45] = C[3 * 45, 0] = 1e-3
+    assert not an.covers(C.tocsr())
+    with pytest.raises(ValueError, match="not covered"):
+        an.factor(C.tocsr())
+    b = np.arange(A.shape[0], dtype=float)
+    # ... and the solver's factoriser re-analyses instead of failing
+    fz = ShiftedFactoriser()
+    Cs = C.tocsr()
+    for M in (A, Cs):
+        solve, pd = fz(M, 0.0, None, 70)
+        assert pd
+        np.testing.assert_allclose(solve(b.reshape(70, 3)).ravel(), np.linalg.solve(M.toarray(), b), rtol=1e-8)
+    assert fz.n_analyses == 2
+
+
+def test_non_finite_matrix_is_not_positive_definite():
+    A = _random_block_spd(20, 3, 6, 0.1)
+    an = CholeskyAnalysis(node_graph(A))
+    A = A.copy()
+    A.data[3] = np.nan
+    assert an.factor(A) is None
+    with pytest.raises(ValueError, match="does not match"):
+        an.factor(sp.identity(6, format="csr"))
+    with pytest.raises(ValueError, match="multiple of the block size"):
+        node_graph(sp.identity(7))
+
+
+@pytest.mark.parametrize("pin", [False, True])
+def test_newton_iterates_identical_with_cholesky_and_superlu(small_linear30, pin):
+    """Same equations, two exact factorisations: the same accepted steps and the same minimum."""
+    from umbrella.effects import pin_mask
+    from umbrella.run import build_model, positions, strain_field, widest_radius
+
+    mesh = small_linear30
+    scene = {"effects": ["pin"], "pin": {"apex_fraction": 0.25}} if pin else {}
+    R = widest_radius(mesh)
+    model = build_model(mesh, scene, strain_field(scene, 0.825, 0.975, 1.0), R)
+    if pin:
+        assert model.pinned is not None and model.pinned.sum() >= 3
+        assert np.array_equal(model.pinned, pin_mask(mesh, R, apex_fraction=0.25))
+    x0 = positions(mesh)
+    a = relax_newton(model, x0, force_tol=1e-9, linear_solver="cholesky", reuse_factor=False)
+    b = relax_newton(model, x0, force_tol=1e-9, linear_solver="superlu", reuse_factor=False)
+    assert a.success and b.success
+    assert a.nit == b.nit
+    np.testing.assert_allclose(a.history["energy"], b.history["energy"], rtol=1e-10)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-7)
+    if pin:
+        np.testing.assert_array_equal(a.x[model.pinned], x0[model.pinned])
+
+
+def test_reusing_factorisations_reaches_the_same_equilibrium_with_fewer(small_linear30):
+    """Inexact Newton steps (PCG preconditioned by an earlier factor) change the path, not the minimum."""
+    from umbrella.metrics import compute
+    from umbrella.run import build_model, positions, strain_field, widest_radius
+
+    mesh = small_linear30
+    R = widest_radius(mesh)
+    for lam in ((0.825, 0.975), (1.15, 1.05)):
+        model = build_model(mesh, {}, strain_field({}, *lam, 1.0), R)
+        x0 = positions(mesh)
+        exact = relax_newton(model, x0, force_tol=1e-9, reuse_factor=False)
+        reuse = relax_newton(model, x0, force_tol=1e-9, reuse_factor=True)
+        assert exact.success and reuse.success
+        assert reuse.energy == pytest.approx(exact.energy, rel=1e-10)
+        n_fact = [int(r.message.split(" factorisations")[0].rsplit(" ", 1)[1]) for r in (exact, reuse)]
+        assert n_fact[1] < n_fact[0]
+        assert "preconditioned by an earlier factorisation" in reuse.message
+        ma, mb = (compute(mesh["points"], r.x, "linear", 30.0, R=R) for r in (exact, reuse))
+        for k in ("alpha_ratio", "height_ratio", "radius_rim_ratio", "d3d_ratio"):
+            assert mb[k] == pytest.approx(ma[k], abs=1e-6), k
+
+
+def test_unknown_linear_solver_is_refused():
+    with pytest.raises(ValueError, match="linear_solver 'lu'.*cholesky, superlu"):
+        relax_newton(Model(terms=[], n=0), np.zeros((0, 3)), linear_solver="lu")

@@ -1,0 +1,344 @@
+"""Sparse Cholesky factorisation, supernodal and multifrontal, in numpy/scipy.
+
+The Hessian of a spring lattice is sparse with the mesh as its graph.  The
+sparse LU that scipy ships (SuperLU) factorises it with level-2 BLAS and
+spent 75-90 % of a Newton relaxation there; a multifrontal Cholesky does the
+same elimination as dense ``dpotrf`` / ``dtrsm`` / ``dsyrk`` calls (LAPACK and
+level-3 BLAS) on the fronts of the elimination tree, which is what CHOLMOD
+does -- written here with numpy and scipy.linalg only, the project's stack.
+
+Symbolic analysis (:class:`CholeskyAnalysis`), once per sparsity pattern:
+the fill-reducing ordering is SuperLU's multiple minimum degree on the point
+graph (not on the 3n unknowns: the three coordinates of a point stay
+together); the elimination tree and column counts come from the filled
+pattern of that small factor; the tree is postordered, chains with nested
+structure become supernodes, and small subtrees and short chains are
+amalgamated into dense fronts (a few explicit zeros for far fewer Python
+calls).  A front eliminates a contiguous range of unknowns; its boundary is
+the set of later unknowns coupled to them in the filled graph.
+
+Numeric factorisation (:meth:`CholeskyAnalysis.factor`) assembles every front
+from the matrix entries it owns and its children's Schur complements
+(extend-add), factors the leading block with ``dpotrf`` and passes the Schur
+complement up.  Only lower triangles are used.  ``dpotrf`` fails exactly when
+a leading minor is not positive, so a completed factorisation *proves* the
+matrix positive definite (to rounding), and an indefinite matrix is reported
+(``None``) at the first front that is not -- usually after a fraction of the
+work.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg.blas import dsyrk as _syrk
+from scipy.linalg.blas import dtrsm as _trsm
+from scipy.linalg.blas import dtrsv as _trsv
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.sparse.linalg import splu as _splu
+
+__all__ = ["CholeskyAnalysis", "Factor", "node_graph"]
+
+
+def _postorder(parent):
+    """A postorder of the forest ``parent`` (-1: root); children keep their relative order."""
+    n = len(parent)
+    kids = np.argsort(parent, kind="stable")
+    bounds = np.searchsorted(parent[kids], np.arange(-1, n + 1))
+    out = np.empty(n, dtype=np.int64)
+    k = 0
+    stack = list(kids[bounds[0]:bounds[1]][::-1])  # roots
+    expanded = np.zeros(n, bool)
+    while stack:
+        v = stack[-1]
+        if expanded[v]:
+            stack.pop()
+            out[k] = v
+            k += 1
+            continue
+        expanded[v] = True
+        stack.extend(kids[bounds[v + 1]:bounds[v + 2]][::-1])
+    return out
+
+
+def node_graph(A, block=3):
+    """Point adjacency (CSR, boolean) of a matrix with ``block`` x ``block`` point blocks."""
+    A = sp.csr_matrix(A)
+    m = A.shape[0]
+    if m % block:
+        raise ValueError(f"matrix size {m} is not a multiple of the block size {block}")
+    coo = A.tocoo()
+    n = m // block
+    G = sp.csr_matrix((np.ones(coo.nnz, bool), (coo.row // block, coo.col // block)), shape=(n, n))
+    G = (G + G.T).tocsr()
+    G.setdiag(False)
+    G.eliminate_zeros()
+    return G
+
+
+class Factor:
+    """A Cholesky factor ``P A P^T = L L^T`` stored front by front; ``solve(b)`` solves ``A x = b``."""
+
+    def __init__(self, analysis, L11, L21):
+        self._an = analysis
+        self._L11 = L11
+        self._L21 = L21
+
+    def solve(self, b):
+        """``x`` with ``A x = b`` (forward then backward substitution, front by front)."""
+        fronts = self._an.fronts
+        perm = self._an.perm
+        y = np.asarray(b, dtype=float)[perm]  # elimination order (a copy)
+        L11, L21 = self._L11, self._L21
+        for f, (lo, hi, bidx) in enumerate(fronts):
+            ys = _trsv(L11[f], y[lo:hi], lower=1)
+            y[lo:hi] = ys
+            if len(bidx):
+                y[bidx] -= L21[f] @ ys
+        for f in range(len(fronts) - 1, -1, -1):
+            lo, hi, bidx = fronts[f]
+            rhs = y[lo:hi]
+            if len(bidx):
+                rhs = rhs - L21[f].T @ y[bidx]
+            y[lo:hi] = _trsv(L11[f], rhs, lower=1, trans=1)
+        x = np.empty_like(y)
+        x[perm] = y
+        return x
+
+    @property
+    def nnz(self):
+        """Stored entries of L (lower triangles of the diagonal blocks + the off-diagonal blocks)."""
+        return int(sum(a.shape[0] * (a.shape[0] + 1) // 2 for a in self._L11)
+                   + sum(a.size for a in self._L21))
+
+
+class CholeskyAnalysis:
+    """Symbolic Cholesky analysis of one sparsity graph; :meth:`factor` does the numbers.
+
+    ``G``: point adjacency (n x n, symmetric pattern); ``block``: unknowns
+    per point (matrices are ``block*n`` square, point-major); ``leaf``:
+    subtrees of the elimination tree with at most this many points become
+    one dense front; ``relax``: a supernode is merged into its parent while
+    the two have at most this many points together.  The defaults were
+    chosen by timing on the umbrella meshes (2,000-16,000 points/surface).
+    """
+
+    def __init__(self, G, block=3, leaf=32, relax=16):
+        G = sp.csr_matrix(G, dtype=bool)
+        n = G.shape[0]
+        if G.shape != (n, n):
+            raise ValueError(f"graph must be square, got {G.shape}")
+        self.n, self.block = n, block
+        order, sizes, parent = _min_degree_tree(G, relax, leaf)
+        pos = np.empty(n, dtype=np.int64)
+        pos[order] = np.arange(n)
+        starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        nf = len(sizes)
+        children: list = [[] for _ in range(nf)]
+        for f in range(nf):
+            if parent[f] >= 0:
+                children[parent[f]].append(f)
+        # graph in elimination order: the rows of front f are a contiguous slice
+        Gp = G[order][:, order].tocsr()
+        bnd: list = [None] * nf
+        for f in range(nf):  # children come before their parent
+            lo, hi = starts[f], starts[f + 1]
+            parts = [Gp.indices[Gp.indptr[lo]:Gp.indptr[hi]]] + [bnd[ch] for ch in children[f]]
+            cand = np.unique(np.concatenate(parts))
+            bnd[f] = cand[cand >= hi]
+        k = block
+        ar = np.arange(k)
+        self.perm = (k * order[:, None] + ar).ravel()  # elimination position -> unknown
+        self.owner = np.repeat(np.arange(nf), sizes)  # point position -> front
+        self.children = children
+        self.fronts = []  # (lo, hi, boundary positions) in unknowns
+        for f in range(nf):
+            self.fronts.append((int(k * starts[f]), int(k * starts[f + 1]),
+                                (k * bnd[f][:, None] + ar).ravel()))
+        # where each front's boundary sits inside its parent's front
+        self._extend = [None] * nf
+        for f in range(nf):
+            p = parent[f]
+            if p < 0:
+                continue
+            lo, hi, pb = self.fronts[p]
+            b = self.fronts[f][2]
+            own = b < hi
+            loc = np.empty(len(b), dtype=np.int64)
+            loc[own] = b[own] - lo
+            loc[~own] = (hi - lo) + np.searchsorted(pb, b[~own])
+            self._extend[f] = loc
+        self._map_key = None
+
+    def front_sizes(self):
+        """``(eliminated, boundary)`` unknowns of every front."""
+        return np.array([(hi - lo, len(b)) for lo, hi, b in self.fronts], dtype=np.int64).reshape(-1, 2)
+
+    def flops(self):
+        """Floating-point operations of one factorisation (potrf + trsm + syrk)."""
+        s, b = self.front_sizes().T.astype(float)
+        return float(np.sum(s ** 3 / 3 + s * s * b + s * b * b))
+
+    # ------------------------------------------------------------- assembly map
+    def _assembly_map(self, A):
+        """Entries of ``A`` (CSR) that each front owns, and their flat positions in it.
+
+        Cached for the last pattern seen; raises ``ValueError`` if an entry
+        lies outside the analysed filled graph.
+        """
+        key = self._map_key
+        if key is not None and np.array_equal(key[0], A.indptr) and np.array_equal(key[1], A.indices):
+            return self._map
+        coo = A.tocoo()
+        ipos = np.empty(A.shape[0], dtype=np.int64)
+        ipos[self.perm] = np.arange(A.shape[0])  # unknown -> elimination position
+        r, c = ipos[coo.row], ipos[coo.col]
+        low = r >= c  # lower triangle in elimination order
+        src = np.flatnonzero(low)
+        r, c = r[low], c[low]
+        f = self.owner[c // self.block]  # the column is eliminated first
+        lo = np.fromiter((fr[0] for fr in self.fronts), np.int64, len(self.fronts))
+        hi = np.fromiter((fr[1] for fr in self.fronts), np.int64, len(self.fronts))
+        size = hi - lo + np.fromiter((len(fr[2]) for fr in self.fronts), np.int64, len(self.fronts))
+        lr = r - lo[f]
+        # rows in a front's boundary: look them up front by front (grouped once)
+        out = np.flatnonzero(r >= hi[f])
+        out = out[np.argsort(f[out], kind="stable")]
+        fo = f[out]
+        cuts = np.flatnonzero(np.diff(fo)) + 1
+        for sel in np.split(out, cuts) if len(out) else []:
+            ff = f[sel[0]]
+            b = self.fronts[ff][2]
+            j = np.searchsorted(b, r[sel])
+            if np.any(j >= len(b)) or np.any(b[np.minimum(j, len(b) - 1)] != r[sel]):
+                raise ValueError("matrix pattern is not covered by the symbolic analysis")
+            lr[sel] = (hi[ff] - lo[ff]) + j
+        flat = (c - lo[f]) * size[f] + lr  # column-major position of (row, col)
+        o = np.argsort(f, kind="stable")
+        bounds = np.searchsorted(f[o], np.arange(len(self.fronts) + 1))
+        self._map = (src[o], flat[o], bounds)
+        self._map_key = (A.indptr.copy(), A.indices.copy())
+        return self._map
+
+    def covers(self, A):
+        """Whether the pattern of ``A`` lies inside this analysis' filled graph."""
+        try:
+            self._assembly_map(sp.csr_matrix(A))
+            return True
+        except ValueError:
+            return False
+
+    # -------------------------------------------------------------- numeric
+    def factor(self, A):
+        """Cholesky factor of symmetric ``A`` (CSR/CSC, only its lower triangle is read),
+        or ``None`` if ``A`` is not (numerically) positive definite."""
+        A = sp.csr_matrix(A)
+        m_all = self.n * self.block
+        if A.shape != (m_all, m_all):
+            raise ValueError(f"matrix shape {A.shape} does not match the analysis ({m_all} unknowns)")
+        src, flat, bounds = self._assembly_map(A)
+        data = A.data[src]
+        if not np.all(np.isfinite(data)):
+            return None
+        L11, L21 = [], []
+        updates: dict = {}
+        for f, (lo, hi, b) in enumerate(self.fronts):
+            ns = hi - lo
+            m = ns + len(b)
+            F = np.zeros((m, m), order="F")
+            Ff = F.reshape(-1, order="F")  # a view
+            Ff[flat[bounds[f]:bounds[f + 1]]] = data[bounds[f]:bounds[f + 1]]
+            for ch in self.children[f]:
+                U = updates.pop(ch)
+                if U is not None:
+                    loc = self._extend[ch]
+                    np.add.at(Ff, (loc[:, None] * m + loc[None, :]).ravel(), U.ravel(order="F"))
+            L, info = _potrf(F[:ns, :ns], lower=1, clean=0, overwrite_a=1)
+            if info != 0:
+                return None
+            if len(b):
+                # L21 = F21 L11^-T; Schur complement F22 - L21 L21^T (lower triangle)
+                X = _trsm(1.0, L, F[ns:, :ns], side=1, lower=1, trans_a=1, overwrite_b=1)
+                updates[f] = _syrk(-1.0, X, beta=1.0, c=F[ns:, ns:], lower=1, overwrite_c=1)
+            else:
+                X = np.zeros((0, ns))
+                updates[f] = None
+            L11.append(L)
+            L21.append(X)
+        return Factor(self, L11, L21)
+
+
+def _min_degree_tree(G, relax, leaf):
+    """Minimum-degree ordering and supernodal elimination tree of graph ``G``.
+
+    The ordering is SuperLU's multiple minimum degree on ``A + A^T``
+    applied to the point graph's Laplacian + I (SPD, so no pivoting);
+    the filled pattern of that factor gives the elimination tree
+    (parent of column j: first sub-diagonal entry) and the column
+    counts.  The tree is postordered (same fill, every subtree a
+    contiguous range); subtrees of at most ``leaf`` points become one
+    front, chains with nested column structure become supernodes, and a
+    supernode is merged into its parent while the two have at most
+    ``relax`` points (dense fronts instead of many tiny ones).
+    Returns ``(order, sizes, parent)`` with fronts in elimination order.
+    """
+    n = G.shape[0]
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    deg = np.asarray(G.sum(axis=1)).ravel()
+    M = (sp.diags(deg + 1.0) - G.astype(float)).tocsc()
+    lu = _splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        raise RuntimeError("minimum-degree analysis pivoted off the diagonal")
+    order = np.argsort(lu.perm_c)
+    L = lu.L.tocoo()
+    below = L.row > L.col
+    r, c = L.row[below], L.col[below]
+    etree = np.full(n, n, dtype=np.int64)
+    np.minimum.at(etree, c, r)
+    etree[etree == n] = -1
+    cc = np.bincount(c, minlength=n)
+    # postorder the elimination tree (fill-equivalent): every subtree
+    # becomes a contiguous range ending at its root
+    post = _postorder(etree)
+    new = np.empty(n, dtype=np.int64)
+    new[post] = np.arange(n)
+    order, cc = order[post], cc[post]
+    etree = np.where(etree[post] >= 0, new[np.maximum(etree[post], 0)], -1)
+    nchild = np.bincount(etree[etree >= 0], minlength=n)
+    # subtrees of at most `leaf` points are eliminated as one dense front
+    size = np.ones(n, dtype=np.int64)
+    for v in range(n):  # children precede parents
+        if etree[v] >= 0:
+            size[etree[v]] += size[v]
+    small = size <= leaf
+    batch_root = small & ~np.where(etree >= 0, small[np.maximum(etree, 0)], False)
+    j = np.arange(n - 1)
+    cont = (etree[:-1] == j + 1) & (cc[:-1] == cc[1:] + 1) & (nchild[1:] == 1)
+    # inside a small subtree: one front with its root
+    cont |= small[:-1] & ~batch_root[:-1]
+    start = np.concatenate([[0], np.flatnonzero(~cont) + 1])
+    snode = np.repeat(np.arange(len(start)), np.diff(np.concatenate([start, [n]])))
+    last = np.concatenate([start[1:], [n]]) - 1
+    sparent = np.where(etree[last] >= 0, snode[np.maximum(etree[last], 0)], -1)
+    # relaxed amalgamation: a supernode that ends where its parent starts
+    # is merged into it while both together have <= relax points
+    lo = start.copy()
+    hi = np.concatenate([start[1:], [n]])
+    alive = np.ones(len(start), bool)
+    root = np.arange(len(start))
+    for s_ in range(len(start)):
+        p = sparent[s_]
+        if p >= 0 and hi[s_] == lo[p] and (hi[p] - lo[s_]) <= relax:
+            lo[p] = lo[s_]
+            alive[s_] = False
+            root[s_] = p
+    # follow merges to the surviving front
+    for s_ in range(len(start) - 1, -1, -1):
+        root[s_] = root[root[s_]]
+    keep = np.flatnonzero(alive)
+    new_id = np.full(len(start), -1)
+    new_id[keep] = np.arange(len(keep))
+    par = sparent[keep]
+    par = np.where(par >= 0, new_id[root[np.maximum(par, 0)]], -1)
+    return order, (hi - lo)[keep], par
