@@ -20,6 +20,6 @@ with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     repeats = int(scfg["repeats"]) if n < int(scfg["repeat_below"]) else 1
     row = solve_benchmark(mesh, smk.params.problem, smk.params.relax, force_tol=float(scfg["force_tol"]),
                           repeats=repeats, metrics_cfg=smk.params.metrics, log=say,
-                          cpu_cap_s=scfg.get("cpu_cap_s"))
+                          cpu_cap_s=scfg.get("cpu_cap_s"), compare_linear_solvers=int(smk.wildcards.mesh) == 0)
     row.update(points_per_surface=n, replicate=int(smk.wildcards.mesh), problem=smk.params.name)
     atomic_write_parquet(pd.DataFrame([row]), smk.output[0])

@@ -665,8 +665,50 @@ class _CPUCap(Exception):
     pass
 
 
+def linear_solver_comparison(model, x, shift_rel=1e-9, seed=0):
+    """One factorisation + solve of the Newton matrix ``H(x) + shift I`` by both linear solvers.
+
+    ``shift`` is ``shift_rel`` x the mean |diagonal| (the solver's rigid-mode
+    shift).  Returns CPU seconds of the Cholesky's symbolic analysis,
+    numeric factorisation and solve, SuperLU's factorisation and solve, the
+    stored entries of each factor, the relative residual of each solution
+    (random right-hand side) and their relative difference -- an
+    independent check that the two factorisations solve the same system.
+    """
+    import scipy.sparse.linalg as spla
+
+    from .cholesky import CholeskyAnalysis, node_graph
+
+    H = model.hessian(x)
+    A = _solvers._shifted(H, shift_rel * (float(np.mean(np.abs(H.diagonal()))) or 1.0))
+    if model.free is not None:
+        keep = np.repeat(model.free, 3)
+        A = A[keep][:, keep].tocsr()
+    b = np.random.default_rng(seed).normal(size=A.shape[0])
+    out = {}
+    c0 = CLOCK()
+    an = CholeskyAnalysis(node_graph(A))
+    c1 = CLOCK()
+    F = an.factor(A)
+    c2 = CLOCK()
+    xc = F.solve(b) if F is not None else np.full_like(b, np.nan)
+    c3 = CLOCK()
+    out.update(chol_analysis_s=c1 - c0, chol_factor_s=c2 - c1, chol_solve_s=c3 - c2,
+               chol_nnz=F.nnz if F is not None else 0, chol_flops=an.flops())
+    c0 = CLOCK()
+    lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    c1 = CLOCK()
+    xs = lu.solve(b)
+    c2 = CLOCK()
+    out.update(superlu_factor_s=c1 - c0, superlu_solve_s=c2 - c1, superlu_nnz=int(lu.L.nnz + lu.U.nnz))
+    bn = float(np.linalg.norm(b))
+    out.update(chol_residual=float(np.linalg.norm(A @ xc - b)) / bn, superlu_residual=float(np.linalg.norm(A @ xs - b)) / bn,
+               solvers_rel_diff=float(np.linalg.norm(xc - xs) / np.linalg.norm(xs)))
+    return out
+
+
 def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print,
-                    cpu_cap_s=None):
+                    cpu_cap_s=None, compare_linear_solvers=False):
     """One default solve of ``mesh`` at ``problem``: CPU and wall time, phases, memory, metrics.
 
     The first solve is timed by phase (:class:`PhaseTimer`) and logs every
@@ -676,7 +718,8 @@ def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, me
     ``converged=False``, the iterations and phase times so far and the
     metrics of the last accepted state.  Memory: RSS before the solve and
     the process's peak RSS after it (run it in a fresh process -- a
-    Snakemake job -- for a meaningful peak).
+    Snakemake job -- for a meaningful peak).  ``compare_linear_solvers``
+    adds :func:`linear_solver_comparison` at the final state.
     """
     model, x0, _ = problem_model(mesh, problem)
     opts = newton_options(relax_cfg, model, x0)
@@ -735,6 +778,8 @@ def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, me
     for ph in PhaseTimer.PHASES:
         row[f"{ph}_s"] = pt.t[ph]
     row["other_s"] = cpus[0] - sum(pt.t.values())
+    if compare_linear_solvers:
+        row.update(linear_solver_comparison(model, res.x))
     for k in ("alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio",
               "d3d_ratio", "closure_class"):
         row[k] = m[k]
@@ -791,7 +836,10 @@ def scaling_table(rows, fit_from=2000):
         sel &= ~df["cpu_capped"].astype(bool)
     fits = []
     for col in ("cpu_s", "wall_s", "factorisation_s", "per_factorisation_s", "assembly_s", "cg_s",
-                "line_search_s", "peak_rss_mb", "factor_nnz", "iterations"):
+                "line_search_s", "peak_rss_mb", "factor_nnz", "iterations", "chol_factor_s",
+                "superlu_factor_s", "chol_nnz", "superlu_nnz"):
+        if col not in df:
+            continue
         y = df.loc[sel, col].to_numpy(float)
         x = df.loc[sel, "n_points"].to_numpy(float)
         ok = np.isfinite(y) & (y > 0)
@@ -1251,9 +1299,9 @@ def plot_resolution(tab, runs, path, rec=None, extra=None):
 
 
 def plot_scaling(df, fits, path, target=None):
-    """Newton wall time by phase and peak memory against the number of points."""
+    """Newton time by phase, one factorisation by each linear solver, and peak memory vs points."""
     plt = _mpl()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4))
     x = df["n_points"].to_numpy(float)
     ax = axes[0]
     ax.plot(x, df["cpu_s"], "o-", color="k", label="total (CPU)")
@@ -1277,6 +1325,19 @@ def plot_scaling(df, fits, path, target=None):
     ax.set_ylabel("time (s, one core)")
     ax.legend(fontsize=7)
     ax = axes[1]
+    if "chol_factor_s" in df:
+        for col, c, lab in (("chol_factor_s", "C0", "Cholesky (default): factorisation"),
+                            ("chol_solve_s", "C0", "Cholesky: solve"),
+                            ("superlu_factor_s", "C3", "SuperLU: factorisation"),
+                            ("superlu_solve_s", "C3", "SuperLU: solve")):
+            ax.plot(x, df[col], "o-" if "factor" in col else "x:", color=c, label=lab)
+        ax.set_title("one Newton matrix at the equilibrium", fontsize=9)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("points (both surfaces)")
+    ax.set_ylabel("time (s, one core)")
+    ax.legend(fontsize=7)
+    ax = axes[2]
     ax.plot(x, df["peak_rss_mb"], "o-", label="peak RSS of the job")
     ax.plot(x, df["rss_before_mb"], ".--", label="RSS before the solve")
     ax.set_xscale("log")

@@ -167,7 +167,11 @@ class CholeskyAnalysis:
             loc = np.empty(len(b), dtype=np.int64)
             loc[own] = b[own] - lo
             loc[~own] = (hi - lo) + np.searchsorted(pb, b[~own])
+            full = np.concatenate([np.arange(lo, hi), pb])
+            if np.any(loc >= len(full)) or not np.array_equal(full[loc], b):
+                raise RuntimeError("symbolic analysis: a front's boundary is not inside its parent's front")
             self._extend[f] = loc
+        self._max_front = max((hi - lo + len(b) for lo, hi, b in self.fronts), default=0)
         self._map_key = None
 
     def front_sizes(self):
@@ -242,24 +246,28 @@ class CholeskyAnalysis:
             return None
         L11, L21 = [], []
         updates: dict = {}
+        # one workspace for every front: potrf/trsm/syrk are called without
+        # overwrite, so their results are new arrays and it can be reused
+        work = np.empty(self._max_front ** 2)
         for f, (lo, hi, b) in enumerate(self.fronts):
             ns = hi - lo
             m = ns + len(b)
-            F = np.zeros((m, m), order="F")
-            Ff = F.reshape(-1, order="F")  # a view
+            Ff = work[: m * m]
+            Ff.fill(0.0)
+            F = Ff.reshape((m, m), order="F")
             Ff[flat[bounds[f]:bounds[f + 1]]] = data[bounds[f]:bounds[f + 1]]
             for ch in self.children[f]:
                 U = updates.pop(ch)
                 if U is not None:
                     loc = self._extend[ch]
                     np.add.at(Ff, (loc[:, None] * m + loc[None, :]).ravel(), U.ravel(order="F"))
-            L, info = _potrf(F[:ns, :ns], lower=1, clean=0, overwrite_a=1)
+            L, info = _potrf(F[:ns, :ns], lower=1, clean=0, overwrite_a=0)
             if info != 0:
                 return None
             if len(b):
                 # L21 = F21 L11^-T; Schur complement F22 - L21 L21^T (lower triangle)
-                X = _trsm(1.0, L, F[ns:, :ns], side=1, lower=1, trans_a=1, overwrite_b=1)
-                updates[f] = _syrk(-1.0, X, beta=1.0, c=F[ns:, ns:], lower=1, overwrite_c=1)
+                X = _trsm(1.0, L, F[ns:, :ns], side=1, lower=1, trans_a=1, overwrite_b=0)
+                updates[f] = _syrk(-1.0, X, beta=1.0, c=F[ns:, ns:], lower=1, overwrite_c=0)
             else:
                 X = np.zeros((0, ns))
                 updates[f] = None
@@ -291,13 +299,10 @@ def _min_degree_tree(G, relax, leaf):
     if not np.array_equal(lu.perm_r, lu.perm_c):
         raise RuntimeError("minimum-degree analysis pivoted off the diagonal")
     order = np.argsort(lu.perm_c)
-    L = lu.L.tocoo()
-    below = L.row > L.col
-    r, c = L.row[below], L.col[below]
-    etree = np.full(n, n, dtype=np.int64)
-    np.minimum.at(etree, c, r)
-    etree[etree == n] = -1
-    cc = np.bincount(c, minlength=n)
+    L = lu.L.tocsc()
+    L.sort_indices()  # column j: the unit diagonal first, then its sub-diagonal rows
+    cc = np.diff(L.indptr) - 1  # sub-diagonal entries per column
+    etree = np.where(cc > 0, L.indices[np.minimum(L.indptr[:-1] + 1, len(L.indices) - 1)], -1).astype(np.int64)
     # postorder the elimination tree (fill-equivalent): every subtree
     # becomes a contiguous range ending at its root
     post = _postorder(etree)

@@ -35,38 +35,46 @@ def _incidence(i, j, n):
 class HessianPattern:
     """Fixed CSR sparsity of the 3n x 3n Hessian of a pair term.
 
-    Each pair contributes four 3x3 blocks (ii, jj, ij, ji).  The map from the
-    36 entries per pair to CSR slots is computed once, so assembling the
-    Hessian is a single ``bincount``.
+    Each pair contributes four 3x3 blocks (ii, jj, ij, ji) = (K, K, -K, -K).
+    The map from the 9 entries of every pair's K to the CSR slots is
+    computed once as a sparse +-1 matrix ``gather`` (slots x 9m), so
+    assembling the Hessian is one sparse matrix-vector product.
     """
 
     n: int
-    slot: np.ndarray      # (m*36,) index into data
+    gather: sp.csr_matrix  # (nnz, 9m): data = gather @ K.ravel()
     indices: np.ndarray
     indptr: np.ndarray
 
     @classmethod
     def build(cls, i, j, n):
+        """Pattern of the pairs ``(i, j)``: unique point blocks first, then their 9 entries each."""
         i = np.asarray(i, dtype=np.int64)
         j = np.asarray(j, dtype=np.int64)
+        m = len(i)
+        # point blocks of every pair in the order ii, jj, ij, ji
+        key = np.stack([i * n + i, j * n + j, i * n + j, j * n + i], axis=1).ravel()
+        blocks, inv = np.unique(key, return_inverse=True)
+        bi, bj = blocks // n, blocks % n
+        bptr = np.concatenate([[0], np.cumsum(np.bincount(bi, minlength=n))])
+        per_row = np.diff(bptr)  # blocks in each block row
+        t = np.arange(len(blocks)) - bptr[bi]  # position of the block in its block row
         a = np.arange(3)
-        # block rows/cols: order ii, jj, ij, ji; within a block (r, c) row-major
-        bi = np.stack([i, j, i, j], axis=1)  # (m, 4)
-        bj = np.stack([i, j, j, i], axis=1)
-        rows, cols = np.broadcast_arrays(3 * bi[..., None, None] + a[:, None],
-                                         3 * bj[..., None, None] + a[None, :])
-        N = 3 * n
-        key = (rows.astype(np.int64) * N + cols).ravel()
-        uniq, inv = np.unique(key, return_inverse=True)
-        r = uniq // N
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=N))])
-        return cls(n=n, slot=inv.astype(np.int64), indices=(uniq % N).astype(np.int32),
-                   indptr=indptr.astype(np.int64))
+        # CSR slot of entry (a, c) of block b: row 3*bi + a holds its row's blocks in column order
+        slot_b = (9 * bptr[bi][:, None, None] + 3 * per_row[bi][:, None, None] * a[None, :, None]
+                  + 3 * t[:, None, None] + a[None, None, :])
+        indices = np.empty(9 * len(blocks), dtype=np.int32)
+        indices[slot_b.ravel()] = np.broadcast_to(3 * bj[:, None, None] + a[None, None, :], slot_b.shape).ravel()
+        indptr = np.append((9 * bptr[:-1][:, None] + 3 * per_row[:, None] * a[None, :]).ravel(), 9 * len(blocks))
+        slot = slot_b[inv.reshape(m, 4)]  # (m, 4, 3, 3)
+        entry = np.broadcast_to(9 * np.arange(m)[:, None, None, None] + 3 * a[:, None] + a[None, :], slot.shape)
+        sign = np.broadcast_to(np.array([1.0, 1.0, -1.0, -1.0])[None, :, None, None], slot.shape)
+        gather = sp.csr_matrix((sign.ravel(), (slot.ravel(), entry.ravel())), shape=(9 * len(blocks), 9 * m))
+        return cls(n=n, gather=gather, indices=indices, indptr=indptr.astype(np.int64))
 
     def assemble(self, blocks):
         """CSR matrix from per-pair 3x3 blocks ``K`` (m,3,3): [[K,-K],[-K,K]]."""
-        vals = np.stack([blocks, blocks, -blocks, -blocks], axis=1).ravel()
-        data = np.bincount(self.slot, weights=vals, minlength=len(self.indices))
+        data = self.gather @ np.ascontiguousarray(blocks, dtype=float).ravel()
         N = 3 * self.n
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(N, N))
 

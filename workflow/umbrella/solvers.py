@@ -186,6 +186,18 @@ def _on_free_dofs(solve_free, free, n):
     return solve
 
 
+def _shifted(H, shift):
+    """``H + shift I`` as CSR; in place on a copy when every diagonal entry is stored."""
+    A = sp.csr_matrix(H, copy=True)
+    N = A.shape[0]
+    rows = np.repeat(np.arange(N), np.diff(A.indptr))
+    on_diag = np.flatnonzero(A.indices == rows)
+    if len(on_diag) == N:
+        A.data[on_diag] += shift
+        return A
+    return (A + shift * sp.identity(N, format="csr")).tocsr()
+
+
 LINEAR_SOLVERS = ("cholesky", "superlu")
 
 
@@ -216,7 +228,7 @@ class ShiftedFactoriser:
         self.last = None  # free-DOF solve of the last positive definite factorisation
 
     def __call__(self, H, shift, free, n):
-        A = H + shift * sp.identity(H.shape[0], format="csr")
+        A = _shifted(H, shift)
         if free is not None:
             A = A[free][:, free]
         if self.method == "superlu":
@@ -278,7 +290,7 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
     iteration count ``it`` and whether the tolerance was met (``met``).
     """
     stats = {} if stats is None else stats
-    stats.update(it=0, met=False)
+    stats.update(it=0, met=False, curvature=False)
     x = np.zeros_like(b)
     r = b.copy()
     z = precond(r)
@@ -291,6 +303,7 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
         Ap = A @ p
         pAp = float(p @ Ap)
         if not pAp > 0 or not rz > 0:
+            stats["curvature"] = True
             return x if truncate and k else None
         a = rz / pAp
         x += a * p
@@ -315,7 +328,7 @@ def _cg_solver(H, shift, free, n, precond=None, maxiter=200, **pcg_kw):
     well-conditioned early flow steps, and with an earlier step's Cholesky
     factor as preconditioner for the next systems (``reuse_factor``).
     """
-    A = (H + shift * sp.identity(H.shape[0], format="csr")).tocsr()
+    A = _shifted(H, shift)
     if free is not None:
         A = A[free][:, free]
     if precond is None:
@@ -357,9 +370,13 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     the last factorisation as preconditioner (at most ``reuse_maxiter``
     iterations, relative residual ``min(0.1, sqrt(|g|/|g0|))``: an inexact
     Newton step whose accuracy rises as the force falls, and stays a descent
-    direction when the matrix is indefinite (Steihaug truncation)).  A PCG
-    solve that needs more than half the cap, misses the tolerance or gives
-    a rejected step means the factor is stale: the next step refactorises.
+    direction when the matrix is indefinite (Steihaug truncation at negative
+    curvature)).  A PCG solve that runs into the cap, or a step that is
+    rejected or shortened by the line search, means the factor is stale:
+    the next step refactorises.  Once the true Hessian has been found
+    indefinite, later steps factorise the projected one directly until the
+    force has fallen tenfold (then the true one is tried again, for Newton's
+    quadratic convergence near the minimum).
     Stops with ``success=True`` when max|F| <= force_tol.
     """
     t0 = time.perf_counter()
@@ -378,6 +395,8 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     n_projected = 0
     n_cg = n_lu = 0
     sticky_projected = False
+    gersh = None
+    indefinite_at = np.inf  # max|F| when the true Hessian was last found indefinite
     n_reuse = 0
     stale = True  # no factorisation to reuse yet
     g0 = float(np.linalg.norm(g)) or 1.0
@@ -402,11 +421,15 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         # Early flow steps (small h): H + I/h is well conditioned (Gershgorin
         # bound on cond <= cg_cond), so CG solves it in a few matrix products
         # and no factorisation is needed.
-        if cg_cond and 1.0 + h * _gershgorin(H) <= cg_cond:
+        # (the bound is recomputed only while it could still pass: below half
+        # the last bound it cannot)
+        if cg_cond and (gersh is None or 1.0 + 0.5 * h * gersh <= cg_cond) and \
+                1.0 + h * (gersh := _gershgorin(H)) <= cg_cond:
             solve = _cg_solver(H, shift, free, n)
             d = solve(-g)
             n_cg += d is not None
         reused = False
+        how = "Jacobi PCG" if d is not None else ""
         if d is None and reuse_factor and not stale and factorise.last is not None:
             st: dict = {}
             rtol = min(0.1, float(np.sqrt(np.linalg.norm(g) / g0)))
@@ -415,16 +438,23 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             d = solve(-g)
             reused = d is not None
             n_reuse += reused
-            stale = not (st["met"] and 2 * st["it"] <= reuse_maxiter)
-        if d is None and sticky_projected and h < 1e4:
+            # negative curvature still gives a usable (Steihaug) direction;
+            # running into the cap means the factor no longer preconditions
+            stale = not (st["met"] or st["curvature"])
+            how = f"PCG with an earlier factor, {st['it']} iterations" + ("" if st["met"] else " (truncated)")
+        if d is None and sticky_projected and (h < 1e4 or fmax > 0.1 * indefinite_at):
             # the true Hessian was indefinite last time and we are still in
-            # the flow phase: go straight to the projected blocks
+            # the flow phase, or the force has not fallen tenfold since: go
+            # straight to the projected blocks
             pd = False
         elif d is None:
             solve, pd = factorise(H, shift, free, n)
             n_lu += 1
             sticky_projected = not pd
+            if not pd:
+                indefinite_at = fmax
             stale = False
+            how = "factorised" if pd else "true Hessian indefinite"
         else:
             pd = True
         if not pd:
@@ -434,9 +464,12 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             n_projected += 1
             n_lu += 1
             stale = False
+            how = (how + ", " if how else "") + "projected Hessian factorised"
             d = solve(-g) if solve is not None else None
         elif d is None:
             d = solve(-g) if solve is not None else None
+        if log is not None:
+            log(f"  step {it + 1}: {how}")
         too_far, eta, err = False, 0.0, 0.0
         if d is not None and max_rel_step is not None and hasattr(model, "max_relative_step"):
             eta = model.max_relative_step(x, d)
