@@ -152,8 +152,8 @@ benchmarks:
     meshes: 3
     alpha_tol: 0.01             # recommended: smallest level within this of the finest (mean and spread)
   scaling:                      # study 3 (replicate 0); sizes not in `resolution` run first
-    problem: example            # (32000 measured once: 724 CPU-s; left out to keep the target < 30 min)
-    points_per_surface: [1000, 2000, 4000, 8000, 16000, 50000]
+    problem: example
+    points_per_surface: [1000, 2000, 4000, 8000, 16000, 32000, 50000]
     fit_from: 2000
   solve: {force_tol: 1.0e-6, repeats: 3, repeat_below: 4000, cpu_cap_s: 1500.0}  # a solve past the cap is reported as such
   overhead: {repeats: 5, points_per_surface: 500}

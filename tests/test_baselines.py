@@ -144,7 +144,7 @@ def test_cpu_clock_is_restored_and_phase_timer_unpatches(tiny):
     assert sum(pt.t.values()) <= cpu * 1.05 + 1e-3
 
 
-def test_resolution_and_scaling_tables():
+def test_resolution_and_scaling_tables(tmp_path):
     from umbrella import bench
 
     rows = [dict(points_per_surface=n, replicate=i, n_points=2 * n, alpha_ratio=a + 0.001 * i,
@@ -155,6 +155,37 @@ def test_resolution_and_scaling_tables():
     tab, rec = bench.resolution_table(rows, alpha_tol=0.01)
     assert rec == 2000 and tab.loc[tab["recommended"], "points_per_surface"].tolist() == [2000]
     assert bench.resolution_table(rows, alpha_tol=1e-4)[1] is None   # not converged: no recommendation
-    df, fits = bench.scaling_table([r for r in rows if r["replicate"] == 0], fit_from=500)
-    b = fits.set_index("quantity").loc["cpu_s", "exponent"]
-    assert b == pytest.approx(1.0)
+    scal = [dict(r, chol_factor_s=1e-6 * r["n_points"] ** 1.5, superlu_factor_s=4e-6 * r["n_points"] ** 1.5,
+                 chol_solve_s=1e-6 * r["n_points"], superlu_solve_s=1e-6 * r["n_points"], triangular_solve_s=0.0,
+                 other_s=0.0, rss_before_mb=1.0) for r in rows if r["replicate"] == 0]
+    df, fits = bench.scaling_table(scal, fit_from=500)
+    f = fits.set_index("quantity")
+    assert f.loc["cpu_s", "exponent"] == pytest.approx(1.0)
+    assert f.loc["chol_factor_s", "exponent"] == pytest.approx(1.5)
+    assert f.loc["superlu_factor_s", "prefactor"] == pytest.approx(4 * f.loc["chol_factor_s", "prefactor"])
+    bench.plot_scaling(df, fits, tmp_path / "scaling.png", target=(4000, 1.0))
+    assert (tmp_path / "scaling.png").stat().st_size > 0
+
+
+def test_accuracy_study_runs_with_the_configured_relax_options(small_linear30):
+    """The benchmark's study 1 end to end on a small mesh, with the relax section as the schema fills it."""
+    import copy
+
+    from umbrella import bench
+    from umbrella.config import load
+
+    mesh = small_linear30
+    cfg = copy.deepcopy(bench.DEFAULTS["accuracy"])
+    cfg.update(repeats=1, newton_tols=[1e-3, 1e-6])
+    cfg["overdamped"].update(tols=[1e-4, 1e-5], max_steps=4000, cpu_s=2.0, record_every=500)
+    for b in cfg["baselines"].values():
+        b.update(cpu_s=2.0, repeats=1)
+    relax_cfg = load(None, {"sweeps": {"s": {"cut": "linear", "angle": [30], "p": [1.0], "lambda0": [0.825],
+                                             "lambdaR": [0.975]}}})["relax"]
+    assert relax_cfg["linear_solver"] == "cholesky"
+    summary, trace = bench.accuracy_study(mesh, bench.DEFAULTS["problems"]["example"], cfg, relax_cfg,
+                                          log=lambda m: None)
+    newton = summary[summary["solver"] == "newton"]
+    assert newton["reached"].all() and len(trace)
+    # every solver is measured against the same reference: the tightest Newton solve
+    assert newton["alpha_err"].min() == pytest.approx(0.0, abs=1e-12)

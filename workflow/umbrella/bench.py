@@ -88,6 +88,10 @@ def timed(fn, *a, **k):
         return r, CLOCK() - c0, time.perf_counter() - w0
 
 
+def _num(v):
+    return f"{v:.4g}" if isinstance(v, (int, float)) else str(v)
+
+
 def newton_options(relax_cfg, model, x0, plain=False):
     """Keyword arguments of the pipeline's default solver, as :func:`umbrella.run.relax_run` builds them.
 
@@ -340,7 +344,7 @@ def accuracy_study(mesh, problem, cfg, relax_cfg=None, metrics_cfg=None, log=pri
     rows, traces = [], []
     opts = newton_options(relax_cfg, model, x0)
     log(f"[{name}] {n} points, {len(mesh['springs'])} springs; reference: default solver "
-        f"({', '.join(f'{k}={v:.4g}' for k, v in opts.items()) or 'no options'}) to max|F| <= {newton_tols[-1]:g}")
+        f"({', '.join(f'{k}={_num(v)}' for k, v in opts.items()) or 'no options'}) to max|F| <= {newton_tols[-1]:g}")
 
     # reference: the default solver at its tightest tolerance (its iterates
     # stored, metrics computed afterwards; untraced repeats give the times)
@@ -1117,7 +1121,7 @@ DEFAULTS = {
     },
     "scaling": {
         "problem": "example",
-        "points_per_surface": [1000, 2000, 4000, 8000, 16000, 50000],
+        "points_per_surface": [1000, 2000, 4000, 8000, 16000, 32000, 50000],
         "fit_from": 2000,
     },
     "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "cpu_cap_s": 1500.0},
@@ -1298,6 +1302,14 @@ def plot_resolution(tab, runs, path, rec=None, extra=None):
     plt.close(fig)
 
 
+def _loglog_vs_points(ax, ylabel, legend_size):
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("points (both surfaces)")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=legend_size)
+
+
 def plot_scaling(df, fits, path, target=None):
     """Newton time by phase, one factorisation by each linear solver, and peak memory vs points."""
     plt = _mpl()
@@ -1319,11 +1331,7 @@ def plot_scaling(df, fits, path, target=None):
         if len(at):
             ax.plot([float(at["n_points"].iloc[0])], [target[1]], marker="*", ms=12, color="C3", ls="none",
                     label=f"target: {target[0]} per surface in {target[1]:g} s")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("points (both surfaces)")
-    ax.set_ylabel("time (s, one core)")
-    ax.legend(fontsize=7)
+    _loglog_vs_points(ax, "time (s, one core)", 7)
     ax = axes[1]
     if "chol_factor_s" in df:
         for col, c, lab in (("chol_factor_s", "C0", "Cholesky (default): factorisation"),
@@ -1332,19 +1340,11 @@ def plot_scaling(df, fits, path, target=None):
                             ("superlu_solve_s", "C3", "SuperLU: solve")):
             ax.plot(x, df[col], "o-" if "factor" in col else "x:", color=c, label=lab)
         ax.set_title("one Newton matrix at the equilibrium", fontsize=9)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("points (both surfaces)")
-    ax.set_ylabel("time (s, one core)")
-    ax.legend(fontsize=7)
+    _loglog_vs_points(ax, "time (s, one core)", 7)
     ax = axes[2]
     ax.plot(x, df["peak_rss_mb"], "o-", label="peak RSS of the job")
     ax.plot(x, df["rss_before_mb"], ".--", label="RSS before the solve")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("points (both surfaces)")
-    ax.set_ylabel("memory (MB)")
-    ax.legend(fontsize=8)
+    _loglog_vs_points(ax, "memory (MB)", 8)
     fig.tight_layout()
     save_figure(fig, path, dpi=130)
     plt.close(fig)

@@ -22,6 +22,12 @@ Both solvers take a :class:`umbrella.energy.Model` (anything with
     energy difference computed without cancellation); otherwise h shrinks.
     The six rigid-body modes are handled by a floor on the shift, no pinning.
     Converged means ``max_i |F_i| <= force_tol``.
+    Linear algebra: each system is factorised by the sparse multifrontal
+    Cholesky of :mod:`umbrella.cholesky` (its completion proves the matrix
+    positive definite; an indefinite true Hessian is replaced by the
+    PSD-projected spring blocks), or solved by PCG preconditioned with an
+    earlier factorisation while that still converges (inexact Newton), or,
+    in the first well-conditioned flow steps, by Jacobi PCG.
 
 No NaN or inf leaves a solver: a non-finite trial step is rejected, a
 non-finite state ends the run with ``success=False`` and the last finite
@@ -287,7 +293,8 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
     ``truncate=True`` negative curvature or ``maxiter`` return the last
     iterate instead when there is one (Steihaug: every CG iterate from 0 is
     a descent direction for ``b = -g``).  ``stats`` (a dict) receives the
-    iteration count ``it`` and whether the tolerance was met (``met``).
+    iteration count ``it``, whether the tolerance was met (``met``) and
+    whether negative curvature stopped it (``curvature``).
     """
     stats = {} if stats is None else stats
     stats.update(it=0, met=False, curvature=False)
