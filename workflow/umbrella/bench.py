@@ -1318,8 +1318,10 @@ def plot_scaling(df, fits, path, target=None):
     ax = axes[0]
     ax.plot(x, df["cpu_s"], "o-", color="k", label="total (CPU)")
     ax.plot(x, df["wall_s"], "x:", color="k", lw=0.8, label="total (wall)")
-    for ph, c in (("factorisation_s", "C0"), ("assembly_s", "C1"), ("cg_s", "C5"), ("line_search_s", "C2"),
-                  ("triangular_solve_s", "C4"), ("other_s", "0.6")):
+    for ph, c in (("factorisation_s", "C0"), ("analysis_s", "C6"), ("assembly_s", "C1"), ("cg_s", "C5"),
+                  ("line_search_s", "C2"), ("triangular_solve_s", "C4"), ("other_s", "0.6")):
+        if ph not in df:
+            continue
         ax.plot(x, np.maximum(df[ph].to_numpy(float), 1e-4), ".--", color=c, label=ph[:-2].replace("_", " "))
     f = fits[fits["quantity"] == "cpu_s"]
     if len(f):
