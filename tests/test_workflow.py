@@ -295,10 +295,11 @@ def test_same_tables_with_two_cores(uninterrupted, cfgfile, tmp_path):
         np.testing.assert_array_equal(pd.read_parquet(p).to_numpy(), pd.read_parquet(q).to_numpy())
 
 
-def test_interrupt_and_resume(uninterrupted, cfgfile, tmp_path):
-    work = tmp_path / "work"
+def _interrupted_run(work, cfgfile):
+    """Start the tiny sweep, SIGINT its process group once two run rows exist; ``(returncode, output)``."""
     proc = subprocess.Popen(_cmd(work, cfgfile, 1, RUNS_TABLE), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    out = ""
     try:
         t0 = time.monotonic()
         while len(_rows(work)) < 2:            # the first run is certainly finished
@@ -316,7 +317,20 @@ def test_interrupt_and_resume(uninterrupted, cfgfile, tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode != 0, "the interrupt did not stop the pipeline"
+    return proc.returncode, out or ""
+
+
+def test_interrupt_and_resume(uninterrupted, cfgfile, tmp_path):
+    # the relaxations take ~1 s: on a busy machine the sweep can finish before
+    # the interrupt lands; that is retried (a clean exit must then have the table)
+    for attempt in range(3):
+        work = tmp_path / f"work{attempt}"
+        rc, out = _interrupted_run(work, cfgfile)
+        if rc != 0:
+            break
+        assert (work / RUNS_TABLE).is_file(), "clean exit without the runs table:\n" + out[-3000:]
+    else:
+        pytest.fail("the sweep finished before the interrupt took effect, 3 times:\n" + out[-3000:])
     tables = work / "results" / "tables" / "runs.parquet"
     assert not tables.exists(), "interrupted too late: the sweep had finished"
     # whatever is there under a final name is complete
