@@ -297,8 +297,12 @@ def test_same_tables_with_two_cores(uninterrupted, cfgfile, tmp_path):
 
 def _interrupted_run(work, cfgfile):
     """Start the tiny sweep, SIGINT its process group once two run rows exist; ``(returncode, output)``."""
+    # SIGINT back to its default in the child: a test run started in the
+    # background by a non-interactive shell inherits SIGINT ignored, and
+    # Snakemake would then never see the interrupt
     proc = subprocess.Popen(_cmd(work, cfgfile, 1, RUNS_TABLE), cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     out = ""
     try:
         t0 = time.monotonic()
