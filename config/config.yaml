@@ -126,36 +126,8 @@ figures:
   marked: [[0.9, 0.975], [0.825, 0.975], [0.8, 0.925]]   # Fig. 3a: under, proper, over
   example: [0.825, 0.975, 1.0]                          # Fig. 2b: lambda0, lambdaR, p
 
-# `snakemake --cores 2 benchmarks` (not part of `all`): what accuracy costs.
-# Times are CPU seconds of one thread; caps bound each slow solver's run.
-benchmarks:
-  problems:                     # parameter points of study 1 (the first is the headline)
-    example:   {cut: linear, angle: 30.0, p: 1.0, lambda0: 0.825, lambdaR: 0.975}   # Fig. 2b
-    extensile: {cut: linear, angle: 30.0, p: 1.0, lambda0: 1.15, lambdaR: 1.05}
-    large_cut: {cut: linear, angle: 180.0, p: 2.0, lambda0: 0.875, lambdaR: 0.95}
-  accuracy:                     # study 1 on the default mesh (mesh.points_per_surface), replicate 0
-    alpha_tol: 1.0e-4           # "same accuracy": |alpha ratio - reference| below this
-    force_tol: 1.0e-6
-    repeats: 3                  # untraced repeats of each Newton variant (min and median)
-    plain_newton: true          # variant if relax.path_rtol is set: plain growing-step Newton
-    path_rtol: 0.1              # variant if relax.path_rtol is null: path-controlled implicit flow
-    newton_tols: [1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7, 1.0e-8, 1.0e-9, 1.0e-10]
-    overdamped: {dt: 0.01, tols: [1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7], max_steps: 2000000,
-                 cpu_s: 120.0, record_every: 2000}
-    baselines:
-      lbfgs: {force_tol: 1.0e-6, cpu_s: 60.0, record_every: 25, maxcor: 10, repeats: 2}
-      fire:  {force_tol: 1.0e-6, cpu_s: 60.0, record_every: 50, repeats: 2}
-      euler: {force_tol: 1.0e-6, cpu_s: 45.0, record_every: 2000, safety: 1.9}
-  resolution:                   # study 2 at the example point
-    problem: example
-    points_per_surface: [250, 500, 1000, 2000, 4000, 8000, 16000]
-    meshes: 3
-    alpha_tol: 0.01             # recommended: smallest level within this of the finest (mean and spread)
-  scaling:                      # study 3 (replicate 0); sizes not in `resolution` run first
-    problem: example
-    points_per_surface: [1000, 2000, 4000, 8000, 16000, 32000, 50000]
-    fit_from: 2000
-  solve: {force_tol: 1.0e-6, repeats: 3, repeat_below: 4000, cpu_cap_s: 1500.0}  # a solve past the cap is reported as such
-  overhead: {repeats: 5, points_per_surface: 500}
-  targets: {speedup_vs_overdamped: 100.0, default_solve_s: 1.0, solve_50k_s: 60.0, study_s: 900.0}
-  cost: {tsv_dir: results/benchmarks/jobs, cores: 2}   # per-job benchmark TSVs of a pipeline run, if any
+# `snakemake --cores 2 benchmarks` (not part of `all`): what accuracy costs.  Its problems,
+# study sizes, caps and targets have their defaults in one place, umbrella.bench.DEFAULTS
+# (workflow/umbrella/bench.py); a `benchmarks:` section here overrides them key by key, e.g.
+#   benchmarks:
+#     scaling: {points_per_surface: [1000, 2000, 4000]}

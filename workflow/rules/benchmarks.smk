@@ -1,6 +1,6 @@
 # What accuracy costs in time (README "What accuracy costs"); not part of `all`:
 #   snakemake --cores 2 benchmarks
-# Study sizes: config `benchmarks:` (defaults in umbrella.bench.DEFAULTS).
+# Study sizes: umbrella.bench.DEFAULTS (one place), overridden by a config `benchmarks:` section.
 # Every timed job runs on one thread (Snakemake sets the BLAS thread variables
 # to `threads`); two run side by side on 2 cores.
 

@@ -1090,18 +1090,21 @@ def md_table(df, cols=None, floatfmt="{:.3g}"):
 
 # ----------------------------------------------------------------------------- configuration
 
+# The `benchmarks` target's settings: this is their one place; a `benchmarks:`
+# section of the study config overrides them key by key (:func:`bench_config`).
+# Times are CPU seconds of one thread; caps bound each slow solver's run.
 DEFAULTS = {
-    "problems": {
-        "example": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 0.825, "lambdaR": 0.975},
+    "problems": {                     # parameter points of study 1 (the first is the headline)
+        "example": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 0.825, "lambdaR": 0.975},  # Fig. 2b
         "extensile": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 1.15, "lambdaR": 1.05},
         "large_cut": {"cut": "linear", "angle": 180.0, "p": 2.0, "lambda0": 0.875, "lambdaR": 0.95},
     },
-    "accuracy": {
+    "accuracy": {                     # study 1, on the default mesh
         "points_per_surface": None,   # None: the study's mesh.points_per_surface
         "replicate": 0,
-        "alpha_tol": 1.0e-4,
+        "alpha_tol": 1.0e-4,          # "same accuracy": |alpha ratio - reference| below this
         "force_tol": 1.0e-6,
-        "repeats": 3,
+        "repeats": 3,                 # untraced repeats of each Newton variant (min and median)
         "plain_newton": True,         # variant when the default has path control
         "path_rtol": 0.1,             # variant when it has not (relax.path_rtol: null)
         "newton_tols": [1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7, 1.0e-8, 1.0e-9, 1.0e-10],
@@ -1113,20 +1116,21 @@ DEFAULTS = {
             "euler": {"force_tol": 1.0e-6, "cpu_s": 45.0, "record_every": 2000, "safety": 1.9},
         },
     },
-    "resolution": {
+    "resolution": {                   # study 2 at one problem
         "problem": "example",
         "points_per_surface": [250, 500, 1000, 2000, 4000, 8000, 16000],
         "meshes": 3,
-        "alpha_tol": 0.01,
+        "alpha_tol": 0.01,            # recommended: smallest level within this of the finest
     },
-    "scaling": {
+    "scaling": {                      # study 3 (replicate 0); sizes not in `resolution` run first
         "problem": "example",
         "points_per_surface": [1000, 2000, 4000, 8000, 16000, 32000, 50000],
         "fit_from": 2000,
     },
+    # a solve past the CPU cap is reported as such (converged False, cpu_capped True)
     "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "cpu_cap_s": 1500.0},
     "overhead": {"repeats": 5, "points_per_surface": 500},
-    "cost": {"tsv_dir": "results/benchmarks/jobs", "cores": 2},
+    "cost": {"tsv_dir": "results/benchmarks/jobs", "cores": 2},   # per-job TSVs of a pipeline run, if any
     "targets": {"speedup_vs_overdamped": 100.0, "default_solve_s": 1.0, "solve_50k_s": 60.0,
                 "study_s": 900.0},
 }
