@@ -104,7 +104,7 @@ def test_pattern_subsets_reuse_the_analysis_and_outsiders_are_refused():
     fz = ShiftedFactoriser()
     Cs = C.tocsr()
     for M in (A, Cs):
-        solve, pd = fz(M, 0.0, None, 70)
+        solve, pd = fz(M.tocsr(), None, 70)
         assert pd
         np.testing.assert_allclose(solve(b.reshape(70, 3)).ravel(), np.linalg.solve(M.toarray(), b), rtol=1e-8)
     assert fz.n_analyses == 2

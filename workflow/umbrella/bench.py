@@ -679,15 +679,11 @@ def linear_solver_comparison(model, x, shift_rel=1e-9, seed=0):
     (random right-hand side) and their relative difference -- an
     independent check that the two factorisations solve the same system.
     """
-    import scipy.sparse.linalg as spla
-
     from .cholesky import CholeskyAnalysis, node_graph
 
     H = model.hessian(x)
-    A = _solvers._shifted(H, shift_rel * (float(np.mean(np.abs(H.diagonal()))) or 1.0))
-    if model.free is not None:
-        keep = np.repeat(model.free, 3)
-        A = A[keep][:, keep].tocsr()
+    free = None if model.free is None else np.repeat(model.free, 3)
+    A = _solvers.shifted_free(H, shift_rel * (float(np.mean(np.abs(H.diagonal()))) or 1.0), free)
     b = np.random.default_rng(seed).normal(size=A.shape[0])
     out = {}
     c0 = CLOCK()
@@ -700,7 +696,7 @@ def linear_solver_comparison(model, x, shift_rel=1e-9, seed=0):
     out.update(chol_analysis_s=c1 - c0, chol_factor_s=c2 - c1, chol_solve_s=c3 - c2,
                chol_nnz=F.nnz if F is not None else 0, chol_flops=an.flops())
     c0 = CLOCK()
-    lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    lu = _solvers.splu_symmetric(A.tocsc())
     c1 = CLOCK()
     xs = lu.solve(b)
     c2 = CLOCK()

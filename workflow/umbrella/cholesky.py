@@ -130,8 +130,6 @@ class CholeskyAnalysis:
             raise ValueError(f"graph must be square, got {G.shape}")
         self.n, self.block = n, block
         order, sizes, parent = _min_degree_tree(G, relax, leaf)
-        pos = np.empty(n, dtype=np.int64)
-        pos[order] = np.arange(n)
         starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         nf = len(sizes)
         children: list = [[] for _ in range(nf)]
@@ -155,6 +153,10 @@ class CholeskyAnalysis:
         for f in range(nf):
             self.fronts.append((int(k * starts[f]), int(k * starts[f + 1]),
                                 (k * bnd[f][:, None] + ar).ravel()))
+        # per front: first eliminated unknown, unknowns eliminated, boundary unknowns
+        self._lo = k * starts[:-1]
+        self._ns = k * np.asarray(sizes, dtype=np.int64)
+        self._nb = k * np.fromiter((len(bf) for bf in bnd), np.int64, nf)
         # where each front's boundary sits inside its parent's front
         self._extend = [None] * nf
         for f in range(nf):
@@ -171,12 +173,12 @@ class CholeskyAnalysis:
             if np.any(loc >= len(full)) or not np.array_equal(full[loc], b):
                 raise RuntimeError("symbolic analysis: a front's boundary is not inside its parent's front")
             self._extend[f] = loc
-        self._max_front = max((hi - lo + len(b) for lo, hi, b in self.fronts), default=0)
+        self._max_front = int((self._ns + self._nb).max(initial=0))
         self._map_key = None
 
     def front_sizes(self):
         """``(eliminated, boundary)`` unknowns of every front."""
-        return np.array([(hi - lo, len(b)) for lo, hi, b in self.fronts], dtype=np.int64).reshape(-1, 2)
+        return np.stack([self._ns, self._nb], axis=1)
 
     def flops(self):
         """Floating-point operations of one factorisation (potrf + trsm + syrk)."""
@@ -201,9 +203,7 @@ class CholeskyAnalysis:
         src = np.flatnonzero(low)
         r, c = r[low], c[low]
         f = self.owner[c // self.block]  # the column is eliminated first
-        lo = np.fromiter((fr[0] for fr in self.fronts), np.int64, len(self.fronts))
-        hi = np.fromiter((fr[1] for fr in self.fronts), np.int64, len(self.fronts))
-        size = hi - lo + np.fromiter((len(fr[2]) for fr in self.fronts), np.int64, len(self.fronts))
+        lo, hi, size = self._lo, self._lo + self._ns, self._ns + self._nb
         lr = r - lo[f]
         # rows in a front's boundary: look them up front by front (grouped once)
         out = np.flatnonzero(r >= hi[f])

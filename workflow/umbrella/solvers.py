@@ -192,23 +192,40 @@ def _on_free_dofs(solve_free, free, n):
     return solve
 
 
-def _shifted(H, shift):
-    """``H + shift I`` as CSR; in place on a copy when every diagonal entry is stored."""
+def shifted_free(H, shift, free=None):
+    """``H + shift I`` restricted to the free DOFs (``free``: boolean over 3n, or None), as CSR.
+
+    The shift goes in place on a copy when every diagonal entry is stored
+    (the Hessian patterns store them), else through a sparse sum.  Every
+    linear solve of a step (Jacobi PCG, PCG with an earlier factor, a
+    factorisation) works on this one matrix.
+    """
     A = sp.csr_matrix(H, copy=True)
     N = A.shape[0]
     rows = np.repeat(np.arange(N), np.diff(A.indptr))
     on_diag = np.flatnonzero(A.indices == rows)
     if len(on_diag) == N:
         A.data[on_diag] += shift
-        return A
-    return (A + shift * sp.identity(N, format="csr")).tocsr()
+    else:
+        A = (A + shift * sp.identity(N, format="csr")).tocsr()
+    return A if free is None else A[free][:, free].tocsr()
+
+
+def splu_symmetric(A):
+    """SuperLU of ``A`` (CSC) in symmetric mode without pivoting, minimum-degree ordering on A + A^T.
+
+    ``P A P^T = L U`` with ``U``'s diagonal the pivots of ``L D L^T``.
+    Raises RuntimeError on an exactly singular pivot.
+    """
+    return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 
 
 LINEAR_SOLVERS = ("cholesky", "superlu")
 
 
 class ShiftedFactoriser:
-    """Factorises ``H + shift I`` on the free DOFs and says whether it is positive definite.
+    """Factorises ``H + shift I`` on the free DOFs (:func:`shifted_free`) and says whether it is
+    positive definite.
 
     ``method='cholesky'`` (default): the multifrontal sparse Cholesky of
     :mod:`umbrella.cholesky`; its symbolic analysis is done on the first
@@ -221,8 +238,8 @@ class ShiftedFactoriser:
     (``P A P^T = L U``, ``U``'s diagonal the pivots of ``L D L^T``: all
     positive proves positive definiteness), the solver used before the
     Cholesky; kept for comparison in the benchmarks.
-    Calling it returns ``(solve, positive_definite)`` with
-    ``solve(rhs (n,3)) -> (n,3)`` or ``None``.
+    Calling it on the shifted free-DOF matrix returns ``(solve,
+    positive_definite)`` with ``solve(rhs (n,3)) -> (n,3)`` or ``None``.
     """
 
     def __init__(self, method="cholesky"):
@@ -233,16 +250,12 @@ class ShiftedFactoriser:
         self.n_analyses = 0
         self.last = None  # free-DOF solve of the last positive definite factorisation
 
-    def __call__(self, H, shift, free, n):
-        A = _shifted(H, shift)
-        if free is not None:
-            A = A[free][:, free]
+    def __call__(self, A, free, n):
         if self.method == "superlu":
             solve, pd, raw = _superlu_shifted(A.tocsc(), free, n)
             if pd:
                 self.last = raw
             return solve, pd
-        A = A.tocsr()
         from .cholesky import CholeskyAnalysis, node_graph
 
         try:
@@ -266,8 +279,7 @@ class ShiftedFactoriser:
 
 def _superlu_shifted(A, free, n):
     try:
-        lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                       options=dict(SymmetricMode=True))
+        lu = splu_symmetric(A)
     except RuntimeError:  # exactly singular pivot
         return None, False, None
     pd = bool(np.all(lu.U.diagonal() > 0)) and np.array_equal(lu.perm_r, lu.perm_c)
@@ -328,16 +340,14 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
     return x if truncate else None
 
 
-def _cg_solver(H, shift, free, n, precond=None, maxiter=200, **pcg_kw):
+def _cg_solver(A, free, n, precond=None, maxiter=200, **pcg_kw):
     """A ``solve`` like :class:`ShiftedFactoriser`'s, by PCG (:func:`_pcg`; ``pcg_kw`` passed on).
 
-    ``precond`` acts on free-DOF vectors (default Jacobi).  Used for the
+    ``A`` is the shifted free-DOF matrix (:func:`shifted_free`); ``precond``
+    acts on free-DOF vectors (default Jacobi).  Used for the
     well-conditioned early flow steps, and with an earlier step's Cholesky
     factor as preconditioner for the next systems (``reuse_factor``).
     """
-    A = _shifted(H, shift)
-    if free is not None:
-        A = A[free][:, free]
     if precond is None:
         dinv = 1.0 / A.diagonal()
         precond = lambda r: dinv * r  # noqa: E731
@@ -423,6 +433,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         H = model.hessian(x)
         diag_mean = float(np.mean(np.abs(H.diagonal()))) or 1.0
         shift = max(1.0 / h, rigid_shift * diag_mean)
+        A = shifted_free(H, shift, free)
         accepted = False
         d = None
         # Early flow steps (small h): H + I/h is well conditioned (Gershgorin
@@ -432,7 +443,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         # the last bound it cannot)
         if cg_cond and (gersh is None or 1.0 + 0.5 * h * gersh <= cg_cond) and \
                 1.0 + h * (gersh := _gershgorin(H)) <= cg_cond:
-            solve = _cg_solver(H, shift, free, n)
+            solve = _cg_solver(A, free, n)
             d = solve(-g)
             n_cg += d is not None
         reused = False
@@ -440,7 +451,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         if d is None and reuse_factor and not stale and factorise.last is not None:
             st: dict = {}
             rtol = min(0.1, float(np.sqrt(np.linalg.norm(g) / g0)))
-            solve = _cg_solver(H, shift, free, n, precond=factorise.last, maxiter=reuse_maxiter, rtol=rtol,
+            solve = _cg_solver(A, free, n, precond=factorise.last, maxiter=reuse_maxiter, rtol=rtol,
                                truncate=True, stats=st)
             d = solve(-g)
             reused = d is not None
@@ -455,7 +466,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             # straight to the projected blocks
             pd = False
         elif d is None:
-            solve, pd = factorise(H, shift, free, n)
+            solve, pd = factorise(A, free, n)
             n_lu += 1
             sticky_projected = not pd
             if not pd:
@@ -467,7 +478,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         if not pd:
             # true Hessian + shift is indefinite: use the PSD-projected spring
             # blocks (always a descent direction), as in projected Newton
-            solve, pd = factorise(model.hessian(x, projected=True), shift, free, n)
+            solve, pd = factorise(shifted_free(model.hessian(x, projected=True), shift, free), free, n)
             n_projected += 1
             n_lu += 1
             stale = False
