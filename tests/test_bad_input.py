@@ -387,23 +387,16 @@ def test_gather_rows_bad_run_file(tmp_path, how):
 
 # ----------------------------------------------------------------------------- not a disc
 
-def grid(k=6):
-    idx = np.arange(k * k).reshape(k, k)
-    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
-    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    return np.vstack([np.column_stack([a, b, d]), np.column_stack([a, d, c])]), k * k
-
-
-def test_assert_disc_refuses_a_hole():
-    tri, n = grid()
+def test_assert_disc_refuses_a_hole(square_grid):
+    tri, n = square_grid(6)
     centre = 2 * 6 + 2                        # an interior vertex: drop its fan
     holed = tri[~np.any(tri == centre, axis=1)]
     with pytest.raises(M.MeshError, match=r"2 boundary loops \(want 1, the rim\)"):
         M.assert_disc(holed, n, allow_unreferenced=True, where="test grid")
 
 
-def test_assert_disc_refuses_two_components():
-    tri, n = grid()
+def test_assert_disc_refuses_two_components(square_grid):
+    tri, n = square_grid(6)
     two = np.vstack([tri, tri + n])
     with pytest.raises(M.MeshError, match=r"test grid is not a disc: 2 connected components"):
         M.assert_disc(two, 2 * n, where="test grid")

@@ -67,23 +67,15 @@ def test_mesh_module_does_not_import_open3d():
 
 # ----------------------------------------------------------------------------- check_disc
 
-def grid_mesh(k=5):
-    """k x k vertex square grid split into 2 (k-1)^2 counter-clockwise triangles."""
-    idx = np.arange(k * k).reshape(k, k)
-    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
-    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    return np.vstack([np.column_stack([a, b, d]), np.column_stack([a, d, c])]), k * k
-
-
-def test_check_disc_clean_grid():
-    tri, n = grid_mesh()
+def test_check_disc_clean_grid(square_grid):
+    tri, n = square_grid(5)
     c = M.check_disc(tri, n)
     assert c["is_disc"] and c["euler"] == 1 and c["boundary_loops"] == 1
     M.assert_disc(tri, n)
 
 
-def test_check_disc_detects_hole():
-    tri, n = grid_mesh()
+def test_check_disc_detects_hole(square_grid):
+    tri, n = square_grid(5)
     # triangles of the central cell (vertices 6, 7, 12, 11 of the 5x5 grid)
     centre = np.flatnonzero(np.isin(tri, [6, 7, 11, 12]).all(axis=1))
     holed = np.delete(tri, centre, axis=0)
@@ -94,7 +86,7 @@ def test_check_disc_detects_hole():
         M.assert_disc(holed, n)
 
 
-def test_check_disc_detects_components_and_non_manifold():
+def test_check_disc_detects_components_and_non_manifold(square_grid):
     two = np.array([[0, 1, 2], [3, 4, 5]])
     c = M.check_disc(two, 6)
     assert c["components"] == 2 and not c["is_disc"]
@@ -105,7 +97,7 @@ def test_check_disc_detects_components_and_non_manifold():
     bowtie = np.array([[0, 1, 2], [0, 3, 4]])                # pinched at vertex 0
     c = M.check_disc(bowtie, 5)
     assert c["non_manifold_vertices"] == 1 and c["components"] == 1
-    tri, n = grid_mesh()
+    tri, n = square_grid(5)
     flipped = tri.copy()
     flipped[5] = flipped[5, [0, 2, 1]]
     assert M.check_disc(flipped, n)["misoriented_edges"] > 0
