@@ -45,6 +45,52 @@ def test_solve_matches_dense_on_random_spd(n, block, density, seed):
     np.testing.assert_allclose(F.solve(b), x_ref, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
 
 
+def test_single_precision_solve_is_a_float32_accurate_preconditioner():
+    """``solve(single=True)`` uses a float32 copy of the factor: on a well-conditioned SPD matrix
+    it agrees with the dense solution to float32 accuracy (cond * eps32), returns float64, and
+    PCG preconditioned by it reaches the double-precision solution to its tolerance."""
+    from umbrella.solvers import _pcg
+
+    A = _random_block_spd(120, 3, 5, 0.02)
+    F = CholeskyAnalysis(node_graph(A)).factor(A)
+    b = np.random.default_rng(5).normal(size=A.shape[0])
+    dense = A.toarray()
+    x_ref = np.linalg.solve(dense, b)
+    x32 = F.solve(b, single=True)
+    assert x32.dtype == np.float64
+    err = np.linalg.norm(x32 - x_ref) / np.linalg.norm(x_ref)
+    eps32 = float(np.finfo(np.float32).eps)
+    assert err <= 10 * np.linalg.cond(dense) * eps32
+    assert err > 1e-12  # really computed in single precision
+    st = {}
+    x = _pcg(A, b, lambda r: F.solve(r, single=True), rtol=1e-12, maxiter=50, stats=st)
+    assert st["met"]
+    np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-10 * np.abs(x_ref).max())
+
+
+def test_shifted_matrix_is_exact_whatever_pattern_came_before(small_linear30):
+    """``shifted_free`` caches the diagonal slots of the last pattern: alternating two patterns,
+    a matrix without stored diagonal, and pinned DOFs must each give exactly H + s I."""
+    from umbrella.solvers import hessian_diagonal, shifted_free
+
+    _, term, x = _spring_hessian(small_linear30, seed=1)
+    H1, H2 = term.hessian(x), term.hessian(1.1 * x)  # one pattern (shared arrays), other values
+    assert np.shares_memory(H1.indices, H2.indices)
+    grid = _random_block_spd(30, 3, 7, 0.1)
+    hole = sp.csr_matrix(grid - sp.diags(grid.diagonal()))
+    hole.eliminate_zeros()  # no diagonal entries stored
+    for H in (H1, grid, H2, hole, H1):
+        A = shifted_free(H, 0.75)
+        np.testing.assert_array_equal(A.toarray(), H.toarray() + 0.75 * np.eye(H.shape[0]))
+        np.testing.assert_array_equal(hessian_diagonal(H), H.diagonal())
+    free = np.ones(H1.shape[0], bool)
+    free[:9] = False
+    A = shifted_free(H2, 0.5, free)
+    np.testing.assert_array_equal(A.toarray(), (H2.toarray() + 0.5 * np.eye(H2.shape[0]))[free][:, free])
+    # the Hessian itself is untouched (the shifted copy shares only its index arrays)
+    np.testing.assert_array_equal(H2.toarray(), term.hessian(1.1 * x).toarray())
+
+
 def test_umbrella_hessian_solve_and_fill(small_linear30):
     H, _, _ = _spring_hessian(small_linear30, shift=0.0)
     lam_min = np.linalg.eigvalsh(H.toarray())[0]

@@ -34,6 +34,7 @@ import scipy.sparse as sp
 from scipy.linalg.blas import dsyrk as _syrk
 from scipy.linalg.blas import dtrsm as _trsm
 from scipy.linalg.blas import dtrsv as _trsv
+from scipy.linalg.blas import strsv as _strsv
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.sparse.linalg import splu as _splu
 
@@ -83,15 +84,30 @@ class Factor:
         self._an = analysis
         self._L11 = L11
         self._L21 = L21
+        self._single = None  # float32 copy of the factor, made by the first single-precision solve
 
-    def solve(self, b):
-        """``x`` with ``A x = b`` (forward then backward substitution, front by front)."""
+    def solve(self, b, single=False):
+        """``x`` with ``A x = b`` (forward then backward substitution, front by front).
+
+        ``single=True`` does the substitutions with a float32 copy of the
+        factor (made once): about a quarter faster, since a solve is bound
+        by reading the factor, but only ~1e-2 accurate on the ill-conditioned
+        Newton matrices -- for use as a preconditioner, where the iteration
+        in double precision decides the accuracy (the PCG iteration counts
+        are the same as with the double-precision factor).
+        """
         fronts = self._an.fronts
         perm = self._an.perm
-        y = np.asarray(b, dtype=float)[perm]  # elimination order (a copy)
-        L11, L21 = self._L11, self._L21
+        if single:
+            if self._single is None:
+                self._single = ([np.asfortranarray(a, dtype=np.float32) for a in self._L11],
+                                [np.asfortranarray(a, dtype=np.float32) for a in self._L21])
+            (L11, L21), trsv, dt = self._single, _strsv, np.float32
+        else:
+            L11, L21, trsv, dt = self._L11, self._L21, _trsv, np.float64
+        y = np.asarray(b, dtype=dt)[perm]  # elimination order (a copy)
         for f, (lo, hi, bidx) in enumerate(fronts):
-            ys = _trsv(L11[f], y[lo:hi], lower=1)
+            ys = trsv(L11[f], y[lo:hi], lower=1)
             y[lo:hi] = ys
             if len(bidx):
                 y[bidx] -= L21[f] @ ys
@@ -100,8 +116,8 @@ class Factor:
             rhs = y[lo:hi]
             if len(bidx):
                 rhs = rhs - L21[f].T @ y[bidx]
-            y[lo:hi] = _trsv(L11[f], rhs, lower=1, trans=1)
-        x = np.empty_like(y)
+            y[lo:hi] = trsv(L11[f], rhs, lower=1, trans=1)
+        x = np.empty(len(y))
         x[perm] = y
         return x
 

@@ -70,7 +70,10 @@ class HessianPattern:
         entry = np.broadcast_to(9 * np.arange(m)[:, None, None, None] + 3 * a[:, None] + a[None, :], slot.shape)
         sign = np.broadcast_to(np.array([1.0, 1.0, -1.0, -1.0])[None, :, None, None], slot.shape)
         gather = sp.csr_matrix((sign.ravel(), (slot.ravel(), entry.ravel())), shape=(9 * len(blocks), 9 * m))
-        return cls(n=n, gather=gather, indices=indices, indptr=indptr.astype(np.int64))
+        # index arrays in the dtype scipy picks for them, so every assembled
+        # matrix shares them instead of converting a copy
+        idx = np.int32 if 9 * len(blocks) < np.iinfo(np.int32).max else np.int64
+        return cls(n=n, gather=gather, indices=indices.astype(idx), indptr=indptr.astype(idx))
 
     def assemble(self, blocks):
         """CSR matrix from per-pair 3x3 blocks ``K`` (m,3,3): [[K,-K],[-K,K]]."""
@@ -180,10 +183,11 @@ class Springs:
         if projected:
             a = np.maximum(a, 0.0)
         # block = k [a I + (1 - a) n n^T]; for l -> 0 use k n n^T with n = 0 -> 0
-        nn = nrm[:, :, None] * nrm[:, None, :]
-        eye = np.eye(3)[None]
-        along = np.where(ok, 1.0 - a, 0.0)
-        return self.k[:, None, None] * (a[:, None, None] * eye + along[:, None, None] * nn)
+        along = self.k * np.where(ok, 1.0 - a, 0.0)
+        out = nrm[:, :, None] * (along[:, None] * nrm)[:, None, :]
+        d3 = np.arange(3)
+        out[:, d3, d3] += (self.k * a)[:, None]
+        return out
 
     def hessian(self, x, projected=False):
         return self.pattern.assemble(self.hessian_blocks(x, projected))

@@ -200,15 +200,48 @@ def shifted_free(H, shift, free=None):
     linear solve of a step (Jacobi PCG, PCG with an earlier factor, a
     factorisation) works on this one matrix.
     """
-    A = sp.csr_matrix(H, copy=True)
-    N = A.shape[0]
-    rows = np.repeat(np.arange(N), np.diff(A.indptr))
-    on_diag = np.flatnonzero(A.indices == rows)
-    if len(on_diag) == N:
-        A.data[on_diag] += shift
+    H = sp.csr_matrix(H)
+    N = H.shape[0]
+    slots = _diagonal_slots(H)
+    if slots is not None:
+        # new values on the same (shared, read-only) index arrays
+        A = sp.csr_matrix((H.data.copy(), H.indices, H.indptr), shape=H.shape)
+        A.data[slots] += shift
     else:
-        A = (A + shift * sp.identity(N, format="csr")).tocsr()
+        A = (H + shift * sp.identity(N, format="csr")).tocsr()
     return A if free is None else A[free][:, free].tocsr()
+
+
+_SLOTS: list = [None, None, None]  # key and index arrays of the last pattern seen, its diagonal slots
+
+
+def _memory_key(*arrays):
+    return tuple((a.__array_interface__["data"][0], a.shape, a.strides, a.dtype.str) for a in arrays)
+
+
+def _diagonal_slots(H):
+    """Positions of the diagonal entries in ``H.data`` (CSR), or None if one is not stored.
+
+    Cached for the last pattern, keyed by the memory of its index arrays:
+    the Hessian patterns share them between assemblies, and the cache holds
+    them, so that memory cannot be reused for another pattern meanwhile.
+    """
+    key = _memory_key(H.indices, H.indptr)
+    if _SLOTS[0] == key:
+        return _SLOTS[2]
+    N = H.shape[0]
+    rows = np.repeat(np.arange(N, dtype=H.indices.dtype), np.diff(H.indptr))
+    on_diag = np.flatnonzero(H.indices == rows)
+    slots = on_diag if len(on_diag) == N and H.has_canonical_format else None
+    _SLOTS[:] = [key, (H.indices, H.indptr), slots]
+    return slots
+
+
+def hessian_diagonal(H):
+    """Diagonal of CSR ``H`` (through the cached diagonal slots when they exist)."""
+    H = sp.csr_matrix(H)
+    slots = _diagonal_slots(H)
+    return H.data[slots] if slots is not None else H.diagonal()
 
 
 def splu_symmetric(A):
@@ -248,7 +281,7 @@ class ShiftedFactoriser:
         self.method = method
         self.analysis = None
         self.n_analyses = 0
-        self.last = None  # free-DOF solve of the last positive definite factorisation
+        self.last = None  # free-DOF preconditioner of the last positive definite factorisation (Cholesky: single precision)
 
     def __call__(self, A, free, n):
         if self.method == "superlu":
@@ -273,7 +306,11 @@ class ShiftedFactoriser:
             out = F.solve(r)
             return out if np.all(np.isfinite(out)) else None
 
-        self.last = raw
+        def single(r):
+            out = F.solve(r, single=True)
+            return out if np.all(np.isfinite(out)) else None
+
+        self.last = single
         return _on_free_dofs(raw, free, n), True
 
 
@@ -326,6 +363,7 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
             return x if truncate and k else None
         a = rz / pAp
         x += a * p
+        r_old = r.copy()
         r -= a * Ap
         stats["it"] = k + 1
         if np.linalg.norm(r) <= rtol * bnorm:
@@ -335,7 +373,11 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
         if z is None:
             return None
         rz_new = float(r @ z)
-        p = z + (rz_new / rz) * p
+        # Polak-Ribiere beta ("flexible" PCG): equal to Fletcher-Reeves'
+        # rz_new / rz for a fixed preconditioner, and robust when it varies
+        # slightly from call to call -- as a single-precision one does
+        beta = float((r - r_old) @ z) / rz
+        p = z + beta * p
         rz = rz_new
     return x if truncate else None
 
@@ -383,11 +425,17 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     into its basin under extreme strains, at the price of more iterations.
     ``linear_solver``: 'cholesky' (sparse multifrontal Cholesky, default) or
     'superlu' (see :class:`ShiftedFactoriser`).
+    Iterative solves stop at the relative residual (forcing term)
+    ``min(0.1, sqrt(|g|/|g0|))``, an inexact Newton step whose accuracy
+    rises as the force falls, but never tighter than ``0.5 force_tol / |g|``:
+    the residual is the linearised next force, so that is all the last step
+    needs.  The early, well-conditioned flow steps use Jacobi PCG to it
+    (to 1e-7 with ``path_tol``).
     ``reuse_factor``: before factorising a new matrix, try PCG on it with
     the last factorisation as preconditioner (at most ``reuse_maxiter``
-    iterations, relative residual ``min(0.1, sqrt(|g|/|g0|))``: an inexact
-    Newton step whose accuracy rises as the force falls, and stays a descent
-    direction when the matrix is indefinite (Steihaug truncation at negative
+    iterations; a single-precision copy of the Cholesky factor, since the
+    solves are bound by reading it; stays a descent direction when the
+    matrix is indefinite (Steihaug truncation at negative
     curvature)).  A PCG solve that runs into the cap, or a step that is
     rejected or shortened by the line search, means the factor is stale:
     the next step refactorises.  Once the true Hessian has been found
@@ -431,26 +479,33 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             msg = f"iteration cap {max_iter} hit with max|F| {fmax:.3e} > force_tol {force_tol:g}"
             break
         H = model.hessian(x)
-        diag_mean = float(np.mean(np.abs(H.diagonal()))) or 1.0
+        diag_mean = float(np.mean(np.abs(hessian_diagonal(H)))) or 1.0
         shift = max(1.0 / h, rigid_shift * diag_mean)
         A = shifted_free(H, shift, free)
         accepted = False
         d = None
+        # inexact-Newton forcing term: relative residual of an iterative
+        # solve, tighter as the force falls, but no tighter than the linear
+        # model needs to bring max|F| below force_tol (|F_new| ~ |residual|)
+        gnorm = float(np.linalg.norm(g))
+        rtol = max(min(0.1, float(np.sqrt(gnorm / g0))), min(0.1, 0.5 * force_tol / (gnorm or 1.0)))
         # Early flow steps (small h): H + I/h is well conditioned (Gershgorin
-        # bound on cond <= cg_cond), so CG solves it in a few matrix products
-        # and no factorisation is needed.
-        # (the bound is recomputed only while it could still pass: below half
-        # the last bound it cannot)
+        # bound on cond <= cg_cond), so Jacobi-preconditioned CG solves it to
+        # the forcing term in a few matrix products and no factorisation is
+        # needed.  (The bound is recomputed only while it could still pass:
+        # below half the last bound it cannot.)
         if cg_cond and (gersh is None or 1.0 + 0.5 * h * gersh <= cg_cond) and \
                 1.0 + h * (gersh := _gershgorin(H)) <= cg_cond:
-            solve = _cg_solver(A, free, n)
+            st: dict = {}
+            # (to 1e-7 when following the flow under error control: its
+            # local error estimates need accurate solves)
+            solve = _cg_solver(A, free, n, rtol=rtol if path_tol is None else 1e-7, stats=st)
             d = solve(-g)
             n_cg += d is not None
         reused = False
-        how = "Jacobi PCG" if d is not None else ""
+        how = f"Jacobi PCG, {st['it']} iterations" if d is not None else ""
         if d is None and reuse_factor and not stale and factorise.last is not None:
-            st: dict = {}
-            rtol = min(0.1, float(np.sqrt(np.linalg.norm(g) / g0)))
+            st = {}
             solve = _cg_solver(A, free, n, precond=factorise.last, maxiter=reuse_maxiter, rtol=rtol,
                                truncate=True, stats=st)
             d = solve(-g)
