@@ -68,6 +68,32 @@ def test_single_precision_solve_is_a_float32_accurate_preconditioner():
     np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-10 * np.abs(x_ref).max())
 
 
+def test_truncated_pcg_at_negative_curvature_returns_a_descent_direction():
+    """Steihaug/truncated Newton: negative curvature along the first direction returns that
+    direction, M^-1 b (a descent direction for the energy with gradient -b); later, the last
+    iterate; untruncated, nothing.  Checked on diagonal matrices where every quantity is exact."""
+    from umbrella.solvers import _pcg
+
+    b = np.array([1.0, 0.0, 2.0])
+    minv = np.array([0.5, 1.0, 0.25])
+    pre = lambda r: minv * r  # noqa: E731
+    A = sp.diags([-1.0, 2.0, -3.0]).tocsr()  # b^T M^-1 A M^-1 b = -0.25 - 0.75 < 0
+    st = {}
+    d = _pcg(A, b, pre, truncate=True, stats=st)
+    np.testing.assert_array_equal(d, minv * b)
+    assert st == {"it": 0, "met": False, "curvature": True}
+    assert float(b @ d) > 0  # descent: gradient -b
+    assert _pcg(A, b, pre, truncate=False) is None
+    # curvature met at the second direction: the first CG iterate comes back
+    A2 = sp.diags([4.0, 1.0, -0.5]).tocsr()
+    b2 = np.array([1.0, 1.0, 1.0])
+    st = {}
+    d2 = _pcg(A2, b2, lambda r: r, truncate=True, stats=st)
+    a0 = (b2 @ b2) / (b2 @ (A2 @ b2))
+    np.testing.assert_allclose(d2, a0 * b2, rtol=1e-15)
+    assert st["it"] == 1 and st["curvature"]
+
+
 def test_shifted_matrix_is_exact_whatever_pattern_came_before(small_linear30):
     """``shifted_free`` caches the diagonal slots of the last pattern: alternating two patterns,
     a matrix without stored diagonal, and pinned DOFs must each give exactly H + s I."""

@@ -340,8 +340,9 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
     search direction), a failed preconditioner, or when ``maxiter`` is
     reached, so the caller falls back to a fresh factorisation.  With
     ``truncate=True`` negative curvature or ``maxiter`` return the last
-    iterate instead when there is one (Steihaug: every CG iterate from 0 is
-    a descent direction for ``b = -g``).  ``stats`` (a dict) receives the
+    iterate instead (Steihaug: every CG iterate from 0 is a descent direction
+    for ``b = -g``); negative curvature at the first direction returns that
+    direction, ``M^-1 b``.  ``stats`` (a dict) receives the
     iteration count ``it``, whether the tolerance was met (``met``) and
     whether negative curvature stopped it (``curvature``).
     """
@@ -360,6 +361,11 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
         pAp = float(p @ Ap)
         if not pAp > 0 or not rz > 0:
             stats["curvature"] = True
+            if truncate and not k and rz > 0:
+                # negative curvature along the first direction: the
+                # preconditioned steepest-descent direction M^-1 b
+                # (truncated Newton, Nocedal & Wright Alg. 7.1)
+                return p.copy()
             return x if truncate and k else None
         a = rz / pAp
         x += a * p
