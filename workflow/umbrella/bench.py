@@ -683,7 +683,7 @@ def linear_solver_comparison(model, x, shift_rel=1e-9, seed=0):
 
     H = model.hessian(x)
     free = None if model.free is None else np.repeat(model.free, 3)
-    A = _solvers.shifted_free(H, shift_rel * (float(np.mean(np.abs(H.diagonal()))) or 1.0), free)
+    A = _solvers.shifted_free(H, shift_rel * _solvers.diagonal_scale(H), free)
     b = np.random.default_rng(seed).normal(size=A.shape[0])
     out = {}
     c0 = CLOCK()

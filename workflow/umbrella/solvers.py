@@ -244,6 +244,21 @@ def hessian_diagonal(H):
     return H.data[slots] if slots is not None else H.diagonal()
 
 
+def diagonal_scale(H):
+    """Mean |diagonal| of ``H`` (1 if it is 0): the scale of the rigid-body shift floor."""
+    return float(np.mean(np.abs(hessian_diagonal(H)))) or 1.0
+
+
+def _finite_or_none(solve):
+    """``solve`` returning None instead of a result with a NaN or inf."""
+
+    def checked(r):
+        out = solve(r)
+        return out if np.all(np.isfinite(out)) else None
+
+    return checked
+
+
 def splu_symmetric(A):
     """SuperLU of ``A`` (CSC) in symmetric mode without pivoting, minimum-degree ordering on A + A^T.
 
@@ -302,16 +317,8 @@ class ShiftedFactoriser:
         if F is None:
             return None, False
 
-        def raw(r):
-            out = F.solve(r)
-            return out if np.all(np.isfinite(out)) else None
-
-        def single(r):
-            out = F.solve(r, single=True)
-            return out if np.all(np.isfinite(out)) else None
-
-        self.last = single
-        return _on_free_dofs(raw, free, n), True
+        self.last = _finite_or_none(lambda r: F.solve(r, single=True))
+        return _on_free_dofs(_finite_or_none(F.solve), free, n), True
 
 
 def _superlu_shifted(A, free, n):
@@ -320,11 +327,7 @@ def _superlu_shifted(A, free, n):
     except RuntimeError:  # exactly singular pivot
         return None, False, None
     pd = bool(np.all(lu.U.diagonal() > 0)) and np.array_equal(lu.perm_r, lu.perm_c)
-
-    def raw(r):
-        out = lu.solve(r)
-        return out if np.all(np.isfinite(out)) else None
-
+    raw = _finite_or_none(lu.solve)
     return _on_free_dofs(raw, free, n), pd, raw
 
 
@@ -485,8 +488,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             msg = f"iteration cap {max_iter} hit with max|F| {fmax:.3e} > force_tol {force_tol:g}"
             break
         H = model.hessian(x)
-        diag_mean = float(np.mean(np.abs(hessian_diagonal(H)))) or 1.0
-        shift = max(1.0 / h, rigid_shift * diag_mean)
+        shift = max(1.0 / h, rigid_shift * diagonal_scale(H))
         A = shifted_free(H, shift, free)
         accepted = False
         d = None
