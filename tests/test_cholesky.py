@@ -243,3 +243,32 @@ def test_reusing_factorisations_reaches_the_same_equilibrium_with_fewer(small_li
 def test_unknown_linear_solver_is_refused():
     with pytest.raises(ValueError, match="linear_solver 'lu'.*cholesky, superlu"):
         relax_newton(Model(terms=[], n=0), np.zeros((0, 3)), linear_solver="lu")
+
+
+def test_steps_that_go_straight_to_the_projected_hessian_assemble_only_it(small_linear30):
+    """Once the true Hessian was found indefinite, a step with no earlier factor to reuse and
+    no Jacobi PCG factorises the projected Hessian: it must not assemble the true one too."""
+    from umbrella.run import build_model, positions, strain_field, widest_radius
+
+    mesh = small_linear30
+    model = build_model(mesh, {}, strain_field({}, 0.5, 0.9, 1.0), widest_radius(mesh))
+    assembled, per_step = [], []
+    true_hessian = model.hessian
+
+    def counting(x, projected=False):
+        assembled.append(projected)
+        return true_hessian(x, projected=projected)
+
+    def log(line):
+        if line.lstrip().startswith("step "):
+            per_step.append((line.split(": ", 1)[1], assembled.copy()))
+            assembled.clear()
+
+    model.hessian = counting
+    res = relax_newton(model, positions(mesh), force_tol=1e-6, log=log)
+    assert res.success
+    only = [kinds for how, kinds in per_step if how == "projected Hessian factorised"]
+    assert only, "this strain was chosen to need projected-Hessian steps"
+    assert all(kinds == [True] for kinds in only)
+    # a step that found the true Hessian indefinite assembled both, true first
+    assert all(kinds == [False, True] for how, kinds in per_step if how.startswith("true Hessian indefinite"))

@@ -17,7 +17,7 @@ with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     n = int(smk.wildcards.npts)
     mesh = load_mesh(mesh_prefix(smk.input.points))
     say(f"solve {n} points per surface, replicate {smk.wildcards.mesh}: {len(mesh['points'])} points")
-    repeats = int(scfg["repeats"]) if n < int(scfg["repeat_below"]) else 1
+    repeats = int(scfg["repeats"]) if n < int(scfg["repeat_below"]) else int(scfg.get("repeats_large", 1))
     row = solve_benchmark(mesh, smk.params.problem, smk.params.relax, force_tol=float(scfg["force_tol"]),
                           repeats=repeats, metrics_cfg=smk.params.metrics, log=say,
                           cpu_cap_s=scfg.get("cpu_cap_s"), compare_linear_solvers=int(smk.wildcards.mesh) == 0)

@@ -1124,7 +1124,10 @@ DEFAULTS = {
         "fit_from": 2000,
     },
     # a solve past the CPU cap is reported as such (converged False, cpu_capped True)
-    "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "cpu_cap_s": 1500.0},
+    # (sizes from repeat_below on are solved repeats_large times: a single run of a
+    # minute-long, memory-bound solve is at the mercy of the shared machine's speed)
+    "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "repeats_large": 2,
+              "cpu_cap_s": 1500.0},
     "overhead": {"repeats": 5, "points_per_surface": 500},
     "cost": {"tsv_dir": "results/benchmarks/jobs", "cores": 2},   # per-job TSVs of a pipeline run, if any
     "targets": {"speedup_vs_overdamped": 100.0, "default_solve_s": 1.0, "solve_50k_s": 60.0,
@@ -1500,6 +1503,8 @@ def summary_markdown(inp, targets):
           f"{'MET' if t_default <= targets['default_solve_s'] else 'NOT MET'}",
           f"- {int(big['points_per_surface'])} points per surface ({int(big['n_points'])} points) <= "
           f"{targets['solve_50k_s']:g} s: {_fmt_s(float(big['cpu_s']))} CPU ({_fmt_s(float(big['wall_s']))} wall)"
+          + (f", min of {int(big['repeats'])} runs (first {_fmt_s(float(big['cpu_first_s']))}, median "
+             f"{_fmt_s(float(big['cpu_median_s']))})" if int(big.get("repeats", 1)) > 1 else "")
           + (" -- stopped by the CPU cap, not converged" if bool(big.get("cpu_capped", False)) else "")
           + f", {int(big['iterations'])} iterations, {int(big['factorisations'])} factorisations, "
           f"peak RSS {big['peak_rss_mb']:.0f} MB -> "

@@ -487,7 +487,14 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         if it >= max_iter:
             msg = f"iteration cap {max_iter} hit with max|F| {fmax:.3e} > force_tol {force_tol:g}"
             break
-        H = model.hessian(x)
+        # the true Hessian is not needed when this step goes straight to the
+        # projected one (it was indefinite, no earlier factor to reuse, no
+        # Jacobi PCG): assemble only the projected Hessian then
+        can_cg = bool(cg_cond) and (gersh is None or 1.0 + 0.5 * h * gersh <= cg_cond)
+        can_reuse = reuse_factor and not stale and factorise.last is not None
+        go_projected = sticky_projected and (h < 1e4 or fmax > 0.1 * indefinite_at)
+        only_projected = go_projected and not can_cg and not can_reuse
+        H = model.hessian(x, projected=only_projected)
         shift = max(1.0 / h, rigid_shift * diagonal_scale(H))
         A = shifted_free(H, shift, free)
         accepted = False
@@ -502,8 +509,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         # the forcing term in a few matrix products and no factorisation is
         # needed.  (The bound is recomputed only while it could still pass:
         # below half the last bound it cannot.)
-        if cg_cond and (gersh is None or 1.0 + 0.5 * h * gersh <= cg_cond) and \
-                1.0 + h * (gersh := _gershgorin(H)) <= cg_cond:
+        if can_cg and 1.0 + h * (gersh := _gershgorin(H)) <= cg_cond:
             st: dict = {}
             # (to 1e-7 when following the flow under error control: its
             # local error estimates need accurate solves)
@@ -512,7 +518,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             n_cg += d is not None
         reused = False
         how = f"Jacobi PCG, {st['it']} iterations" if d is not None else ""
-        if d is None and reuse_factor and not stale and factorise.last is not None:
+        if d is None and can_reuse:
             st = {}
             solve = _cg_solver(A, free, n, precond=factorise.last, maxiter=reuse_maxiter, rtol=rtol,
                                truncate=True, stats=st)
@@ -523,7 +529,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             # running into the cap means the factor no longer preconditions
             stale = not (st["met"] or st["curvature"])
             how = f"PCG with an earlier factor, {st['it']} iterations" + ("" if st["met"] else " (truncated)")
-        if d is None and sticky_projected and (h < 1e4 or fmax > 0.1 * indefinite_at):
+        if d is None and go_projected:
             # the true Hessian was indefinite last time and we are still in
             # the flow phase, or the force has not fallen tenfold since: go
             # straight to the projected blocks
@@ -541,7 +547,8 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         if not pd:
             # true Hessian + shift is indefinite: use the PSD-projected spring
             # blocks (always a descent direction), as in projected Newton
-            solve, pd = factorise(shifted_free(model.hessian(x, projected=True), shift, free), free, n)
+            P = A if only_projected else shifted_free(model.hessian(x, projected=True), shift, free)
+            solve, pd = factorise(P, free, n)
             n_projected += 1
             n_lu += 1
             stale = False
