@@ -293,3 +293,38 @@ def test_closure_fit_recovers_the_ratio_and_shows_non_identifiability():
     tab = fit.fit_table(runs, keys)
     assert len(tab) == 1 and tab.loc[0, "ratio"] == pytest.approx(10 / 150, rel=1e-9)
     assert tab.loc[0, "ratio_measured"] == pytest.approx(10 / 150)
+
+
+def test_compare_minima_matches_runs_and_tells_minima_apart():
+    """Two runs tables of the same runs: matched on the run key whatever the row order;
+    energies equal to 1e-9 are the same minimum, 1e-3 apart are not; a run in only one
+    table, a missing column or a duplicate run is refused by name."""
+    import pandas as pd
+
+    from umbrella.tables import RUN_KEY, compare_minima, minima_report
+
+    base = dict(scene="baseline", cut="linear", angle=30.0, lambda0=0.825, lambdaR=0.975, p=1.0)
+    a = pd.DataFrame([dict(base, mesh=i, energy=e, alpha_ratio=r, closure_class=c, converged=True)
+                      for i, (e, r, c) in enumerate([(10.0, 0.05, "proper"), (12.0, 0.3, "under")])])
+    b = pd.DataFrame([dict(base, mesh=1, energy=12.0 * (1 - 1e-3), alpha_ratio=0.05, closure_class="proper",
+                           converged=True),
+                      dict(base, mesh=0, energy=10.0 * (1 + 1e-9), alpha_ratio=0.05, closure_class="proper",
+                           converged=False)])
+    m = compare_minima(a, b)
+    assert list(m["mesh"]) == [0, 1]
+    assert list(m["same_minimum"]) == [True, False]
+    np.testing.assert_allclose(m["energy_rel"], [-1e-9 / (1 + 1e-9), 1e-3 / (1 - 1e-3)], rtol=1e-6)
+    np.testing.assert_allclose(m["alpha_diff"], [0.0, 0.25])
+    assert list(m["class_changed"]) == [False, True]
+    assert list(m["both_converged"]) == [False, True]
+    with pytest.raises(ValueError, match="1 runs are in only one"):
+        compare_minima(a, b.iloc[:1])
+    with pytest.raises(ValueError, match=r"runs table b: missing columns \['energy'\]"):
+        compare_minima(a, b.drop(columns="energy"))
+    with pytest.raises(ValueError, match="runs table a: duplicate runs"):
+        compare_minima(pd.concat([a, a.iloc[:1]]), b)
+    assert set(RUN_KEY) <= set(a.columns)
+    report = minima_report(m)
+    assert report.startswith("1 of 2 runs in the same minimum")
+    assert "0 lower, 1 higher; closure class changed in 1; both converged in 1" in report
+    assert "mesh 1, lambda0 0.825" in report and ": E 12 vs 11.988, alpha ratio 0.3000 vs 0.0500 (under vs proper)" in report

@@ -152,3 +152,66 @@ def summarise(runs):
     out["n"] = out["n"].astype("int64")
     return out[summary_columns()].sort_values(keys).reset_index(drop=True) if len(out) else \
         pd.DataFrame(columns=summary_columns())
+
+
+RUN_KEY = ("scene", "cut", "angle", "mesh", "lambda0", "lambdaR", "p")
+
+
+def compare_minima(a, b, energy_rtol=1e-6):
+    """Which minimum two runs tables found for the same runs (e.g. the default solver vs
+    the error-controlled flow, ``relax.path_rtol``).
+
+    ``a``, ``b``: runs tables (pandas) of the same study; rows are matched on
+    :data:`RUN_KEY` (a run missing from either is an error).  Returns one row
+    per run with both energies, ``energy_rel`` = (E_a - E_b) / |E_b|,
+    ``same_minimum`` (|energy_rel| <= ``energy_rtol``: on a non-convex
+    energy, two different minima differ far more than a converged solve's
+    1e-12), the alpha ratios and their difference, both closure classes and
+    ``class_changed``, and whether both runs converged.
+    """
+    keys = list(RUN_KEY)
+    cols = keys + ["energy", "alpha_ratio", "closure_class", "converged"]
+    for name, t in (("a", a), ("b", b)):
+        missing = [c for c in cols if c not in t.columns]
+        if missing:
+            raise ValueError(f"runs table {name}: missing columns {missing}")
+        if t.duplicated(keys).any():
+            raise ValueError(f"runs table {name}: duplicate runs for the key {keys}")
+    m = a[cols].merge(b[cols], on=keys, how="outer", suffixes=("_a", "_b"), indicator=True)
+    unmatched = m[m["_merge"] != "both"]
+    if len(unmatched):
+        raise ValueError(f"{len(unmatched)} runs are in only one of the tables, e.g. "
+                         f"{unmatched.iloc[0][keys].to_dict()}")
+    m = m.drop(columns="_merge")
+    m["energy_rel"] = (m["energy_a"] - m["energy_b"]) / m["energy_b"].abs()
+    m["same_minimum"] = m["energy_rel"].abs() <= energy_rtol
+    m["alpha_diff"] = m["alpha_ratio_a"] - m["alpha_ratio_b"]
+    m["class_changed"] = m["closure_class_a"] != m["closure_class_b"]
+    m["both_converged"] = m["converged_a"].astype(bool) & m["converged_b"].astype(bool)
+    return m.sort_values(keys).reset_index(drop=True)
+
+
+def minima_report(m):
+    """Text summary of :func:`compare_minima`'s table (a = default, b = reference)."""
+    same = int(m["same_minimum"].sum())
+    lines = [f"{same} of {len(m)} runs in the same minimum (|dE|/E <= 1e-6); "
+             f"{int((~m['same_minimum'] & (m['energy_rel'] < 0)).sum())} lower, "
+             f"{int((~m['same_minimum'] & (m['energy_rel'] > 0)).sum())} higher; "
+             f"closure class changed in {int(m['class_changed'].sum())}; "
+             f"both converged in {int(m['both_converged'].sum())}"]
+    diff = m[~m["same_minimum"]]
+    for _, r in diff.iterrows():
+        lines.append("  " + ", ".join(f"{k} {r[k]}" for k in RUN_KEY)
+                     + f": E {r['energy_a']:.6g} vs {r['energy_b']:.6g}, alpha ratio {r['alpha_ratio_a']:.4f} "
+                       f"vs {r['alpha_ratio_b']:.4f} ({r['closure_class_a']} vs {r['closure_class_b']})")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # python -m umbrella.tables RUNS_A RUNS_B
+    import sys
+
+    import pandas as pd
+
+    if len(sys.argv) != 3:
+        sys.exit("usage: python -m umbrella.tables RUNS_A.parquet RUNS_B.parquet")
+    print(minima_report(compare_minima(pd.read_parquet(sys.argv[1]), pd.read_parquet(sys.argv[2]))))
