@@ -55,8 +55,12 @@ def test_minimal_config_is_valid():
 
 
 def test_shipped_configs_are_valid():
-    C.load(ROOT / "config" / "config.yaml")
+    paper = C.load(ROOT / "config" / "config.yaml")
     C.load(ROOT / "config" / "test.yaml")
+    # the flow-check overlay (no sweeps) is laid over the paper's study: same study, flow relax
+    flow = C.load(ROOT / "config" / "config.yaml", C.load_yaml(ROOT / "config" / "flow_check.yaml"))
+    assert flow["relax"]["path_rtol"] == 0.1
+    assert {k: v for k, v in flow.items() if k != "relax"} == {k: v for k, v in paper.items() if k != "relax"}
 
 
 # ----------------------------------------------------------------------------- one test per case

@@ -92,8 +92,9 @@ properties:
           fraction of the median spring length, so the solver follows the
           overdamped flow into the flow's minimum (2-5x more iterations);
           null = growing-step implicit flow/Newton, which lands in the flow's
-          minimum at the default resolution (measured) but can end in another
-          minimum of the non-convex energy on very coarse meshes
+          minimum in 387 of the shipped study's 418 runs (measured with
+          config/flow_check.yaml; README "Which minimum") and in another
+          minimum of the non-convex energy in the rest
         type: [number, "null"]
         exclusiveMinimum: 0
         default: null
