@@ -1305,12 +1305,12 @@ def plot_resolution(tab, runs, path, rec=None, extra=None):
     plt.close(fig)
 
 
-def _loglog_vs_points(ax, ylabel, legend_size):
+def _loglog_vs_points(ax, ylabel, legend_size, loc="best", ncol=1):
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("points (both surfaces)")
     ax.set_ylabel(ylabel)
-    ax.legend(fontsize=legend_size)
+    ax.legend(fontsize=legend_size, loc=loc, ncol=ncol)
 
 
 def plot_scaling(df, fits, path, target=None):
@@ -1336,7 +1336,10 @@ def plot_scaling(df, fits, path, target=None):
         if len(at):
             ax.plot([float(at["n_points"].iloc[0])], [target[1]], marker="*", ms=12, color="C3", ls="none",
                     label=f"target: {target[0]} per surface in {target[1]:g} s")
-    _loglog_vs_points(ax, "time (s, one core)", 7)
+    # eleven entries: two columns in two decades of headroom above the curves
+    _loglog_vs_points(ax, "time (s, one core)", 7, loc="upper left", ncol=2)
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi * 100)
     ax = axes[1]
     if "chol_factor_s" in df:
         for col, c, lab in (("chol_factor_s", "C0", "Cholesky (default): factorisation"),
