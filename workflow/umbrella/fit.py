@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tables import FIT_COLUMNS
+from .tables import FIT_COLUMNS, RUN_KEY
 
 
 def closure_law(beta, c1, c2):
@@ -55,7 +55,7 @@ def series_points(runs, keys):
     for c in ("angle", "lambda0", "lambdaR", "p"):
         k[c] = k[c].astype(float)
     k["mesh"] = k["mesh"].astype(int)
-    merged = runs.merge(k, on=["scene", "cut", "angle", "mesh", "lambda0", "lambdaR", "p"], how="inner")
+    merged = runs.merge(k, on=list(RUN_KEY), how="inner")
     return merged[merged["converged"] & np.isfinite(merged["alpha_ratio"])]
 
 

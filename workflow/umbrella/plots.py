@@ -44,6 +44,7 @@ from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from .config import fmt, runs_of_sweep, sweep_cuts  # noqa: E402
+from .tables import RUN_KEY  # noqa: E402
 
 # ============================================================================ quantities
 
@@ -403,7 +404,7 @@ def panel_params(cfg, panel):
 
 # ============================================================================ tables
 
-KEY_COLS = ["scene", "cut", "angle", "mesh", "lambda0", "lambdaR", "p"]
+KEY_COLS = list(RUN_KEY)
 _FLOATS = ["angle", "lambda0", "lambdaR", "p"]
 
 

@@ -65,6 +65,8 @@ RUN_COLUMNS = {
 # Columns whose values legitimately differ between identical reruns.
 TIMING_COLUMNS = ("wall_s",)
 
+# one relaxation of a study: the columns that name it in runs.parquet
+RUN_KEY = ("scene", "cut", "angle", "mesh", "lambda0", "lambdaR", "p")
 SUMMARY_KEYS = ("scene", "cut", "angle", "lambda0", "lambdaR", "p", "solver")
 SUMMARY_STATS = ("alpha_ratio", "alpha_ratio_outer", "alpha_ratio_inner", "d3d_ratio",
                  "d2d_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio",
@@ -154,9 +156,6 @@ def summarise(runs):
         pd.DataFrame(columns=summary_columns())
 
 
-RUN_KEY = ("scene", "cut", "angle", "mesh", "lambda0", "lambdaR", "p")
-
-
 def compare_minima(a, b, energy_rtol=1e-6):
     """Which minimum two runs tables found for the same runs (e.g. the default solver vs
     the error-controlled flow, ``relax.path_rtol``).
@@ -188,13 +187,15 @@ def compare_minima(a, b, energy_rtol=1e-6):
     m["alpha_diff"] = m["alpha_ratio_a"] - m["alpha_ratio_b"]
     m["class_changed"] = m["closure_class_a"] != m["closure_class_b"]
     m["both_converged"] = m["converged_a"].astype(bool) & m["converged_b"].astype(bool)
-    return m.sort_values(keys).reset_index(drop=True)
+    out = m.sort_values(keys).reset_index(drop=True)
+    out.attrs["energy_rtol"] = energy_rtol
+    return out
 
 
 def minima_report(m):
     """Text summary of :func:`compare_minima`'s table (a = default, b = reference)."""
     same = int(m["same_minimum"].sum())
-    lines = [f"{same} of {len(m)} runs in the same minimum (|dE|/E <= 1e-6); "
+    lines = [f"{same} of {len(m)} runs in the same minimum (|dE|/E <= {m.attrs['energy_rtol']:g}); "
              f"{int((~m['same_minimum'] & (m['energy_rel'] < 0)).sum())} lower, "
              f"{int((~m['same_minimum'] & (m['energy_rel'] > 0)).sum())} higher; "
              f"closure class changed in {int(m['class_changed'].sum())}; "
