@@ -272,3 +272,40 @@ def test_steps_that_go_straight_to_the_projected_hessian_assemble_only_it(small_
     assert all(kinds == [True] for kinds in only)
     # a step that found the true Hessian indefinite assembled both, true first
     assert all(kinds == [False, True] for how, kinds in per_step if how.startswith("true Hessian indefinite"))
+
+
+def _postorder_reference(parent):
+    """Recursive postorder, children (and roots) in increasing index order."""
+    import sys
+
+    kids = [[] for _ in parent]
+    for v, p in enumerate(parent):
+        if p >= 0:
+            kids[p].append(v)
+    out = []
+
+    def visit(v):
+        for c in kids[v]:
+            visit(c)
+        out.append(v)
+
+    sys.setrecursionlimit(max(10_000, sys.getrecursionlimit()))
+    for v, p in enumerate(parent):
+        if p < 0:
+            visit(v)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_postorder_matches_recursive_definition(seed):
+    """The C depth-first postorder of an elimination forest is the recursive one (children and
+    roots in index order): every subtree contiguous and ending at its root."""
+    from umbrella.cholesky import _postorder
+
+    rng = np.random.default_rng(seed)
+    n = 2000
+    parent = np.array([int(rng.integers(v + 1, min(n, v + 40))) if v < n - 1 and rng.random() > 0.01 else -1
+                       for v in range(n)])
+    np.testing.assert_array_equal(_postorder(parent), _postorder_reference(parent))
+    np.testing.assert_array_equal(_postorder(np.array([-1])), [0])
+    np.testing.assert_array_equal(_postorder(np.array([2, 2, -1, -1])), [0, 1, 2, 3])

@@ -707,6 +707,33 @@ def linear_solver_comparison(model, x, shift_rel=1e-9, seed=0):
     return out
 
 
+def machine_speed(n=1000, mb=200, repeats=3):
+    """What this machine delivers right now, beside a timing that depends on it.
+
+    ``dgemm_gflops``: one-thread ``n x n`` double matrix product (the
+    factorisation's dense kernels are of this kind); ``copy_gbs``: a
+    ``mb``-MB array copy, read + write (the triangular solves and the
+    assembly are bound by memory).  Best of ``repeats``.  On a shared
+    virtual machine both move by 10-30 % within an hour, and the large
+    solves with them: compare solve times only together with these.
+    """
+    from scipy.linalg.blas import dgemm
+
+    a = np.asfortranarray(np.random.default_rng(0).random((n, n)))
+    src = np.ones(mb * 2 ** 20 // 8)
+    dst = np.empty_like(src)
+    t_mm, t_cp = [], []
+    for _ in range(repeats):
+        w0 = time.perf_counter()
+        dgemm(1.0, a, a)
+        w1 = time.perf_counter()
+        np.copyto(dst, src)
+        w2 = time.perf_counter()
+        t_mm.append(w1 - w0)
+        t_cp.append(w2 - w1)
+    return {"dgemm_gflops": 2.0 * n ** 3 / min(t_mm) / 1e9, "copy_gbs": 2.0 * src.nbytes / min(t_cp) / 1e9}
+
+
 def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print,
                     cpu_cap_s=None, compare_linear_solvers=False):
     """One default solve of ``mesh`` at ``problem``: CPU and wall time, phases, memory, metrics.
@@ -723,6 +750,7 @@ def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, me
     """
     model, x0, _ = problem_model(mesh, problem)
     opts = newton_options(relax_cfg, model, x0)
+    speed = machine_speed()
     rss0 = rss_mb()
     last = {"x": np.array(x0, dtype=float), "it": 0}
     c_start = CLOCK()
@@ -774,7 +802,7 @@ def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, me
                repeats=len(cpus), rss_before_mb=rss0, peak_rss_mb=peak,
                factor_nnz=max(pt.fill) if pt.fill else 0,
                base_mesh_s=float(mesh["meta"].get("base_mesh_s", math.nan)),
-               cut_mesh_s=float(mesh["meta"].get("cut_mesh_s", math.nan)))
+               cut_mesh_s=float(mesh["meta"].get("cut_mesh_s", math.nan)), **speed)
     for ph in PhaseTimer.PHASES:
         row[f"{ph}_s"] = pt.t[ph]
     row["other_s"] = cpus[0] - sum(pt.t.values())
@@ -1468,7 +1496,7 @@ def summary_markdown(inp, targets):
     L += ["## 3. Scaling", ""]
     scc = ["points_per_surface", "n_points", "converged", "iterations", "factorisations", "cg_solves", "cpu_s", "wall_s",
            "factorisation_s", "assembly_s", "cg_s", "line_search_s", "triangular_solve_s", "gradient_s",
-           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz"]
+           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz", "dgemm_gflops", "copy_gbs"]
     L += [md_table(sc[[c for c in scc if c in sc.columns]]), "", md_table(fits), ""]
     L += ["## 4. Whole-study cost", "", md_table(ov.drop(columns=["command"], errors="ignore")), "",
           md_table(imp.head(10)), "", md_table(cost), ""]
@@ -1510,7 +1538,10 @@ def summary_markdown(inp, targets):
              f"{_fmt_s(float(big['cpu_median_s']))})" if int(big.get("repeats", 1)) > 1 else "")
           + (" -- stopped by the CPU cap, not converged" if bool(big.get("cpu_capped", False)) else "")
           + f", {int(big['iterations'])} iterations, {int(big['factorisations'])} factorisations, "
-          f"peak RSS {big['peak_rss_mb']:.0f} MB -> "
+          f"peak RSS {big['peak_rss_mb']:.0f} MB"
+          + (f"; machine at the time: dgemm {big['dgemm_gflops']:.0f} GF/s, copy {big['copy_gbs']:.1f} GB/s"
+             if "dgemm_gflops" in big and np.isfinite(big["dgemm_gflops"]) else "")
+          + " -> "
           f"{'MET' if big['cpu_s'] <= targets['solve_50k_s'] and big['converged'] else 'NOT MET'}",
           f"- whole study <= {targets['study_s']:g} s: projected {_fmt_s(t_study)} on {int(cost['cores'].iloc[0])} "
           f"idle cores from CPU times ({total['source'].iloc[0] if len(total) else ''}; "

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import depth_first_order as _dfs
 from scipy.linalg.blas import dsyrk as _syrk
 from scipy.linalg.blas import dtrsm as _trsm
 from scipy.linalg.blas import dtrsv as _trsv
@@ -42,24 +43,18 @@ __all__ = ["CholeskyAnalysis", "Factor", "node_graph"]
 
 
 def _postorder(parent):
-    """A postorder of the forest ``parent`` (-1: root); children keep their relative order."""
+    """A postorder of the forest ``parent`` (-1: root); children keep their relative order.
+
+    The reverse of a preorder that visits children (and roots) in reverse
+    order: scipy's depth-first search, in C, on the forest with its nodes
+    relabelled ``n - 1 - v`` under a virtual root ``n``.
+    """
     n = len(parent)
-    kids = np.argsort(parent, kind="stable")
-    bounds = np.searchsorted(parent[kids], np.arange(-1, n + 1))
-    out = np.empty(n, dtype=np.int64)
-    k = 0
-    stack = list(kids[bounds[0]:bounds[1]][::-1])  # roots
-    expanded = np.zeros(n, bool)
-    while stack:
-        v = stack[-1]
-        if expanded[v]:
-            stack.pop()
-            out[k] = v
-            k += 1
-            continue
-        expanded[v] = True
-        stack.extend(kids[bounds[v + 1]:bounds[v + 2]][::-1])
-    return out
+    lab = n - 1 - np.arange(n)
+    src = np.where(parent >= 0, lab[np.maximum(parent, 0)], n)
+    G = sp.csr_matrix((np.ones(n, np.int8), (src, lab)), shape=(n + 1, n + 1))
+    pre = _dfs(G, n, directed=True, return_predecessors=False)[1:]
+    return (n - 1 - pre[::-1]).astype(np.int64)
 
 
 def node_graph(A, block=3):
