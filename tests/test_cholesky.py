@@ -309,3 +309,27 @@ def test_postorder_matches_recursive_definition(seed):
     np.testing.assert_array_equal(_postorder(parent), _postorder_reference(parent))
     np.testing.assert_array_equal(_postorder(np.array([-1])), [0])
     np.testing.assert_array_equal(_postorder(np.array([2, 2, -1, -1])), [0, 1, 2, 3])
+
+
+def test_large_fronts_strip_assembly_matches_superlu():
+    """On a 90 x 90 grid of 3-vectors (fronts and child updates of several hundred unknowns,
+    where the extend-add works in column strips on lower triangles only) the solve agrees
+    with SuperLU's and the residual is at round-off."""
+    import scipy.sparse.linalg as spla
+
+    k = 90
+    I = sp.identity(k)
+    T = sp.diags([-1.0, 2.5, -1.0], [-1, 0, 1], shape=(k, k))
+    G = sp.kron(T, I) + sp.kron(I, T)  # SPD grid operator
+    rng = np.random.default_rng(7)
+    Bk = rng.normal(size=(3, 3))
+    A = sp.csr_matrix(sp.kron(G, Bk @ Bk.T + 3 * np.eye(3)))
+    an = CholeskyAnalysis(node_graph(A))
+    sizes = an.front_sizes()
+    assert (sizes.sum(axis=1) >= 256).any()
+    assert max(len(loc) for loc in an._extend if loc is not None) >= 256  # strips are used
+    F = an.factor(A)
+    b = rng.normal(size=A.shape[0])
+    x = F.solve(b)
+    assert np.linalg.norm(A @ x - b) <= 1e-12 * np.linalg.norm(b)
+    np.testing.assert_allclose(x, spla.spsolve(A.tocsc(), b), rtol=0, atol=1e-10 * np.abs(x).max())

@@ -72,6 +72,28 @@ def node_graph(A, block=3):
     return G
 
 
+def _extend_add(Ff, m, loc, U, strip=64, min_size=256):
+    """Add a child's update ``U`` (column-major, lower triangle valid) into its parent front.
+
+    ``Ff``: the parent front, column-major ``m x m`` and flat; ``loc``: the
+    increasing positions of the child's boundary in it.  Only the lower
+    triangle is read later (potrf, trsm and syrk are called on lower
+    triangles), so a large update is added in column strips of ``strip``
+    columns from the diagonal down -- half the scatter of the full square
+    for a few more calls; a small one in one ``np.add.at`` (the fastest
+    numpy scatter measured here).
+    """
+    nc = len(loc)
+    if nc < min_size:
+        np.add.at(Ff, (loc[:, None] * m + loc[None, :]).ravel(), U.ravel(order="F"))
+        return
+    UT = U.T  # row j: column j of U, contiguous
+    lm = loc * m
+    for j0 in range(0, nc, strip):
+        j1 = min(j0 + strip, nc)
+        np.add.at(Ff, (lm[j0:j1, None] + loc[None, j0:]).ravel(), UT[j0:j1, j0:].ravel())
+
+
 class Factor:
     """A Cholesky factor ``P A P^T = L L^T`` stored front by front; ``solve(b)`` solves ``A x = b``."""
 
@@ -259,19 +281,22 @@ class CholeskyAnalysis:
         updates: dict = {}
         # one workspace for every front: potrf/trsm/syrk are called without
         # overwrite, so their results are new arrays and it can be reused
-        work = np.empty(self._max_front ** 2)
+        work = np.zeros(self._max_front ** 2)  # stale upper triangles stay finite
         for f, (lo, hi, b) in enumerate(self.fronts):
             ns = hi - lo
             m = ns + len(b)
             Ff = work[: m * m]
-            Ff.fill(0.0)
             F = Ff.reshape((m, m), order="F")
+            if m < 256:
+                Ff.fill(0.0)
+            else:  # only the lower triangle is ever read: zero it in column strips
+                for j0 in range(0, m, 64):
+                    F[j0:, j0:j0 + 64] = 0.0
             Ff[flat[bounds[f]:bounds[f + 1]]] = data[bounds[f]:bounds[f + 1]]
             for ch in self.children[f]:
                 U = updates.pop(ch)
                 if U is not None:
-                    loc = self._extend[ch]
-                    np.add.at(Ff, (loc[:, None] * m + loc[None, :]).ravel(), U.ravel(order="F"))
+                    _extend_add(Ff, m, self._extend[ch], U)
             L, info = _potrf(F[:ns, :ns], lower=1, clean=0, overwrite_a=0)
             if info != 0:
                 return None
