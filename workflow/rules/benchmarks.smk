@@ -159,6 +159,10 @@ rule bench_solve_large:
         metrics=config["metrics"],
     threads: 1
     priority: 10
+    # one at a time (profiles/default sets large_solve=1): the two largest,
+    # memory-bound solves side by side slow each other by ~15 %
+    resources:
+        large_solve=1,
     log:
         "results/logs/benchmarks/solve/n{npts}/mesh{mesh}.log",
     conda:

@@ -20,7 +20,8 @@ the set of later unknowns coupled to them in the filled graph.
 Numeric factorisation (:meth:`CholeskyAnalysis.factor`) assembles every front
 from the matrix entries it owns and its children's Schur complements
 (extend-add), factors the leading block with ``dpotrf`` and passes the Schur
-complement up.  Only lower triangles are used.  ``dpotrf`` fails exactly when
+complement up.  Only lower triangles are read, so only they are zeroed and
+extended-added for the large fronts (:func:`_extend_add`).  ``dpotrf`` fails exactly when
 a leading minor is not positive, so a completed factorisation *proves* the
 matrix positive definite (to rounding), and an indefinite matrix is reported
 (``None``) at the first front that is not -- usually after a fraction of the
@@ -123,17 +124,18 @@ class Factor:
         else:
             L11, L21, trsv, dt = self._L11, self._L21, _trsv, np.float64
         y = np.asarray(b, dtype=dt)[perm]  # elimination order (a copy)
-        for f, (lo, hi, bidx) in enumerate(fronts):
-            ys = trsv(L11[f], y[lo:hi], lower=1)
-            y[lo:hi] = ys
+        # in place: the triangular solves overwrite their slice of y, the
+        # updates go straight into it (this loop's calls are what a solve
+        # of the many small fronts costs)
+        for (lo, hi, bidx), L, X in zip(fronts, L11, L21):
+            ys = trsv(L, y[lo:hi], lower=1, overwrite_x=1)
             if len(bidx):
-                y[bidx] -= L21[f] @ ys
-        for f in range(len(fronts) - 1, -1, -1):
-            lo, hi, bidx = fronts[f]
+                y[bidx] -= X @ ys
+        for (lo, hi, bidx), L, X in zip(reversed(fronts), reversed(L11), reversed(L21)):
             rhs = y[lo:hi]
             if len(bidx):
-                rhs = rhs - L21[f].T @ y[bidx]
-            y[lo:hi] = trsv(L11[f], rhs, lower=1, trans=1)
+                rhs -= X.T @ y[bidx]
+            trsv(L, rhs, lower=1, trans=1, overwrite_x=1)
         x = np.empty(len(y))
         x[perm] = y
         return x
