@@ -192,12 +192,15 @@ def test_accuracy_study_runs_with_the_configured_relax_options(small_linear30):
 
 
 def test_machine_speed_reports_flops_and_bandwidth_of_the_timed_kernels(monkeypatch):
-    """``machine_speed``: 2 n^3 flops over the best dgemm time and 2 x bytes over the best copy
-    time, checked with a clock that returns known intervals."""
+    """``machine_speed``: 2 n^3 flops over the best dgemm time, 2 x bytes over the best copy
+    time and the best time per small numpy call, checked with a clock that returns known
+    intervals."""
     from umbrella import bench
 
-    ticks = iter([0.0, 0.5, 0.75, 10.0, 10.25, 10.5])  # dgemm 0.5 then 0.25 s; copy 0.25 both times
+    # dgemm 0.5 then 0.25 s; copy 0.25 s both times; 2000 calls in 0.004 then 0.002 s
+    ticks = iter([0.0, 0.5, 0.75, 0.754, 10.0, 10.25, 10.5, 10.502])
     monkeypatch.setattr(bench.time, "perf_counter", lambda: next(ticks))
     out = bench.machine_speed(n=100, mb=1, repeats=2)
     assert out["dgemm_gflops"] == pytest.approx(2 * 100 ** 3 / 0.25 / 1e9)
     assert out["copy_gbs"] == pytest.approx(2 * 2 ** 20 / 0.25 / 1e9)
+    assert out["call_us"] == pytest.approx(1.0)

@@ -713,7 +713,9 @@ def machine_speed(n=1000, mb=200, repeats=3):
     ``dgemm_gflops``: one-thread ``n x n`` double matrix product (the
     factorisation's dense kernels are of this kind); ``copy_gbs``: a
     ``mb``-MB array copy, read + write (the triangular solves and the
-    assembly are bound by memory).  Best of ``repeats``.  On a shared
+    assembly are bound by memory); ``call_us``: one small in-place numpy
+    update, the unit of the per-front loops (the solves of the many small
+    fronts are bound by these calls).  Best of ``repeats``.  On a shared
     virtual machine both move by 10-30 % within an hour, and the large
     solves with them: compare solve times only together with these.
     """
@@ -722,16 +724,22 @@ def machine_speed(n=1000, mb=200, repeats=3):
     a = np.asfortranarray(np.random.default_rng(0).random((n, n)))
     src = np.ones(mb * 2 ** 20 // 8)
     dst = np.empty_like(src)
-    t_mm, t_cp = [], []
+    y, v, calls = np.zeros(64), np.ones(8), 2000
+    t_mm, t_cp, t_call = [], [], []
     for _ in range(repeats):
         w0 = time.perf_counter()
         dgemm(1.0, a, a)
         w1 = time.perf_counter()
         np.copyto(dst, src)
         w2 = time.perf_counter()
+        for _ in range(calls):
+            y[8:16] -= v
+        w3 = time.perf_counter()
         t_mm.append(w1 - w0)
         t_cp.append(w2 - w1)
-    return {"dgemm_gflops": 2.0 * n ** 3 / min(t_mm) / 1e9, "copy_gbs": 2.0 * src.nbytes / min(t_cp) / 1e9}
+        t_call.append(w3 - w2)
+    return {"dgemm_gflops": 2.0 * n ** 3 / min(t_mm) / 1e9, "copy_gbs": 2.0 * src.nbytes / min(t_cp) / 1e9,
+            "call_us": 1e6 * min(t_call) / calls}
 
 
 def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print,
@@ -1496,7 +1504,7 @@ def summary_markdown(inp, targets):
     L += ["## 3. Scaling", ""]
     scc = ["points_per_surface", "n_points", "converged", "iterations", "factorisations", "cg_solves", "cpu_s", "wall_s",
            "factorisation_s", "assembly_s", "cg_s", "line_search_s", "triangular_solve_s", "gradient_s",
-           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz", "dgemm_gflops", "copy_gbs"]
+           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz", "dgemm_gflops", "copy_gbs", "call_us"]
     L += [md_table(sc[[c for c in scc if c in sc.columns]]), "", md_table(fits), ""]
     L += ["## 4. Whole-study cost", "", md_table(ov.drop(columns=["command"], errors="ignore")), "",
           md_table(imp.head(10)), "", md_table(cost), ""]
@@ -1539,7 +1547,8 @@ def summary_markdown(inp, targets):
           + (" -- stopped by the CPU cap, not converged" if bool(big.get("cpu_capped", False)) else "")
           + f", {int(big['iterations'])} iterations, {int(big['factorisations'])} factorisations, "
           f"peak RSS {big['peak_rss_mb']:.0f} MB"
-          + (f"; machine at the time: dgemm {big['dgemm_gflops']:.0f} GF/s, copy {big['copy_gbs']:.1f} GB/s"
+          + (f"; machine at the time: dgemm {big['dgemm_gflops']:.0f} GF/s, copy {big['copy_gbs']:.1f} GB/s, "
+             f"{big['call_us']:.2f} µs per small numpy call"
              if "dgemm_gflops" in big and np.isfinite(big["dgemm_gflops"]) else "")
           + " -> "
           f"{'MET' if big['cpu_s'] <= targets['solve_50k_s'] and big['converged'] else 'NOT MET'}",
