@@ -333,3 +333,13 @@ def test_large_fronts_strip_assembly_matches_superlu():
     x = F.solve(b)
     assert np.linalg.norm(A @ x - b) <= 1e-12 * np.linalg.norm(b)
     np.testing.assert_allclose(x, spla.spsolve(A.tocsc(), b), rtol=0, atol=1e-10 * np.abs(x).max())
+
+
+@pytest.mark.parametrize("hi", [7, 30_000, 2 ** 20])
+def test_stable_argsort_is_numpys_stable_argsort(hi):
+    """The radix path (keys below 2^15) and the fallback give numpy's stable order, ties included."""
+    from umbrella.cholesky import _stable_argsort
+
+    keys = np.random.default_rng(hi).integers(0, hi, size=50_000)
+    np.testing.assert_array_equal(_stable_argsort(keys), np.argsort(keys, kind="stable"))
+    assert len(_stable_argsort(np.zeros(0, dtype=np.int64))) == 0

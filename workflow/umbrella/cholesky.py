@@ -58,6 +58,14 @@ def _postorder(parent):
     return (n - 1 - pre[::-1]).astype(np.int64)
 
 
+def _stable_argsort(keys):
+    """``np.argsort(keys, kind="stable")`` of non-negative integer keys, as a radix sort when they
+    fit in 16 bits (numpy sorts those by radix: ~10x faster than merge sort on millions)."""
+    if len(keys) and keys.max() < 2 ** 15:
+        keys = keys.astype(np.int16)
+    return np.argsort(keys, kind="stable")
+
+
 def node_graph(A, block=3):
     """Point adjacency (CSR, boolean) of a matrix with ``block`` x ``block`` point blocks."""
     A = sp.csr_matrix(A)
@@ -242,7 +250,7 @@ class CholeskyAnalysis:
         lr = r - lo[f]
         # rows in a front's boundary: look them up front by front (grouped once)
         out = np.flatnonzero(r >= hi[f])
-        out = out[np.argsort(f[out], kind="stable")]
+        out = out[_stable_argsort(f[out])]
         fo = f[out]
         cuts = np.flatnonzero(np.diff(fo)) + 1
         for sel in np.split(out, cuts) if len(out) else []:
@@ -253,7 +261,7 @@ class CholeskyAnalysis:
                 raise ValueError("matrix pattern is not covered by the symbolic analysis")
             lr[sel] = (hi[ff] - lo[ff]) + j
         flat = (c - lo[f]) * size[f] + lr  # column-major position of (row, col)
-        o = np.argsort(f, kind="stable")
+        o = _stable_argsort(f)
         bounds = np.searchsorted(f[o], np.arange(len(self.fronts) + 1))
         self._map = (src[o], flat[o], bounds)
         self._map_key = (A.indptr.copy(), A.indices.copy())
