@@ -4,8 +4,6 @@ scheduler: greedy          # the ILP scheduler takes minutes on thousands of job
 rerun-incomplete: true
 printshellcmds: false
 show-failed-logs: true
-resources:
-  large_solve: 1          # benchmark solves of the scaling-only sizes: one at a time
 default-resources:
   mem_mb: 2000
   runtime: 30

@@ -2,7 +2,8 @@
 #   snakemake --cores 2 benchmarks
 # Study sizes: umbrella.bench.DEFAULTS (one place), overridden by a config `benchmarks:` section.
 # Every timed job runs on one thread (Snakemake sets the BLAS thread variables
-# to `threads`); two run side by side on 2 cores.
+# to `threads`); two run side by side on 2 cores, except the scaling-only sizes,
+# which reserve both cores and run alone (still on one BLAS thread).
 
 from umbrella import bench as BM
 
@@ -157,12 +158,11 @@ rule bench_solve_large:
         solve=BENCH["solve"],
         relax=config["relax"],
         metrics=config["metrics"],
-    threads: 1
+    # both cores reserved, so nothing runs beside these longest, memory-bound
+    # solves (a neighbour slowed them by up to ~15 %); still one BLAS thread
+    # (bench_solve.py sets it before numpy loads)
+    threads: 2
     priority: 10
-    # one at a time (profiles/default sets large_solve=1): the two largest,
-    # memory-bound solves side by side slow each other by ~15 %
-    resources:
-        large_solve=1,
     log:
         "results/logs/benchmarks/solve/n{npts}/mesh{mesh}.log",
     conda:

@@ -1,5 +1,13 @@
 """Snakemake adapter: one timed Newton solve (studies 2 and 3), in its own process for peak RSS."""
-import sys
+import os
+
+# Every solve is timed on one BLAS thread, also the scaling-only sizes, which
+# reserve both cores (threads: 2) so that nothing runs beside them; numpy is
+# not loaded yet, so this is what its BLAS will use.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import sys  # noqa: E402
 from pathlib import Path
 
 sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821

@@ -758,7 +758,7 @@ def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, me
     """
     model, x0, _ = problem_model(mesh, problem)
     opts = newton_options(relax_cfg, model, x0)
-    speed = machine_speed()
+    speed = dict(machine_speed(), blas_threads=os.environ.get("OPENBLAS_NUM_THREADS", "unset"))
     rss0 = rss_mb()
     last = {"x": np.array(x0, dtype=float), "it": 0}
     c_start = CLOCK()
@@ -1504,7 +1504,7 @@ def summary_markdown(inp, targets):
     L += ["## 3. Scaling", ""]
     scc = ["points_per_surface", "n_points", "converged", "iterations", "factorisations", "cg_solves", "cpu_s", "wall_s",
            "factorisation_s", "assembly_s", "cg_s", "line_search_s", "triangular_solve_s", "gradient_s",
-           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz", "dgemm_gflops", "copy_gbs", "call_us"]
+           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz", "dgemm_gflops", "copy_gbs", "call_us", "blas_threads"]
     L += [md_table(sc[[c for c in scc if c in sc.columns]]), "", md_table(fits), ""]
     L += ["## 4. Whole-study cost", "", md_table(ov.drop(columns=["command"], errors="ignore")), "",
           md_table(imp.head(10)), "", md_table(cost), ""]
