@@ -94,6 +94,28 @@ def test_truncated_pcg_at_negative_curvature_returns_a_descent_direction():
     assert st["it"] == 1 and st["curvature"]
 
 
+
+def test_pcg_at_its_cap_applies_the_preconditioner_once_per_direction():
+    """A capped PCG run uses ``maxiter`` directions: the initial residual's and ``maxiter - 1``
+    more preconditioner applications (the residual after the last step needs none), and its
+    iterate is the plain CG iterate: on a diagonal SPD matrix with the identity preconditioner
+    it equals the independently computed ``maxiter``-step CG (Krylov) solution."""
+    from umbrella.solvers import _pcg
+
+    rng = np.random.default_rng(3)
+    dvals = np.linspace(1.0, 50.0, 40)
+    A = sp.diags(dvals).tocsr()
+    b = rng.normal(size=40)
+    calls = []
+    st = {}
+    x = _pcg(A, b, lambda r: calls.append(1) or r.copy(), maxiter=3, truncate=True, stats=st)
+    assert st == {"it": 3, "met": False, "curvature": False} and len(calls) == 3
+    # CG's k-th iterate minimises the A-norm error over the Krylov space span{b, Ab, A^2 b}
+    K = np.stack([b, dvals * b, dvals ** 2 * b], axis=1)
+    c = np.linalg.solve(K.T @ (dvals[:, None] * K), K.T @ b)
+    np.testing.assert_allclose(x, K @ c, rtol=1e-9, atol=1e-12)
+    assert _pcg(A, b, lambda r: r, maxiter=3) is None  # untruncated: not converged is nothing
+
 def test_shifted_matrix_is_exact_whatever_pattern_came_before(small_linear30):
     """``shifted_free`` caches the diagonal slots of the last pattern: alternating two patterns,
     a matrix without stored diagonal, and pinned DOFs must each give exactly H + s I."""

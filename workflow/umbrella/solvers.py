@@ -378,6 +378,8 @@ def _pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
         if np.linalg.norm(r) <= rtol * bnorm:
             stats["met"] = True
             return x
+        if k == maxiter - 1:
+            break  # no next direction needed: skip its preconditioner solve
         z = precond(r)
         if z is None:
             return None
