@@ -346,10 +346,12 @@ def test_large_fronts_strip_assembly_matches_superlu():
     rng = np.random.default_rng(7)
     Bk = rng.normal(size=(3, 3))
     A = sp.csr_matrix(sp.kron(G, Bk @ Bk.T + 3 * np.eye(3)))
+    from umbrella.cholesky import _LOWER_MIN
+
     an = CholeskyAnalysis(node_graph(A))
     sizes = an.front_sizes()
-    assert (sizes.sum(axis=1) >= 256).any()
-    assert max(len(loc) for loc in an._extend if loc is not None) >= 256  # strips are used
+    assert _LOWER_MIN == 256 and (sizes.sum(axis=1) >= _LOWER_MIN).any()
+    assert max(len(loc) for loc in an._extend if loc is not None) >= _LOWER_MIN  # strips are used
     F = an.factor(A)
     b = rng.normal(size=A.shape[0])
     x = F.solve(b)

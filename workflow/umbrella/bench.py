@@ -716,7 +716,7 @@ def machine_speed(n=1000, mb=200, repeats=3):
     assembly are bound by memory); ``call_us``: one small in-place numpy
     update, the unit of the per-front loops (the solves of the many small
     fronts are bound by these calls).  Best of ``repeats``.  On a shared
-    virtual machine both move by 10-30 % within an hour, and the large
+    virtual machine all three move by 10-50 % within an hour, and the large
     solves with them: compare solve times only together with these.
     """
     from scipy.linalg.blas import dgemm

@@ -81,25 +81,40 @@ def node_graph(A, block=3):
     return G
 
 
-def _extend_add(Ff, m, loc, U, strip=64, min_size=256):
+# Fronts and child updates of at least _LOWER_MIN unknowns are zeroed and
+# extended-added by their lower triangle only, in strips of _STRIP columns
+# (potrf, trsm and syrk read nothing else); smaller ones whole, in one call.
+_STRIP, _LOWER_MIN = 64, 256
+
+
+def _zero_lower(Ff, m):
+    """Zero the parent front ``Ff`` (column-major ``m x m``, flat) where it will be read."""
+    if m < _LOWER_MIN:
+        Ff.fill(0.0)
+        return
+    F = Ff.reshape((m, m), order="F")
+    for j0 in range(0, m, _STRIP):
+        F[j0:, j0:j0 + _STRIP] = 0.0
+
+
+def _extend_add(Ff, m, loc, U):
     """Add a child's update ``U`` (column-major, lower triangle valid) into its parent front.
 
     ``Ff``: the parent front, column-major ``m x m`` and flat; ``loc``: the
     increasing positions of the child's boundary in it.  Only the lower
-    triangle is read later (potrf, trsm and syrk are called on lower
-    triangles), so a large update is added in column strips of ``strip``
-    columns from the diagonal down -- half the scatter of the full square
-    for a few more calls; a small one in one ``np.add.at`` (the fastest
-    numpy scatter measured here).
+    triangle is read later, so a large update is added in column strips
+    from the diagonal down -- half the scatter of the full square for a few
+    more calls; a small one in one ``np.add.at`` (the fastest numpy scatter
+    measured here).
     """
     nc = len(loc)
-    if nc < min_size:
+    if nc < _LOWER_MIN:
         np.add.at(Ff, (loc[:, None] * m + loc[None, :]).ravel(), U.ravel(order="F"))
         return
     UT = U.T  # row j: column j of U, contiguous
     lm = loc * m
-    for j0 in range(0, nc, strip):
-        j1 = min(j0 + strip, nc)
+    for j0 in range(0, nc, _STRIP):
+        j1 = min(j0 + _STRIP, nc)
         np.add.at(Ff, (lm[j0:j1, None] + loc[None, j0:]).ravel(), UT[j0:j1, j0:].ravel())
 
 
@@ -297,11 +312,7 @@ class CholeskyAnalysis:
             m = ns + len(b)
             Ff = work[: m * m]
             F = Ff.reshape((m, m), order="F")
-            if m < 256:
-                Ff.fill(0.0)
-            else:  # only the lower triangle is ever read: zero it in column strips
-                for j0 in range(0, m, 64):
-                    F[j0:, j0:j0 + 64] = 0.0
+            _zero_lower(Ff, m)
             Ff[flat[bounds[f]:bounds[f + 1]]] = data[bounds[f]:bounds[f + 1]]
             for ch in self.children[f]:
                 U = updates.pop(ch)
