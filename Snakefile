@@ -4,10 +4,7 @@
 #   snakemake --cores 2 benchmarks           # what accuracy costs (not part of `all`)
 # Config contract: workflow/schemas/config.schema.yaml (validated before any job).
 
-import sys
 from pathlib import Path
-
-sys.path.insert(0, str(Path(workflow.basedir) / "workflow"))
 
 from snakemake.exceptions import WorkflowError
 from umbrella import config as C

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Install everything the workflow needs on Debian (Python 3.11): the system
 # library open3d loads (libusb-1.0-0), a virtual environment .venv, and the
-# pinned Python packages of environment.txt.  Idempotent; run as root or with sudo.
+# pinned Python packages of environment.txt, then this package (editable).  Idempotent; run as root or with sudo.
 set -euo pipefail
 cd "$(dirname "$0")"
 SUDO=""; [ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null && SUDO="sudo"
@@ -14,5 +14,7 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/python -m pip install -q --disable-pip-version-check -r environment.txt
-.venv/bin/python -c "import open3d, snakemake, scipy, pyarrow, seaborn" 
+# the science package itself, editable: workflow/umbrella (pyproject.toml)
+.venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e .
+.venv/bin/python -c "import open3d, snakemake, scipy, pyarrow, seaborn, umbrella"
 echo "setup done: . .venv/bin/activate"

@@ -19,8 +19,7 @@ import pandas as pd
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "workflow"))
-from umbrella.tables import FIT_COLUMNS, RUN_COLUMNS, summary_columns  # noqa: E402
+from umbrella.tables import FIT_COLUMNS, RUN_COLUMNS, summary_columns
 
 ALWAYS_DEFINED = ["max_force", "energy", "height_ratio", "radius_rim_ratio", "radius_widest_ratio"]
 CUT_METRICS = ["alpha_initial", "alpha_final", "alpha_ratio", "d3d_ratio", "d2d_ratio"]

@@ -1,11 +1,5 @@
-"""Tests import the package directly from workflow/."""
-import sys
-from pathlib import Path
-
+"""Tests import the installed package (pip install -e . in setup.sh)."""
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "workflow"))
 
 
 @pytest.fixture(scope="session")

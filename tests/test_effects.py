@@ -6,17 +6,16 @@ import sys
 import textwrap
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "workflow"))
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
-from umbrella import effects as fx  # noqa: E402
-from umbrella import mesh as M  # noqa: E402
-from umbrella.energy import Model  # noqa: E402
-from umbrella.geometry import profiles  # noqa: E402
-from umbrella.run import build_model, positions, relax_run, spring_term, strain_field  # noqa: E402
-from umbrella.solvers import relax  # noqa: E402
+from umbrella import effects as fx
+from umbrella import mesh as M
+from umbrella.energy import Model
+from umbrella.geometry import profiles
+from umbrella.run import build_model, positions, relax_run, spring_term, strain_field
+from umbrella.solvers import relax
 
 N = 600  # points per surface (Delaunay: no open3d, ~0.1 s)
 RELAX = dict(solver="newton", force_tol=1e-6)
@@ -192,7 +191,6 @@ def test_inactive_effects_cost_nothing(mesh, monkeypatch):
 def test_baseline_run_never_imports_effects(tmp_path):
     code = textwrap.dedent(f"""
         import sys
-        sys.path.insert(0, {str(ROOT / 'workflow')!r})
         from umbrella import mesh as M
         from umbrella.geometry import profiles
         from umbrella.run import relax_run

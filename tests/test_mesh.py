@@ -4,8 +4,6 @@ import pathlib
 import subprocess
 import sys
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "workflow"))
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -59,7 +57,7 @@ def test_replicate_seeds(profs):
 
 
 def test_mesh_module_does_not_import_open3d():
-    code = ("import sys; sys.path.insert(0, 'workflow'); import umbrella.mesh, umbrella.meshio;"
+    code = ("import sys; import umbrella.mesh, umbrella.meshio;"
             "assert 'open3d' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True,
                    cwd=pathlib.Path(__file__).resolve().parents[1])

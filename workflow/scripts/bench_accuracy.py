@@ -1,9 +1,6 @@
 """Snakemake adapter: study 1 (tolerance vs time vs error) on one parameter point."""
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
-from umbrella.jobs import open_log  # noqa: E402
+from umbrella.jobs import open_log
 
 with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     from umbrella.bench import accuracy_study

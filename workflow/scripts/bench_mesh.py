@@ -1,9 +1,6 @@
 """Snakemake adapter: build and cut one benchmark mesh (any resolution)."""
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
-from umbrella.jobs import open_log  # noqa: E402
+from umbrella.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
     from umbrella.bench import make_mesh

@@ -7,11 +7,8 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
-import sys  # noqa: E402
-from pathlib import Path
 
-sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
-from umbrella.jobs import open_log  # noqa: E402
+from umbrella.jobs import open_log
 
 with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     import pandas as pd

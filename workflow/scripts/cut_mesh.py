@@ -1,9 +1,6 @@
 """Snakemake adapter: cut a base mesh and cross-connect its surfaces."""
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(snakemake.scriptdir).parent))  # noqa: F821
-from umbrella.jobs import open_log  # noqa: E402
+from umbrella.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
     from umbrella.mesh import apply_cut

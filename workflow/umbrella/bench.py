@@ -894,7 +894,6 @@ RELAX_IMPORTS = "import umbrella.jobs, umbrella.run, umbrella.meshio, umbrella.t
 _JOB_CHILD = r"""
 import json, sys, time, types
 t0 = time.perf_counter()
-sys.path.insert(0, {workflow!r})
 from umbrella.jobs import open_log, relax_job
 t_import = time.perf_counter() - t0
 import umbrella.solvers as S
