@@ -19,7 +19,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from umbrella.tables import FIT_COLUMNS, RUN_COLUMNS, SUMMARY_KEYS, SUMMARY_STATS, markdown_table
+from umbrella.tables import (FIT_COLUMNS, RUN_COLUMNS, SUMMARY_KEYS, SUMMARY_STATS, markdown_table,
+                             summary_columns)
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
@@ -52,7 +53,10 @@ def test_outputs_lists_the_run_and_fit_columns():
 def test_outputs_lists_the_summary_columns():
     text = section(OUTPUTS, "`results/tables/summary.parquet`")
     named = set(re.findall(r"[a-zA-Z0-9_]+", text))
-    missing = [n for n in (*SUMMARY_KEYS, *SUMMARY_STATS) if n not in named]
+    assert "`<name>_mean`" in text and "`<name>_std`" in text
+    stats = [c.rsplit("_", 1)[0] for c in summary_columns() if c.endswith(("_mean", "_std"))]
+    assert sorted(set(stats)) == sorted(SUMMARY_STATS)
+    missing = [n for n in (*SUMMARY_KEYS, *SUMMARY_STATS, "n", "n_converged") if n not in named]
     assert not missing, f"docs/outputs.md summary section lacks {missing}"
 
 
