@@ -4,11 +4,16 @@ No pipeline run: a synthetic two-surface umbrella (spherical caps on a polar
 grid, the wedge |theta| < alpha0/2 removed) and synthetic run rows stand in
 for the pipeline's files.  Checks: the colour contract (one map and range
 per quantity, greyscale-readable maps), panel selection from the config,
-missing values drawn as hatched cells, and that every panel renders to a
-non-empty PNG and PDF through the same ``render_panel`` the rules call.
+missing values drawn as hatched cells, that every panel renders to a
+non-empty PNG and PDF through the same ``render_panel`` the rules call, that
+the registry alone wires a panel in, and that the DAG-time side imports
+neither matplotlib nor pandas.
 """
 
 import copy
+import dataclasses
+import subprocess
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -105,7 +110,7 @@ def workdir(tmp_path_factory):
     cfg = tiny_config()
     meshes, rows = {}, []
     for key in C.all_runs(cfg):
-        pre = P.mesh_prefix(key)
+        pre = P.mesh_stem(key)
         if pre not in meshes:
             meshes[pre] = synthetic_mesh(float(key["angle"]), key["cut"])
             save_mesh(meshes[pre], root / pre)
@@ -251,7 +256,7 @@ def test_cut_edge_lines_follow_the_wedge():
 def test_every_panel_renders(workdir, panel, monkeypatch):
     root, cfg, _ = workdir
     monkeypatch.chdir(root)
-    monkeypatch.setattr(P, "DPI", 60)  # fast; the drawing code is the same
+    monkeypatch.setattr(P.draw, "DPI", 60)  # fast; the drawing code is the same
     inputs = P.panel_inputs(cfg, panel)
     params = P.panel_params(cfg, panel)
     png, pdf = root / f"{panel}.png", root / f"{panel}.pdf"
@@ -260,3 +265,74 @@ def test_every_panel_renders(workdir, panel, monkeypatch):
     assert png.stat().st_size > 3000 and pdf.stat().st_size > 2000
     assert png.read_bytes()[:4] == b"\x89PNG" and pdf.read_bytes()[:4] == b"%PDF"
     assert logged and panel in logged[-1]
+
+
+# ----------------------------------------------------------------------------- the registry
+
+
+def test_every_panel_has_a_caption():
+    """Each registry entry's caption exists, and every panel caption belongs to an entry."""
+    report = ROOT / "workflow"
+    for name, panel in P.PANELS.items():
+        assert panel.name == name and (report / panel.caption).is_file(), panel.caption
+    captions = {p.stem for p in (report / "report").glob("fig*.rst")}
+    assert captions == set(P.PANELS), captions ^ set(P.PANELS)
+
+
+def test_a_new_panel_is_one_registry_entry(workdir, monkeypatch):
+    """docs/extending.md's first worked example: one Panel entry (an existing draw
+    function for another quantity) gives the panel its files, inputs, params and
+    drawing; nothing else is edited."""
+    root, cfg, _ = workdir
+    monkeypatch.chdir(root)
+    monkeypatch.setattr(P.draw, "DPI", 60)
+    new = P.Panel("figS3a", "contractile", "Figure S3", "S3a height for each p",
+                  P.panels.heatmaps("height_ratio"))
+    monkeypatch.setitem(P.PANELS, "figS3a", new)
+    assert P.drawable_panels(cfg)[-1] == "figS3a"
+    assert P.figure_files(cfg)[-2:] == ["results/figures/figS3a.png", "results/figures/figS3a.pdf"]
+    assert P.panel_inputs(cfg, "figS3a") == {"runs": "results/tables/runs.parquet"}
+    params = P.panel_params(cfg, "figS3a")
+    assert params["sweep"] == "contractile" and params["ps"] == ["1", "2"]
+    assert params["sweep_keys"] == P.sweep_keys(cfg["sweeps"]["contractile"])
+    assert new.caption == "report/figS3a.rst"
+    P.render_panel("figS3a", P.panel_inputs(cfg, "figS3a"), params, root / "s3a.png", root / "s3a.pdf",
+                   log=lambda m: None)
+    assert (root / "s3a.png").read_bytes()[:4] == b"\x89PNG"
+    # a condition on the sweep (Panel.when) removes it again
+    monkeypatch.setitem(P.PANELS, "figS3a", dataclasses.replace(new, when=lambda sw: len(sw["p"]) > 2))
+    assert "figS3a" not in P.drawable_panels(cfg)
+    with pytest.raises(ValueError, match="unknown panel 'figS9z'; accepted: fig2a"):
+        P.panel_inputs(cfg, "figS9z")
+
+
+def test_dag_side_is_cheap():
+    """What the rules call at DAG time (figure_files, panel_inputs, panel_params, the
+    scene figures' selection) imports neither matplotlib nor pandas."""
+    code = ("import sys\n"
+            "from umbrella import config as C, plots as P, scene_plots as SP\n"
+            "cfg = C.load('config/config.yaml')\n"
+            "files = P.figure_files(cfg)\n"
+            "[(P.panel_inputs(cfg, p), P.panel_params(cfg, p)) for p in P.PANELS]\n"
+            "[(SP.figure_inputs(cfg, f), SP.figure_params(cfg, f)) for f in SP.scene_figures(cfg)]\n"
+            "print(len(files), sorted(m for m in ('matplotlib', 'pandas') if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == [str(2 * len(P.PANELS)), "[]"], out
+
+
+def test_view_limits_enclose_the_states():
+    """top: square, centred on the axis; other views: every point inside, y margin
+    pad x the larger extent; margin='span' adds pad x the larger extent to x too."""
+    rng = np.random.default_rng(1)
+    states = [rng.normal(size=(50, 3)) * [3.0, 2.0, 1.0] + [0.5, 1.0, 4.0] for _ in range(2)]
+    (x0, x1), (y0, y1) = P.view_limits(states, "top", pad=0.1)
+    assert x0 == y0 == -x1 and x1 == y1
+    assert x1 == pytest.approx(1.1 * max(np.abs(s[:, :2]).max() for s in states))
+    uv = np.concatenate([s[:, 1:] for s in states])
+    lo, hi = uv.min(0), uv.max(0)
+    span = (hi - lo).max()
+    for margin, xpad in (("scaled", 0.1 * (hi - lo)[0] / 2), ("span", 0.1 * span)):
+        (x0, x1), (y0, y1) = P.view_limits(states, "side", pad=0.1, margin=margin)
+        assert (x0, x1) == pytest.approx((lo[0] - xpad, hi[0] + xpad))
+        assert (y0, y1) == pytest.approx((lo[1] - 0.1 * span, hi[1] + 0.1 * span))

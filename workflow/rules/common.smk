@@ -37,14 +37,15 @@ def export_targets():
 
 
 def figure_targets():
-    """Every figure panel (PNG and PDF) the config's `figures` section can draw."""
+    """Every figure panel (PNG and PDF) the config's `figures` section can draw
+    (the panel registry, umbrella.plots.panels; imports no matplotlib)."""
     from umbrella.plots import figure_files
 
     return figure_files(config)
 
 
 def scene_targets():
-    """Scene figures under results/figures/scenes/ (owned by scenes.smk's author)."""
+    """Scene figures under results/figures/scenes/ (umbrella.scene_plots; see scenes.smk)."""
     from umbrella import scene_plots as SP
 
     return [path for fig in SP.scene_figures(config) for path in SP.figure_outputs(fig)]

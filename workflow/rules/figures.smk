@@ -1,38 +1,35 @@
-# Figure panels: one local rule per panel (PNG + PDF, both in the report),
-# drawn by umbrella.plots from the tables, meshes and final states.  The panel
-# table, the files each panel reads and its parameters live in umbrella.plots
-# (PANELS, panel_inputs, panel_params); which panels `all` asks for follows the
-# config's `figures:` section (figure_targets() in common.smk).
+# Figure panels: one local rule per entry of the panel registry
+# (umbrella.plots.panels.PANELS: the panel's sweep role, report place, the
+# files it reads and its draw function; PNG + PDF, both in the report).
+# Which panels `all` asks for follows the config's `figures:` section
+# (figure_targets() in common.smk).  A new panel is a new registry entry:
+# docs/extending.md, "Adding a figure panel".
 
 from umbrella import plots as P
 
 
-for _panel, (_fig_key, _category, _subcategory) in P.PANELS.items():
+for _panel in P.PANELS.values():
 
     rule:
         name:
-            _panel
+            _panel.name
         input:
-            **P.panel_inputs(config, _panel),
+            **P.panel_inputs(config, _panel.name),
         output:
-            png=report(
-                f"results/figures/{_panel}.png",
-                caption=f"../report/{_panel}.rst",
-                category=_category,
-                subcategory=_subcategory,
-                labels={"panel": _panel, "format": "PNG"},
-            ),
-            pdf=report(
-                f"results/figures/{_panel}.pdf",
-                caption=f"../report/{_panel}.rst",
-                category=_category,
-                subcategory=_subcategory,
-                labels={"panel": _panel, "format": "PDF"},
-            ),
+            **{
+                ext: report(
+                    P.panel_file(_panel.name, ext),
+                    caption=f"../{_panel.caption}",
+                    category=_panel.category,
+                    subcategory=_panel.subcategory,
+                    labels={"panel": _panel.name, "format": ext.upper()},
+                )
+                for ext in P.FORMATS
+            },
         params:
-            **P.panel_params(config, _panel),
+            **P.panel_params(config, _panel.name),
         log:
-            f"results/logs/figures/{_panel}.log",
+            f"results/logs/figures/{_panel.name}.log",
         localrule: True
         conda:
             "../envs/umbrella.yaml"

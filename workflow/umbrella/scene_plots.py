@@ -20,13 +20,16 @@ importing nothing heavy).  A sweep gets
     relaxation path (first cut run) and a PNG strip of four frames with the
     alpha ratio along the path.
 
-Drawing helpers (state wireframes, heatmaps, rigid alignment, colour maps)
-come from :mod:`umbrella.plots`, so scene figures look like the paper's.
+Drawing helpers (state wireframes, heatmaps, view windows, colour maps) come
+from :mod:`umbrella.plots.draw` and the loading / alignment of states from
+:mod:`umbrella.plots.data`, so scene figures look like the paper's.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from .plots.data import mesh_xyz
 
 OUT_DIR = "results/figures/scenes"
 KINDS = ("uncut", "compare", "trajectory")
@@ -35,18 +38,11 @@ PHYSICS_KEYS = ("lambda_thetatheta", "lambda_zz", "stiffness")
 
 # ============================================================================ selection (DAG time)
 
-def _stem(k):
-    return (f"{k['scene']}/{k['cut']}_{k['angle']}/mesh{k['mesh']}/"
-            f"l0_{k['lambda0']}_lR_{k['lambdaR']}_p_{k['p']}")
-
-
 def run_path(k, what):
     """results/runs/... file of run key ``k`` (what: row, positions, frames)."""
-    return f"results/runs/{_stem(k)}.{what}.parquet"
+    from .config import run_stem
 
-
-def mesh_prefix(k):
-    return f"results/meshes/{k['cut']}_{k['angle']}/mesh{k['mesh']}"
+    return f"results/runs/{run_stem(k)}.{what}.parquet"
 
 
 def _is_default(scene, key, default):
@@ -142,8 +138,10 @@ def figure_inputs(cfg, fig):
     rows = list(dict.fromkeys(rows))
     inp = dict(rows=rows, positions=[run_path(k, "positions") for k in sel["states"]])
     if sel["states"]:
-        pre = mesh_prefix(sel["states"][0])
-        inp.update({part: f"{pre}.{part}.parquet" for part in ("points", "springs", "triangles")})
+        from .plots.data import MESH_PARTS, mesh_stem
+
+        stem = mesh_stem(sel["states"][0])
+        inp.update({part: f"{stem}.{part}.parquet" for part in MESH_PARTS})
     if sel["frames"]:
         inp["frames"] = [run_path(k, "frames") for k in sel["frames"]]
     return inp
@@ -199,29 +197,23 @@ def _rows(paths):
 
 
 def _match(rows, keys):
-    from .plots import select_runs
+    from .plots.data import select_runs
 
     return select_runs(rows, keys)
 
 
 def _load_mesh(inputs):
-    import pandas as pd
+    """The mesh whose points, springs and triangles files are the figure's inputs."""
+    from .jobs import mesh_prefix
+    from .meshio import load_mesh
 
-    from .meshio import read_parquet_checked
-
-    points, meta = read_parquet_checked(inputs["points"])
-    return dict(points=points, springs=pd.read_parquet(inputs["springs"]),
-                triangles=pd.read_parquet(inputs["triangles"]), meta=meta)
-
-
-def _xyz(mesh):
-    return mesh["points"][["x", "y", "z"]].to_numpy(float)
+    return load_mesh(mesh_prefix(inputs["points"]))
 
 
 def _aligned(mesh, x):
-    from .plots import align
+    from .plots.data import align, mesh_xyz
 
-    return align(x, _xyz(mesh))
+    return align(x, mesh_xyz(mesh))
 
 
 def frame_states(frames, n):
@@ -267,44 +259,25 @@ INITIAL = "0.6"
 
 
 def _theme():
-    import matplotlib.pyplot as plt
+    from .plots.draw import theme
 
-    from . import plots as P
-
-    theme = getattr(P, "_theme", None)
-    if theme is not None:
-        theme()
-    else:  # pragma: no cover
-        plt.rcParams.update({"font.size": 8})
+    theme()
 
 
-def _limits(states, view, pad=0.05):
-    from .plots import project
+def _limits(states, view):
+    from .plots.draw import view_limits
 
-    uv = np.concatenate([project(x, view) for x in states])
-    uv = uv[np.all(np.isfinite(uv), axis=1)]
-    lo, hi = uv.min(0), uv.max(0)
-    if view == "top":
-        h = np.abs(uv).max() * (1 + pad)
-        return (-h, h), (-h, h)
-    span = (hi - lo).max()
-    c = (hi + lo) / 2
-    return ((c[0] - (hi - lo)[0] / 2 - pad * span, c[0] + (hi - lo)[0] / 2 + pad * span),
-            (lo[1] - pad * span, hi[1] + pad * span))
+    return view_limits(states, view, pad=0.05, margin="span")
 
 
 def _frame(ax, xlim, ylim, title=None):
-    ax.set_xlim(*xlim)
-    ax.set_ylim(*ylim)
-    ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    if title:
-        ax.set_title(title, fontsize=7)
+    from .plots.draw import frame
+
+    frame(ax, xlim, ylim, facecolor=None, title=title, spine_width=None)
 
 
 def _state(ax, mesh, x, view, color, surfaces=("outer",), fill=True, edges=True, lw=0.25):
-    from .plots import draw_state
+    from .plots.draw import draw_state
 
     return draw_state(ax, mesh, x, view=view, color=color, surfaces=surfaces, fill=fill, lw=lw,
                       cut_edges=edges)
@@ -316,7 +289,7 @@ def _outline(ax, mesh, x, view, color=INITIAL, surfaces=("outer",)):
 
 
 def _pinned_mark(ax, mesh, x, view, mask):
-    from .plots import project
+    from .plots.data import project
 
     uv = project(x[mask], view)
     ax.plot(uv[:, 0], uv[:, 1], "o", ms=3.5, mfc="#d62728", mec="k", mew=0.4, zorder=6,
@@ -352,8 +325,10 @@ def fig_uncut(mesh, x_final, row, title=""):
     """Uncut umbrella: side (xz) and top views, initial vs final, and the ratios."""
     import matplotlib.pyplot as plt
 
+    from .plots.draw import wrap
+
     _theme()
-    x0 = _xyz(mesh)
+    x0 = mesh_xyz(mesh)
     x1 = _aligned(mesh, x_final)
     fig = plt.figure(figsize=(9.0, 4.2), layout="constrained")
     gs = fig.add_gridspec(1, 3, width_ratios=[1.5, 1.0, 0.9])
@@ -376,7 +351,7 @@ def fig_uncut(mesh, x_final, row, title=""):
     hi = np.nanmax([v for p in per for v in p.values()] + [1.0])
     ax.set_ylim(min(0.9, lo - 0.03), max(1.1, hi + 0.03) + 0.35 * (max(1.1, hi + 0.03) - min(0.9, lo - 0.03)))
     ax.set_title("final / initial", fontsize=7)
-    fig.suptitle(wrap_text(title, 150), fontsize=8)
+    fig.suptitle(wrap(title, 150), fontsize=8)
     return fig
 
 
@@ -384,8 +359,10 @@ def fig_compare_states(mesh, states, rows, labels, pinned=None, title=""):
     """Final states (top and side views) of scene, baseline (and reference) + ratio bars."""
     import matplotlib.pyplot as plt
 
+    from .plots.draw import wrap
+
     _theme()
-    x0 = _xyz(mesh)
+    x0 = mesh_xyz(mesh)
     xs = [_aligned(mesh, x) for x in states]
     n = len(xs)
     fig = plt.figure(figsize=(2.6 * n + 2.6, 5.4), layout="constrained")
@@ -409,7 +386,7 @@ def fig_compare_states(mesh, states, rows, labels, pinned=None, title=""):
     hi = np.nanmax(vals + [1.0])
     ax.set_ylim(lo - 0.1 * (hi - lo) - 0.05, hi + 0.55 * (hi - lo))
     ax.set_title("final / initial", fontsize=7)
-    fig.suptitle(wrap_text(title + "; grey wireframe: initial state", int(fig.get_figwidth() * 14)),
+    fig.suptitle(wrap(title + "; grey wireframe: initial state", int(fig.get_figwidth() * 14)),
                  fontsize=8)
     return fig
 
@@ -432,13 +409,14 @@ def fig_compare_grid(scene_rows, base_rows, band, scene_label, title=""):
     import matplotlib
     import matplotlib.pyplot as plt
 
-    from .plots import ALPHA, QUANTITIES, draw_heatmap, grid_table
+    from .plots.data import grid_table
+    from .plots.draw import ALPHA, QUANTITIES, draw_heatmap, wrap
 
     _theme()
     fig, axes = plt.subplots(1, 3, figsize=(10.5, 4.2), layout="constrained")
     S, B = _grid_mean(scene_rows), _grid_mean(base_rows)
     draw_heatmap(axes[0], S, "alpha_ratio", "alpha_ratio", band=band)
-    axes[0].set_title(wrap_text(scene_label, 45), fontsize=7)
+    axes[0].set_title(wrap(scene_label, 45), fontsize=7)
     draw_heatmap(axes[1], B, "alpha_ratio", "alpha_ratio", band=band)
     axes[1].set_title("baseline: the paper's model (no contact)", fontsize=7)
     q = QUANTITIES["alpha_ratio"]
@@ -468,14 +446,8 @@ def fig_compare_grid(scene_rows, base_rows, band, scene_label, title=""):
     ax.set_title("difference", fontsize=7)
     if band is not None:
         title += f"; white lines: ${ALPHA}={band[0]:g}$ and ${band[1]:g}$ (proper-closure band)"
-    fig.suptitle(wrap_text(title, 150), fontsize=8)
+    fig.suptitle(wrap(title, 150), fontsize=8)
     return fig
-
-
-def wrap_text(text, width):
-    from .plots import wrap
-
-    return wrap(text, width)
 
 
 class _LiveState:
@@ -484,7 +456,8 @@ class _LiveState:
     def __init__(self, ax, mesh, x, view, color, surfaces=("outer",)):
         from matplotlib.collections import LineCollection, PolyCollection
 
-        from .plots import EDGE_SIDES, cut_edge_lines, project
+        from .plots.data import cut_edge_lines, project
+        from .plots.draw import EDGE_SIDES
 
         self.view = view
         self._project = project
@@ -512,7 +485,7 @@ class _LiveState:
 
 
 def _trajectory_setup(mesh, states):
-    x0 = _xyz(mesh)
+    x0 = mesh_xyz(mesh)
     xs = [_aligned(mesh, x) for x in states]
     lims = {v: _limits([x0] + xs, v) for v in ("top", "side")}
     return x0, xs, lims
@@ -523,13 +496,16 @@ def write_gif(mesh, states, info, curve, path, title="", fps=6, dpi=100):
     import matplotlib.pyplot as plt
     from matplotlib.animation import PillowWriter
 
+    from .meshio import atomic_path
+    from .plots.draw import wrap
+
     _theme()
     x0, xs, lims = _trajectory_setup(mesh, states)
     fig = plt.figure(figsize=(9.0, 3.4), dpi=dpi)
     gs = fig.add_gridspec(1, 3, width_ratios=[1, 1.1, 1.1], left=0.02, right=0.98, bottom=0.16,
                           top=0.78, wspace=0.25)
     axes = [fig.add_subplot(gs[k]) for k in range(3)]
-    fig.suptitle(wrap_text(title, 150), fontsize=7)
+    fig.suptitle(wrap(title, 150), fontsize=7)
     live = []
     for ax, view in zip(axes[:2], ("top", "side")):
         _outline(ax, mesh, x0, view)
@@ -549,8 +525,8 @@ def write_gif(mesh, states, info, curve, path, title="", fps=6, dpi=100):
     ax.set_ylabel(r"$\alpha_\mathrm{final}/\alpha_\mathrm{initial}$")
     head = ax.set_title("", fontsize=7)
     writer = PillowWriter(fps=fps)
-    _save_atomic(lambda tmp: _animate(writer, fig, tmp, dpi, xs, live, done, dot, head, t, a, ok, info, fps),
-                 path)
+    with atomic_path(path) as tmp:
+        _animate(writer, fig, tmp, dpi, xs, live, done, dot, head, t, a, ok, info, fps)
     plt.close(fig)
 
 
@@ -571,6 +547,8 @@ def _animate(writer, fig, tmp, dpi, xs, live, done, dot, head, t, a, ok, info, f
 def fig_trajectory_strip(mesh, states, info, curve, title=""):
     """Four frames (initial, two intermediate, final) and the alpha ratio along the path."""
     import matplotlib.pyplot as plt
+
+    from .plots.draw import wrap
 
     _theme()
     x0, xs, lims = _trajectory_setup(mesh, states)
@@ -597,7 +575,7 @@ def fig_trajectory_strip(mesh, states, info, curve, title=""):
     ax.set_ylabel("final / initial")
     ax.legend(fontsize=6, frameon=False)
     ax.set_title("along the path (t = 0 not shown on the log axis)", fontsize=7)
-    fig.suptitle(wrap_text(title, 160), fontsize=8)
+    fig.suptitle(wrap(title, 160), fontsize=8)
     return fig
 
 
@@ -612,7 +590,8 @@ def render(inputs, params, out_png, out_gif=None, log=print):
     import matplotlib.pyplot as plt
     import pandas as pd
 
-    from .plots import read_positions
+    from .meshio import atomic_path
+    from .plots.data import read_positions
 
     kind = params["kind"]
     rows = _rows(list(inputs.get("rows", [])))
@@ -672,19 +651,12 @@ def render(inputs, params, out_png, out_gif=None, log=print):
         fig = fig_trajectory_strip(mesh, states, info, curve, title=title)
     else:
         raise ValueError(f"unknown scene figure kind {kind!r}; accepted: {', '.join(KINDS)}")
-    from .plots import DPI
+    from .plots.draw import DPI
 
-    _save_atomic(lambda tmp: fig.savefig(tmp, dpi=DPI, format="png"), out_png)
+    with atomic_path(out_png) as tmp:
+        fig.savefig(tmp, dpi=DPI, format="png")
     plt.close(fig)
     log(f"wrote {out_png}")
-
-
-def _save_atomic(write, path):
-    """``write(tmp)`` to a temporary name beside ``path``, then rename it over ``path``."""
-    from .meshio import atomic_path
-
-    with atomic_path(path) as tmp:
-        write(tmp)
 
 
 def render_job(smk, log):

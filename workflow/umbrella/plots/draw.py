@@ -1,16 +1,9 @@
-"""Every figure panel of the paper, drawn from the pipeline's tables.
+"""Figure functions: DataFrames and arrays in, a matplotlib Figure out.
 
-Three layers, top to bottom:
-
-``PANELS`` / :func:`drawable_panels` / :func:`panel_inputs` / :func:`panel_params`
-    Which panels the config's ``figures:`` section can draw and which files
-    each needs (pure functions of the config; used by ``figures.smk``).
-:func:`render_panel`
-    Loads a panel's tables, meshes and final positions and calls its figure
-    function (what the ``figures.py`` script runs).
-figure functions (``fig_*``)
-    Take DataFrames / arrays and return a matplotlib Figure; no files, no
-    snakemake object, so tests draw them from tiny synthetic data.
+No files, no config, no snakemake object (tests draw them from tiny synthetic
+data); which runs a panel shows and how its files are read live in
+:mod:`.data`, which function draws which panel in :mod:`.panels`.  The scene
+figures (:mod:`umbrella.scene_plots`) draw with the same helpers.
 
 Conventions, the same in every panel:
 
@@ -37,14 +30,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
 from matplotlib import colors as mcolors  # noqa: E402
 from matplotlib import patheffects  # noqa: E402
 from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
-from .config import fmt, runs_of_sweep, sweep_cuts  # noqa: E402
-from .tables import RUN_KEY  # noqa: E402
+from ..config import fmt  # noqa: E402
+from .data import (align, bisector_side, closure_points, cut_edge_lines, grid_table,  # noqa: E402
+                   mesh_xyz, project, spring_strains, springs_of, valid)
 
 # ============================================================================ quantities
 
@@ -143,7 +136,7 @@ def p_title(p):
     return f"$p={s}$" + (f" ({P_NAMES[s]})" if s in P_NAMES else "")
 
 
-def _theme():
+def theme():
     """seaborn's 'ticks' + 'paper' look (matplotlib's bundled copies: importing
     seaborn itself costs ~1.7 s of scipy.stats per job and is not needed)."""
     plt.style.use(["default", "seaborn-v0_8-ticks", "seaborn-v0_8-paper"])
@@ -172,7 +165,7 @@ def _suptitle(fig, text, fontsize=8):
 
 def save(fig, png, pdf):
     """Write ``fig`` as PNG and PDF (each atomically) and close it."""
-    from .meshio import atomic_path
+    from ..meshio import atomic_path
 
     for path, fmt in ((png, "png"), (pdf, "pdf")):
         with atomic_path(path) as tmp:
@@ -212,347 +205,6 @@ def _missing_patch(label=MISSING_LABEL):
                  edgecolor=MISSING["edgecolor"], label=label)
 
 
-# ============================================================================ selection
-
-PANELS = {
-    # panel: (figures key, report category, subcategory)
-    "fig2a": ("contractile", "Figure 2", "2a meshes"),
-    "fig2b": ("contractile", "Figure 2", "2b example run"),
-    "fig2c": ("contractile", "Figure 2", "2c contractile: opening angle"),
-    "fig2d": ("contractile", "Figure 2", "2d contractile: height"),
-    "fig2e": ("contractile", "Figure 2", "2e contractile: radii"),
-    "fig2f": ("extensile", "Figure 2", "2f extensile: opening angle"),
-    "fig2g": ("extensile", "Figure 2", "2g extensile: height"),
-    "fig2h": ("extensile", "Figure 2", "2h extensile: radii"),
-    "fig3a": ("contractile", "Figure 3", "3a phase diagram"),
-    "fig3b": ("contractile", "Figure 3", "3b standard deviation"),
-    "fig3c": ("contractile", "Figure 3", "3c closure levels"),
-    "fig3d": ("contractile", "Figure 3", "3d powers p"),
-    "fig3e": ("contractile", "Figure 3", "3e radii for each p"),
-    "fig4a": ("spiral", "Figure 4", "4a spiral: opening angle"),
-    "fig4b": ("spiral", "Figure 4", "4b spiral mesh"),
-    "fig4c": ("spiral", "Figure 4", "4c spiral: height"),
-    "fig4d": ("spiral", "Figure 4", "4d spiral: powers p"),
-    "fig5a": ("linear15", "Figure 5", "5a 15 deg linear"),
-    "fig5b": ("linear45", "Figure 5", "5b 45 deg linear"),
-    "fig5c": ("angles", "Figure 5", "5c cut-angle series"),
-    "fig5d": ("angles", "Figure 5", "5d closure law"),
-    "figS1a": ("contractile", "Figure S1", "S1a opening angle"),
-    "figS1b": ("contractile", "Figure S1", "S1b 3D distance"),
-    "figS1c": ("contractile", "Figure S1", "S1c 2D distance"),
-    "figS2a": ("angles", "Figure S2", "S2a residual opening"),
-    "figS2b": ("angles", "Figure S2", "S2b tip interval"),
-}
-GRID_PANELS = {  # panel: (quantity of the background, view)
-    "fig2c": ("alpha_ratio", "top"), "fig2d": ("height_ratio", "side"),
-    "fig2f": ("alpha_ratio", "top"), "fig2g": ("height_ratio", "side"),
-    "fig4a": ("alpha_ratio", "top"), "fig4c": ("height_ratio", "side"),
-    "fig5a": ("alpha_ratio", "top"), "fig5b": ("alpha_ratio", "top"),
-}
-HEATMAP_PANELS = {"fig3d": "alpha_ratio", "fig4d": "alpha_ratio", "figS1a": "alpha_ratio",
-                  "figS1b": "d3d_ratio", "figS1c": "d2d_ratio"}
-
-
-def sweep_of(cfg, panel):
-    """(name, sweep dict) the panel draws, or (None, None)."""
-    name = cfg["figures"].get(PANELS[panel][0])
-    return (name, cfg["sweeps"][name]) if name else (None, None)
-
-
-def main_p(sw):
-    """The p of the single-p panels: 1 (the paper's) if swept, else the first."""
-    ps = [fmt(p) for p in sw["p"]]
-    return "1" if "1" in ps else ps[0]
-
-
-def _first(sw):
-    cut = sweep_cuts(sw)[0]
-    return cut, ("0" if cut == "none" else fmt(sw["angle"][0]))
-
-
-def run_key(sw, lambda0, lambdaR, p, mesh=0, cut=None, angle=None):
-    c0, a0 = _first(sw)
-    return dict(scene=sw["scene"], cut=cut or c0, angle=fmt(angle) if angle is not None else a0,
-                mesh=str(mesh), lambda0=fmt(lambda0), lambdaR=fmt(lambdaR), p=fmt(p))
-
-
-def grid_keys(sw, p=None, mesh="0"):
-    """Run keys of the (lambda0, lambdaR) grid: first cut and angle, one mesh, one p."""
-    cut, angle = _first(sw)
-    p = fmt(p) if p is not None else main_p(sw)
-    return [r for r in runs_of_sweep(sw) if r["cut"] == cut and r["angle"] == angle
-            and r["mesh"] == str(mesh) and r["p"] == p]
-
-
-def sweep_keys(sw, p=None):
-    """All run keys of the sweep's first cut and angle (every mesh), optionally one p."""
-    cut, angle = _first(sw)
-    return [r for r in runs_of_sweep(sw) if r["cut"] == cut and r["angle"] == angle
-            and (p is None or r["p"] == fmt(p))]
-
-
-def series_keys(sw, mesh="0"):
-    """Cut-angle series: one run per (cut, angle) at the sweep's first (p, lambda0, lambdaR)."""
-    out = []
-    for cut in sweep_cuts(sw):
-        for a in sorted(sw["angle"]):
-            out.append(dict(scene=sw["scene"], cut=cut, angle="0" if cut == "none" else fmt(a),
-                            mesh=str(mesh), lambda0=fmt(sw["lambda0"][0]),
-                            lambdaR=fmt(sw["lambdaR"][0]), p=fmt(sw["p"][0])))
-    return out
-
-
-def mesh_prefix(key):
-    return f"results/meshes/{key['cut']}_{key['angle']}/mesh{key['mesh']}"
-
-
-def _mesh_files(keys):
-    seen = []
-    for k in keys:
-        pre = mesh_prefix(k)
-        if pre not in seen:
-            seen.append(pre)
-    return [f"{pre}.{part}.parquet" for pre in seen for part in ("points", "springs", "triangles")]
-
-
-def _positions(keys):
-    from .config import run_stem
-
-    return [f"results/runs/{run_stem(k)}.positions.parquet" for k in keys]
-
-
-def _state_keys(cfg, panel):
-    """Run keys whose final states the panel draws (same order as input.positions)."""
-    _, sw = sweep_of(cfg, panel)
-    if panel in GRID_PANELS:
-        return grid_keys(sw)
-    if panel == "fig2b":
-        l0, lR, p = cfg["figures"]["example"]
-        return [run_key(sw, l0, lR, p)]
-    if panel == "fig3c":
-        return [run_key(sw, l0, lR, main_p(sw)) for l0, lR in cfg["figures"]["marked"]]
-    if panel == "fig5c":
-        return series_keys(sw)
-    if panel == "figS2a":
-        return [min((k for k in series_keys(sw) if k["cut"] == "linear"), key=lambda k: float(k["angle"]))]
-    return []
-
-
-def _mesh_keys(cfg, panel):
-    _, sw = sweep_of(cfg, panel)
-    if panel == "fig2a":
-        return [run_key(sw, 1, 1, 1, mesh=i) for i in range(min(2, sw["meshes"]))]
-    if panel == "fig4b":
-        return [run_key(sw, 1, 1, 1)]
-    return _state_keys(cfg, panel)
-
-
-def drawable_panels(cfg):
-    """Panels whose sweep is set (and, for Supp. S2, that has a linear cut)."""
-    out = []
-    for panel in PANELS:
-        name, sw = sweep_of(cfg, panel)
-        if not name:
-            continue
-        if panel.startswith("figS2") and "linear" not in sweep_cuts(sw):
-            continue
-        if panel == "fig5d" and len(sw["angle"]) < 2:
-            continue
-        out.append(panel)
-    return out
-
-
-def figure_files(cfg):
-    """PNG and PDF of every drawable panel."""
-    return [f"results/figures/{p}.{ext}" for p in drawable_panels(cfg) for ext in ("png", "pdf")]
-
-
-def panel_inputs(cfg, panel):
-    """Named input file lists of a panel (for ``input: **...``)."""
-    name, _ = sweep_of(cfg, panel)
-    if not name:
-        return {}
-    out = {}
-    if panel not in ("fig2a", "fig4b", "figS2a"):
-        out["runs"] = "results/tables/runs.parquet"
-    if panel == "fig5d":
-        out["fit"] = "results/tables/closure_fit.parquet"
-    meshes = _mesh_files(_mesh_keys(cfg, panel))
-    if meshes:
-        out["meshes"] = meshes
-    states = _state_keys(cfg, panel)
-    if states:
-        out["positions"] = _positions(states)
-    return out
-
-
-def panel_params(cfg, panel):
-    """Everything but files a panel's drawing needs (JSON-able)."""
-    name, sw = sweep_of(cfg, panel)
-    if not name:
-        return dict(panel=panel, sweep=None)
-    return dict(panel=panel, sweep=name, scene_name=sw["scene"], scene=cfg["scenes"][sw["scene"]],
-                state_keys=_state_keys(cfg, panel), mesh_keys=_mesh_keys(cfg, panel),
-                sweep_keys=sweep_keys(sw) if panel not in ("fig5c", "fig5d", "figS2b")
-                else runs_of_sweep(sw),
-                p=main_p(sw), ps=[fmt(p) for p in sw["p"]],
-                marked=[list(m) for m in cfg["figures"]["marked"]],
-                example=list(cfg["figures"]["example"]),
-                proper_band=list(cfg["metrics"]["proper_band"]),
-                tip_z=list(cfg["metrics"]["tip_z"]), tip_z_wide=list(cfg["metrics"]["tip_z_wide"]))
-
-
-# ============================================================================ tables
-
-KEY_COLS = list(RUN_KEY)
-_FLOATS = ["angle", "lambda0", "lambdaR", "p"]
-
-
-def select_runs(runs, keys):
-    """Rows of ``runs`` (any convergence) matching the run keys, in key order."""
-    if not keys:
-        return runs.iloc[0:0].copy()
-    k = pd.DataFrame(keys)[KEY_COLS].copy()
-    k["_order"] = np.arange(len(k))
-    for c in _FLOATS:
-        k[c] = k[c].astype(float).round(9)
-    k["mesh"] = k["mesh"].astype(int)
-    r = runs.copy()
-    for c in _FLOATS:
-        r[c] = r[c].astype(float).round(9)
-    r["mesh"] = r["mesh"].astype(int)
-    for c in ("scene", "cut"):
-        r[c] = r[c].astype(str)
-        k[c] = k[c].astype(str)
-    m = r.merge(k, on=KEY_COLS, how="inner").sort_values("_order")
-    return m.drop(columns="_order").reset_index(drop=True)
-
-
-def rows_for(runs, keys):
-    """Exactly one row per run key, in key order; a key without a row in ``runs``
-    gets a row of NaN metrics with ``converged = False`` (drawn as missing)."""
-    got = select_runs(runs, keys)
-    idx = {tuple(round(float(r[c]), 9) if c in _FLOATS else str(r[c]) for c in KEY_COLS): i
-           for i, r in got.iterrows()}
-    out = []
-    for k in keys:
-        t = tuple(round(float(k[c]), 9) if c in _FLOATS else str(k[c]) for c in KEY_COLS)
-        if t in idx:
-            out.append(got.loc[idx[t]].to_dict())
-        else:
-            out.append({**{c: (float(k[c]) if c in _FLOATS else k[c]) for c in KEY_COLS},
-                        "alpha_ratio": np.nan, "converged": False, "closure_class": "missing"})
-    return pd.DataFrame(out)
-
-
-def sweep_summary(runs, keys):
-    """Mean/std/n over meshes of the sweep's own runs (``tables.summarise``)."""
-    from .tables import summarise
-
-    return summarise(select_runs(runs, keys))
-
-
-def _valid(df, col):
-    """Values of ``col`` with non-converged rows set to NaN."""
-    v = df[col].astype(float).to_numpy().copy()
-    if "converged" in df:
-        v[~df["converged"].astype(bool).to_numpy()] = np.nan
-    return v
-
-
-def grid_table(df, value):
-    """Pivot ``value`` to a (lambda0 x lambdaR) array: rows lambda0 ascending, cols lambdaR."""
-    l0 = np.sort(df["lambda0"].astype(float).unique())
-    lR = np.sort(df["lambdaR"].astype(float).unique())
-    Z = np.full((len(l0), len(lR)), np.nan)
-    vals = _valid(df, value) if value in df else np.full(len(df), np.nan)
-    for (a, b), v in zip(df[["lambda0", "lambdaR"]].astype(float).to_numpy(), vals):
-        Z[np.searchsorted(l0, a), np.searchsorted(lR, b)] = v
-    return l0, lR, Z
-
-
-# ============================================================================ meshes
-
-
-def align(xyz, ref):
-    """Final positions in the initial frame (the metrics' rigid alignment)."""
-    try:
-        from .metrics import rigid_frame
-    except ImportError:  # pragma: no cover - plain Kabsch if the name moved
-        rigid_frame = None
-    if rigid_frame is not None:
-        return rigid_frame(xyz, ref)
-    x, r = np.asarray(xyz, float), np.asarray(ref, float)
-    cx, cr = x.mean(0), r.mean(0)
-    U, _, Vt = np.linalg.svd((x - cx).T @ (r - cr))
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    Q = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return (x - cx) @ Q.T + cr
-
-
-def mesh_xyz(mesh):
-    pts = mesh["points"]
-    return pts[["x", "y", "z"]].to_numpy(float)
-
-
-def read_positions(path, n):
-    """Final positions (n, 3) in mesh point-id order."""
-    pos = pd.read_parquet(path)
-    x = np.full((n, 3), np.nan)
-    ids = pos["id"].to_numpy(int)
-    x[ids] = pos[["x", "y", "z"]].to_numpy(float)
-    return x
-
-
-def project(xyz, view):
-    """2D coordinates of a view: top = (x, y); side = (y, z) seen from +x (into the cut)."""
-    xyz = np.asarray(xyz, float)
-    if view == "top":
-        return xyz[:, :2]
-    if view == "side":
-        return xyz[:, 1:3]
-    if view == "profile":
-        return xyz[:, [0, 2]]
-    raise ValueError(f"unknown view {view!r}; accepted: top, side, profile")
-
-
-def _springs(mesh, kinds):
-    sp = mesh["springs"]
-    sel = sp["kind"].isin(kinds).to_numpy()
-    return sp["i"].to_numpy(int)[sel], sp["j"].to_numpy(int)[sel], sel
-
-
-def bisector_side(mesh):
-    """+1 / -1 per point: left / right of the cut's bisector (initial positions)."""
-    from .cuts import side_of_bisector
-
-    meta = mesh.get("meta", {})
-    cut = meta.get("cut", "linear")
-    x0 = mesh_xyz(mesh)
-    R = float(meta.get("R", np.hypot(x0[:, 0], x0[:, 1]).max()))
-    return side_of_bisector(x0, cut if cut in ("linear", "spiral") else "linear",
-                            float(meta.get("pitch_deg", 45.0)), float(meta.get("core", 0.1)), R)
-
-
-def cut_edge_lines(mesh, surfaces=("outer", "inner")):
-    """The cut lines: (i, j, side) of boundary edges of each surface's triangulation
-    with both ends on the cut edge (springs between cut-edge points without
-    triangles).  ``side`` (+1 left, -1 right of the bisector) is that of ``i``."""
-    ce = mesh["points"]["cut_edge"].to_numpy(bool)
-    tri = mesh.get("triangles")
-    if tri is not None and len(tri):
-        t = tri.loc[tri["surface"].isin(surfaces), ["a", "b", "c"]].to_numpy(int)
-        e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-        uniq, cnt = np.unique(e, axis=0, return_counts=True)
-        b = uniq[cnt == 1]
-        i, j = b[:, 0], b[:, 1]
-    else:
-        i, j, _ = _springs(mesh, surfaces)
-    keep = ce[i] & ce[j]
-    i, j = i[keep], j[keep]
-    return i, j, bisector_side(mesh)[i]
-
-
 def draw_state(ax, mesh, xyz, view="top", color="k", surfaces=("outer",), fill=True,
                lw=0.25, line_alpha=0.45, cut_edges=True, edge_colors=EDGE_SIDES, edge_lw=0.8,
                values=None, quantity=None):
@@ -569,7 +221,7 @@ def draw_state(ax, mesh, xyz, view="top", color="k", surfaces=("outer",), fill=T
         if len(t):
             ax.add_collection(PolyCollection(uv[t], facecolor=color, edgecolor="none", alpha=0.18,
                                              rasterized=True, zorder=1))
-    i, j, _ = _springs(mesh, surfaces)
+    i, j, _ = springs_of(mesh, surfaces)
     segs = np.stack([uv[i], uv[j]], axis=1)
     if values is not None:
         q = QUANTITIES[quantity]
@@ -588,8 +240,15 @@ def draw_state(ax, mesh, xyz, view="top", color="k", surfaces=("outer",), fill=T
     return lc
 
 
-def _limits(states, view, pad=0.04):
-    """Common (xlim, ylim) of all states in a view."""
+def view_limits(states, view, pad=0.04, margin="scaled"):
+    """Common (xlim, ylim) of all states in a view.
+
+    ``top`` is square and centred on the axis.  Other views: y tight with
+    ``pad`` x the larger extent on each side; x the states' width x (1 + pad)
+    (``profile``: the larger extent) with ``margin="scaled"`` (the panels), or
+    the width + ``pad`` x the larger extent on each side with ``margin="span"``
+    (the scene figures).
+    """
     uv = np.concatenate([project(x, view) for x in states])
     uv = uv[np.all(np.isfinite(uv), axis=1)]
     lo, hi = uv.min(0), uv.max(0)
@@ -598,22 +257,29 @@ def _limits(states, view, pad=0.04):
         return (-h, h), (-h, h)
     span = (hi - lo).max()
     c = (hi + lo) / 2
-    if view == "side":  # same horizontal scale, tight vertical
-        return (c[0] - (hi - lo)[0] / 2 * (1 + pad), c[0] + (hi - lo)[0] / 2 * (1 + pad)), \
-               (lo[1] - pad * span, hi[1] + pad * span)
-    return (c[0] - span / 2 * (1 + pad), c[0] + span / 2 * (1 + pad)), \
-           (lo[1] - pad * span, hi[1] + pad * span)
+    ylim = (lo[1] - pad * span, hi[1] + pad * span)
+    half = (hi - lo)[0] / 2
+    if margin == "span":
+        return (c[0] - half - pad * span, c[0] + half + pad * span), ylim
+    if view != "side":  # side: same horizontal scale, tight vertical
+        half = span / 2
+    return (c[0] - half * (1 + pad), c[0] + half * (1 + pad)), ylim
 
 
-def _frame(ax, xlim, ylim, facecolor="white"):
+def frame(ax, xlim, ylim, facecolor="white", title=None, spine_width=0.5):
+    """Equal-aspect view window without ticks (``None``: keep the style's facecolor / spines)."""
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    ax.set_facecolor(facecolor)
-    for s in ax.spines.values():
-        s.set_linewidth(0.5)
+    if facecolor is not None:
+        ax.set_facecolor(facecolor)
+    if spine_width is not None:
+        for s in ax.spines.values():
+            s.set_linewidth(spine_width)
+    if title:
+        ax.set_title(title, fontsize=7)
 
 
 def _mark_missing(ax, text="n.c."):
@@ -657,46 +323,35 @@ def _edge_legend(fig, colors=EDGE_SIDES, loc="lower center", extra=(), **kw):
 
 def fig_meshes(meshes, labels):
     """Fig. 2a: initial meshes (rows), side and top views (columns)."""
-    _theme()
+    theme()
     n = len(meshes)
     fig, axes = plt.subplots(n, 2, layout="constrained", figsize=(6.6, 2.75 * n + 0.4), squeeze=False,
                              gridspec_kw=dict(width_ratios=[1.45, 1]))
     xs = [mesh_xyz(m) for m in meshes]
-    lims = {v: _limits(xs, v) for v in ("side", "top")}
+    lims = {v: view_limits(xs, v) for v in ("side", "top")}
     for r, (m, x, lab) in enumerate(zip(meshes, xs, labels)):
         for c, view in enumerate(("side", "top")):
             ax = axes[r, c]
             draw_state(ax, m, x, view, color="0.15", surfaces=("outer",), lw=0.25)
             draw_state(ax, m, x, view, color="tab:green", surfaces=("inner",), fill=False, lw=0.2,
                        line_alpha=0.35, cut_edges=False)
-            _frame(ax, *lims[view])
+            frame(ax, *lims[view])
             ax.set_title(f"{lab}: {_view_label(view)}")
     _edge_legend(fig, extra=(Patch(color="0.15", label="exumbrella (outer)"),
                              Patch(color="tab:green", label="subumbrella (inner)")))
     return fig
 
 
-def spring_strains(mesh, x_final, rest):
-    """(applied L/l0 - 1, residual l/L - 1) per spring, from rest lengths ``rest``."""
-    x0 = mesh_xyz(mesh)
-    sp = mesh["springs"]
-    i, j = sp["i"].to_numpy(int), sp["j"].to_numpy(int)
-    l0 = np.linalg.norm(x0[i] - x0[j], axis=1)
-    l1 = np.linalg.norm(np.asarray(x_final)[i] - np.asarray(x_final)[j], axis=1)
-    rest = np.asarray(rest, float)
-    return rest / l0 - 1.0, l1 / rest - 1.0
-
-
 def fig_example(mesh, x_final, rest, title=""):
     """Fig. 2b: initial (top row) and final (bottom row), top and side views; springs
     of the exumbrella coloured by applied (initial) and residual (final) strain, one
     colour bar."""
-    _theme()
+    theme()
     applied, residual = spring_strains(mesh, x_final, rest)
     sel = mesh["springs"]["kind"].isin(["outer"]).to_numpy()
     x0 = mesh_xyz(mesh)
     x1 = align(x_final, x0)
-    lims = {v: _limits([x0, x1], v) for v in ("top", "side")}
+    lims = {v: view_limits([x0, x1], v) for v in ("top", "side")}
     fig = plt.figure(figsize=(7.4, 6.0))
     gs = fig.add_gridspec(2, 3, width_ratios=[1, 1.35, 0.05], wspace=0.12, hspace=0.3,
                           left=0.02, right=0.86, top=0.86, bottom=0.03)
@@ -706,7 +361,7 @@ def fig_example(mesh, x_final, rest, title=""):
             ax = fig.add_subplot(gs[r, c])
             draw_state(ax, mesh, x, view, surfaces=("outer",), fill=False, lw=0.5,
                        values=vals[sel], quantity="strain", cut_edges=False)
-            _frame(ax, *lims[view])
+            frame(ax, *lims[view])
             ax.set_title(f"{name}\n{_view_label(view)}", fontsize=8)
         lo, hi = np.nanpercentile(vals[sel], [1, 99])
         ax.text(0.5, -0.04, f"1–99 % range: [{lo:+.3f}, {hi:+.3f}]", transform=ax.transAxes,
@@ -724,12 +379,12 @@ def fig_state_grid(rows, states, quantity, view, title=""):
     background is the run's value of ``quantity`` (printed bottom right);
     hatched grey if missing or not converged.
     """
-    _theme()
+    theme()
     q = QUANTITIES[quantity]
     l0, lR, Z = grid_table(rows, quantity)
     nr, nc = len(l0), len(lR)
     aligned = {k: align(x, mesh_xyz(m)) for k, (m, x) in states.items()}
-    xlim, ylim = _limits(list(aligned.values()) or [np.zeros((1, 3))], view)
+    xlim, ylim = view_limits(list(aligned.values()) or [np.zeros((1, 3))], view)
     aspect = (ylim[1] - ylim[0]) / (xlim[1] - xlim[0])
     w = 1.3
     fig, gs = _grid_figure(nr, nc, w, w * aspect, top=0.85, bottom=0.75)
@@ -743,7 +398,7 @@ def fig_state_grid(rows, states, quantity, view, title=""):
             ax = fig.add_subplot(gs[nr - 1 - r, c])  # lambda0 increases upwards
             v = Z[r, c]
             bg = q.rgba(v) if np.isfinite(v) else MISSING["facecolor"]
-            _frame(ax, xlim, ylim, facecolor=bg)
+            frame(ax, xlim, ylim, facecolor=bg)
             key = (round(float(l0[r]), 9), round(float(lR[c]), 9))
             if not np.isfinite(v):
                 _mark_missing(ax, "not converged" if conv.get(key) is False else "no value")
@@ -780,11 +435,11 @@ def fig_marked_states(states, rows, markers=MARKERS, view="top", title=""):
 
     ``states``: list of (mesh, x_final); ``rows``: their run rows (same order).
     """
-    _theme()
+    theme()
     n = len(states)
     fig, axes = plt.subplots(2, n, layout="constrained", figsize=(2.5 * n, 5.6), squeeze=False)
     xs = [align(x, mesh_xyz(m)) for m, x in states]
-    lims = _limits(xs, view)
+    lims = view_limits(xs, view)
     outer_ce = [(m["points"]["cut_edge"].to_numpy(bool) & (m["points"]["surface"] == "outer").to_numpy())
                 for m, _ in states]
     zoom = _zoom_limits([project(x, view)[ce] for x, ce in zip(xs, outer_ce)])
@@ -798,7 +453,7 @@ def fig_marked_states(states, rows, markers=MARKERS, view="top", title=""):
                 s = ce & (side == sgn)
                 ax.scatter(uv[s, 0], uv[s, 1], s=10 if r else 4, color=col, edgecolor="k",
                            linewidths=0.25, zorder=4, rasterized=True)
-            _frame(ax, *lim)
+            frame(ax, *lim)
         axes[0, k].add_patch(Rectangle((zoom[0][0], zoom[1][0]), zoom[0][1] - zoom[0][0],
                                            zoom[1][1] - zoom[1][0], fill=False, lw=0.8, ls="--",
                                            color="k", zorder=6))
@@ -819,11 +474,11 @@ def fig_marked_states(states, rows, markers=MARKERS, view="top", title=""):
 
 def fig_initial(mesh, title=""):
     """Fig. 4b: an initial mesh in top view."""
-    _theme()
+    theme()
     fig, ax = plt.subplots(layout="constrained", figsize=(4.0, 4.5))
     x = mesh_xyz(mesh)
     draw_state(ax, mesh, x, "top", color="0.15", lw=0.3, edge_lw=1.2)
-    _frame(ax, *_limits([x], "top"))
+    frame(ax, *view_limits([x], "top"))
     ax.set_title(wrap(title + "; initial state, top view (xy), exumbrella", 60), fontsize=8)
     _edge_legend(fig)
     return fig
@@ -835,26 +490,26 @@ def fig_angle_series(rows, states, title=""):
     ``rows``: run rows; ``states``: {(cut, angle): (mesh, x_final)}.  Final
     views have the alpha-ratio background.
     """
-    _theme()
+    theme()
     q = QUANTITIES["alpha_ratio"]
     cuts = [c for c in ("linear", "spiral") if c in set(rows["cut"])] or sorted({k[0] for k in states})
     angles = sorted({float(a) for a in rows["angle"]} | {k[1] for k in states})
     nr, nc = 2 * len(cuts), len(angles)
     xs = {k: (m, align(x, mesh_xyz(m))) for k, (m, x) in states.items()}
     allx = [mesh_xyz(m) for m, _ in xs.values()] + [x for _, x in xs.values()]
-    lims = _limits(allx or [np.zeros((1, 3))], "top")
+    lims = view_limits(allx or [np.zeros((1, 3))], "top")
     fig, gs = _grid_figure(nr, nc, 1.2, 1.2, top=0.75, bottom=0.55, left=0.7, hspace=0.18)
-    ink = _ink([q.rgba(v) for v in _valid(rows, "alpha_ratio") if np.isfinite(v)])
+    ink = _ink([q.rgba(v) for v in valid(rows, "alpha_ratio") if np.isfinite(v)])
     for ci, cut in enumerate(cuts):
         for a_i, a in enumerate(angles):
             key = (cut, round(a, 9))
             sub = rows[(rows["cut"] == cut) & np.isclose(rows["angle"].astype(float), a)]
-            v = _valid(sub, "alpha_ratio")[0] if len(sub) else np.nan
+            v = valid(sub, "alpha_ratio")[0] if len(sub) else np.nan
             failed = len(sub) and not bool(sub["converged"].iloc[0])
             for stage in (0, 1):
                 ax = fig.add_subplot(gs[2 * ci + stage, a_i])
                 bg = "white" if stage == 0 else (q.rgba(v) if np.isfinite(v) else MISSING["facecolor"])
-                _frame(ax, *lims, facecolor=bg)
+                frame(ax, *lims, facecolor=bg)
                 if stage == 1:
                     if not np.isfinite(v):
                         _mark_missing(ax, "not converged" if failed else "no value")
@@ -880,7 +535,7 @@ def fig_cross_section(mesh, x_final, title="", front_only=True):
     """Supp. S2a: cross-connections (purple) and cut edges (yellow), side view into the
     cut, initial and final.  ``front_only`` keeps springs with both ends initially at
     x > 0 (the cut's half; the far half would overlay it)."""
-    _theme()
+    theme()
     x0 = mesh_xyz(mesh)
     x1 = align(x_final, x0)
     sp = mesh["springs"]
@@ -890,7 +545,7 @@ def fig_cross_section(mesh, x_final, title="", front_only=True):
     ei, ej, _ = cut_edge_lines(mesh)
     ce = mesh["points"]["cut_edge"].to_numpy(bool)
     keep = x0[:, 0] > 0 if front_only else np.ones(len(x0), bool)
-    lims = _limits([x0[keep], x1[keep]], "side")
+    lims = view_limits([x0[keep], x1[keep]], "side")
     fig, axes = plt.subplots(1, 2, layout="constrained", figsize=(7.4, 2.9))
     for ax, x, name in ((axes[0], x0, "initial"), (axes[1], x1, "final")):
         uv = project(x, "side")
@@ -899,7 +554,7 @@ def fig_cross_section(mesh, x_final, title="", front_only=True):
         ax.add_collection(LineCollection(np.stack([uv[ei], uv[ej]], 1), colors=EDGE_COLOR,
                                          linewidths=1.2, rasterized=True, zorder=3))
         ax.scatter(uv[ce, 0], uv[ce, 1], s=3, color=EDGE_COLOR, zorder=4, rasterized=True)
-        _frame(ax, *lims, facecolor="0.12")
+        frame(ax, *lims, facecolor="0.12")
         ax.set_title(f"{name}: {_view_label('side')}", fontsize=8)
     fig.legend(handles=[Patch(color=CROSS_COLOR, label="cross-connections (half x > 0)"),
                         Patch(color=EDGE_COLOR, label="cut edges (both surfaces)")],
@@ -979,7 +634,7 @@ def _notes(fig, summary, grids, missing_label):
 
 def fig_heatmap(summary, quantity="alpha_ratio", band=None, marked=None, title="", std=False):
     """Figs. 3a (mean, phase lines, marked points) and 3b (``std=True``)."""
-    _theme()
+    theme()
     value = "alpha_ratio_std" if std else _summary_value(quantity)
     fig, ax = plt.subplots(layout="constrained", figsize=(5.0, 4.7))
     Z = draw_heatmap(ax, summary.assign(converged=True), value, quantity, band=band, marked=marked,
@@ -995,7 +650,7 @@ def fig_heatmap(summary, quantity="alpha_ratio", band=None, marked=None, title="
 
 def fig_heatmaps(summary, quantity, ps, band=None, title=""):
     """Figs. 3d, 4d, S1a-c: one heatmap per p, side by side, one colour bar."""
-    _theme()
+    theme()
     value = _summary_value(quantity)
     n = len(ps)
     fig, axes = plt.subplots(1, n, layout="constrained", figsize=(2.3 * n + 1.2, 3.6), squeeze=False)
@@ -1035,7 +690,7 @@ def draw_radius(ax, df, fits="ends", err=False):
         for k, lr in enumerate(lRs):
             sub = df[np.isclose(df["lambdaR"].astype(float), lr)].sort_values("lambda0")
             x = sub["lambda0"].astype(float).to_numpy()
-            y = sub[col].astype(float).to_numpy() if summary else _valid(sub, col)
+            y = sub[col].astype(float).to_numpy() if summary else valid(sub, col)
             yerr = sub[f"radius_{where}_ratio_std"].to_numpy(float) if (summary and err) else None
             ok = np.isfinite(y)
             missing_x += list(x[~ok])
@@ -1062,7 +717,7 @@ def draw_radius(ax, df, fits="ends", err=False):
 
 def fig_radius(df, fits="ends", title=""):
     """Figs. 2e, 2h: relative radius change vs lambda0 (one mesh)."""
-    _theme()
+    theme()
     fig, ax = plt.subplots(layout="constrained", figsize=(5.8, 3.9))
     draw_radius(ax, df, fits=fits)
     ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False, fontsize=6)
@@ -1075,7 +730,7 @@ def fig_radius(df, fits="ends", title=""):
 
 def fig_radius_panels(summary, ps, title=""):
     """Fig. 3e: relative radii (mean ± std over meshes) vs lambda0 for each p."""
-    _theme()
+    theme()
     n = len(ps)
     fig, axes = plt.subplots(1, n, layout="constrained", figsize=(2.3 * n + 1.7, 3.5), squeeze=False,
                              sharey=True)
@@ -1092,18 +747,11 @@ def fig_radius_panels(summary, ps, title=""):
     return fig
 
 
-def closure_points(rows):
-    """(beta [rad], closure 1 - alpha ratio, converged mask) of the rows."""
-    ok = rows["converged"].astype(bool).to_numpy() & np.isfinite(rows["alpha_ratio"].to_numpy(float))
-    beta = 2 * np.pi - np.radians(rows["alpha_initial"].to_numpy(float))
-    return beta[ok], 1.0 - rows["alpha_ratio"].to_numpy(float)[ok], ok
-
-
 def fig_closure_law(rows, fit, title=""):
     """Fig. 5d: closure vs remaining angle beta with the fitted law, one panel per cut."""
-    from .fit import closure_law
+    from ..fit import closure_law
 
-    _theme()
+    theme()
     cuts = [c for c in ("linear", "spiral") if c in set(rows["cut"])] or sorted(set(rows["cut"]))
     fig, axes = plt.subplots(1, len(cuts), layout="constrained", figsize=(3.8 * len(cuts), 3.9),
                              squeeze=False, sharey=True)
@@ -1146,11 +794,11 @@ def fig_closure_law(rows, fit, title=""):
 def fig_tip_intervals(rows, tip_z=(0.02, 0.2), tip_z_wide=(0.02, 0.5), title=""):
     """Supp. S2b: alpha ratio with the two tip intervals vs cut angle (left axis) and
     100 x their difference, in percent of alpha_initial (right axis)."""
-    _theme()
+    theme()
     sub = rows.sort_values("angle")
     a = sub["angle"].astype(float).to_numpy()
-    old = _valid(sub, "alpha_ratio")
-    new = _valid(sub, "alpha_ratio_wide_tips")
+    old = valid(sub, "alpha_ratio")
+    new = valid(sub, "alpha_ratio_wide_tips")
     fig, ax = plt.subplots(layout="constrained", figsize=(5.4, 4.2))
     ax.plot(a, old, "o", color="tab:blue", label=f"old tips $z\\in[{tip_z[0]:g}, {tip_z[1]:g}]\\,z_\\max$")
     ax.plot(a, new, "s", color="tab:orange", mfc="none", mew=1.4,
@@ -1172,131 +820,3 @@ def fig_tip_intervals(rows, tip_z=(0.02, 0.2), tip_z_wide=(0.02, 0.5), title="")
     fig.legend(h1 + h2, l1 + l2, fontsize=6, frameon=False, loc="outside lower center", ncol=2)
     ax.set_title(wrap(title, 80), fontsize=8)
     return fig
-
-# ============================================================================ rendering
-
-
-def _load_mesh(prefix):
-    from .meshio import load_mesh
-
-    return load_mesh(prefix)
-
-
-def _sweep_title(params, extra=""):
-    return f"sweep '{params['sweep']}' (scene {params['scene_name']})" + (f"; {extra}" if extra else "")
-
-
-def render_panel(panel, inputs, params, png, pdf, log=print):
-    """Draw one panel from its input files (dict of paths) and params; write PNG and PDF."""
-    fig = _draw(panel, inputs, params, log)
-    save(fig, png, pdf)
-    log(f"{panel}: wrote {png} and {pdf}")
-
-
-def _states(keys, paths, meshes):
-    out = []
-    for k, path in zip(keys, paths):
-        pre = mesh_prefix(k)
-        if pre not in meshes:
-            meshes[pre] = _load_mesh(pre)
-        m = meshes[pre]
-        out.append((k, m, read_positions(path, len(m["points"]))))
-    return out
-
-
-def _draw(panel, inputs, params, log):
-    runs = pd.read_parquet(inputs["runs"]) if "runs" in inputs else None
-    band = params["proper_band"]
-    meshes = {}
-    states = _states(params["state_keys"], inputs.get("positions", []), meshes)
-    if panel == "fig2a":
-        ms = [_load_mesh(mesh_prefix(k)) for k in params["mesh_keys"]]
-        k0 = params["mesh_keys"][0]
-        labels = [f"mesh {k['mesh']} ({k['cut']} {k['angle']}°)" for k in params["mesh_keys"]]
-        log(f"fig2a: {len(ms)} meshes of {k0['cut']}_{k0['angle']}")
-        return fig_meshes(ms, labels)
-    if panel == "fig2b":
-        from .run import strain_field, widest_radius
-        from .strain import rest_lengths
-
-        k, m, x = states[0]
-        field = strain_field(params["scene"], k["lambda0"], k["lambdaR"], k["p"])
-        sp = m["springs"]
-        rest = rest_lengths(mesh_xyz(m), sp["i"].to_numpy(int), sp["j"].to_numpy(int), field,
-                            widest_radius(m))
-        title = _sweep_title(params, f"{k['cut']} {k['angle']}°, mesh {k['mesh']}, "
-                             f"$\\lambda_0={k['lambda0']}$, $\\lambda_R={k['lambdaR']}$, $p={k['p']}$")
-        return fig_example(m, x, rest, title=title)
-    if panel in GRID_PANELS:
-        quantity, view = GRID_PANELS[panel]
-        rows = select_runs(runs, params["state_keys"])
-        st = {(round(float(k["lambda0"]), 9), round(float(k["lambdaR"]), 9)): (m, x) for k, m, x in states}
-        k0 = params["state_keys"][0]
-        title = _sweep_title(params, f"{k0['cut']} {k0['angle']}°, mesh {k0['mesh']}, {p_title(k0['p'])}")
-        log(f"{panel}: {len(rows)} run rows, {len(st)} states")
-        return fig_state_grid(rows, st, quantity, view, title=title)
-    if panel in ("fig2e", "fig2h"):
-        keys = [k for k in params["sweep_keys"] if k["mesh"] == "0" and k["p"] == params["p"]]
-        rows = select_runs(runs, keys)
-        k0 = keys[0]
-        title = _sweep_title(params, f"{k0['cut']} {k0['angle']}°, mesh 0, {p_title(params['p'])}")
-        return fig_radius(rows, fits="ends" if panel == "fig2e" else "split", title=title)
-    if panel in ("fig3a", "fig3b"):
-        keys = [k for k in params["sweep_keys"] if k["p"] == params["p"]]
-        summ = sweep_summary(runs, keys)
-        n = int(summ["n"].max()) if len(summ) else 0
-        k0 = keys[0]
-        title = _sweep_title(params, f"{k0['cut']} {k0['angle']}°, {p_title(params['p'])}, "
-                             f"{'mean' if panel == 'fig3a' else 'std'} over {n} meshes")
-        if panel == "fig3a":
-            return fig_heatmap(summ, "alpha_ratio", band=band, marked=params["marked"], title=title)
-        return fig_heatmap(summ, "alpha_ratio_std", title=title, std=True)
-    if panel == "fig3c":
-        rows = rows_for(runs, params["state_keys"])
-        bad = ~rows["converged"].astype(bool)
-        if bad.any():
-            log(f"fig3c: {int(bad.sum())} marked run(s) missing from runs.parquet or not converged")
-        k0 = params["state_keys"][0]
-        title = _sweep_title(params, f"{k0['cut']} {k0['angle']}°, mesh {k0['mesh']}, {p_title(params['p'])}")
-        return fig_marked_states([(m, x) for _, m, x in states], rows.reset_index(drop=True), title=title)
-    if panel in HEATMAP_PANELS:
-        quantity = HEATMAP_PANELS[panel]
-        summ = sweep_summary(runs, params["sweep_keys"])
-        n = int(summ["n"].max()) if len(summ) else 0
-        k0 = params["sweep_keys"][0]
-        title = _sweep_title(params, f"{k0['cut']} {k0['angle']}°, mean over {n} mesh(es)")
-        return fig_heatmaps(summ, quantity, params["ps"], band=band if quantity == "alpha_ratio" else None,
-                            title=title)
-    if panel == "fig3e":
-        summ = sweep_summary(runs, params["sweep_keys"])
-        n = int(summ["n"].max()) if len(summ) else 0
-        k0 = params["sweep_keys"][0]
-        return fig_radius_panels(summ, params["ps"], title=_sweep_title(
-            params, f"{k0['cut']} {k0['angle']}°, mean over {n} meshes"))
-    if panel == "fig4b":
-        k = params["mesh_keys"][0]
-        return fig_initial(_load_mesh(mesh_prefix(k)),
-                           title=_sweep_title(params, f"{k['cut']} {k['angle']}°, mesh {k['mesh']}"))
-    if panel == "fig5c":
-        rows = select_runs(runs, params["state_keys"])
-        st = {(k["cut"], round(float(k["angle"]), 9)): (m, x) for k, m, x in states}
-        k0 = params["state_keys"][0]
-        return fig_angle_series(rows, st, title=_sweep_title(
-            params, f"mesh 0, $\\lambda_0={k0['lambda0']}$, $\\lambda_R={k0['lambdaR']}$, {p_title(k0['p'])}"))
-    if panel == "fig5d":
-        rows = select_runs(runs, params["sweep_keys"])
-        fit = pd.read_parquet(inputs["fit"])
-        if "scene" in fit:
-            fit = fit[fit["scene"] == params["scene_name"]]
-        return fig_closure_law(rows, fit, title=_sweep_title(params, f"{len(rows)} runs"))
-    if panel == "figS2a":
-        k, m, x = states[0]
-        return fig_cross_section(m, x, title=_sweep_title(
-            params, f"{k['cut']} {k['angle']}°, mesh {k['mesh']}, final $\\lambda_0={k['lambda0']}$, "
-                    f"$\\lambda_R={k['lambdaR']}$, $p={k['p']}$"))
-    if panel == "figS2b":
-        keys = [k for k in params["sweep_keys"] if k["cut"] == "linear" and k["mesh"] == "0"]
-        rows = select_runs(runs, keys)
-        return fig_tip_intervals(rows, params["tip_z"], params["tip_z_wide"],
-                                 title=_sweep_title(params, "linear cuts, mesh 0"))
-    raise ValueError(f"unknown panel {panel!r}; accepted: {', '.join(PANELS)}")
