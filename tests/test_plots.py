@@ -336,3 +336,35 @@ def test_view_limits_enclose_the_states():
         (x0, x1), (y0, y1) = P.view_limits(states, "side", pad=0.1, margin=margin)
         assert (x0, x1) == pytest.approx((lo[0] - xpad, hi[0] + xpad))
         assert (y0, y1) == pytest.approx((lo[1] - 0.1 * span, hi[1] + 0.1 * span))
+
+
+def _doc_blocks(section):
+    import re
+
+    doc = (ROOT / "docs" / "extending.md").read_text()
+    start = doc.index(section)
+    end = doc.find("\n### ", start + 1)
+    return re.findall(r"```python\n(.*?)```", doc[start:end if end > 0 else None], re.S)
+
+
+def test_docs_worked_examples_draw(workdir, monkeypatch):
+    """The code of docs/extending.md's two worked examples, as written there, adds
+    panels that are drawn (against the synthetic results tree)."""
+    root, cfg, _ = workdir
+    monkeypatch.chdir(root)
+    monkeypatch.setattr(P.draw, "DPI", 60)
+    (entry1,) = _doc_blocks("### Worked example 1")
+    fig_code, panel_code = _doc_blocks("### Worked example 2")
+    ns = dict(vars(P.draw))
+    exec(fig_code, ns)                                   # the new function of plots/draw.py
+    monkeypatch.setattr(P.draw, "fig_alpha_lines", ns["fig_alpha_lines"], raising=False)
+    draw_code, entry2 = panel_code.split("    # in PANELS:\n")
+    ns = dict(vars(P.panels))
+    exec(draw_code, ns)                                  # the new draw function of plots/panels.py
+    for entry in (entry1, entry2):
+        panel = eval(entry.strip().rstrip(","), ns)
+        monkeypatch.setitem(P.PANELS, panel.name, panel)
+        png = root / f"{panel.name}.png"
+        P.render_panel(panel.name, P.panel_inputs(cfg, panel.name), P.panel_params(cfg, panel.name),
+                       png, root / f"{panel.name}.pdf", log=lambda m: None)
+        assert png.read_bytes()[:4] == b"\x89PNG" and panel.name in P.drawable_panels(cfg)
