@@ -456,16 +456,14 @@ class _LiveState:
     def __init__(self, ax, mesh, x, view, color, surfaces=("outer",)):
         from matplotlib.collections import LineCollection, PolyCollection
 
-        from .plots.data import cut_edge_lines, project
+        from .plots.data import cut_edge_lines, project, springs_of
         from .plots.draw import EDGE_SIDES
 
         self.view = view
         self._project = project
         tri = mesh["triangles"]
         self.tri = tri.loc[tri["surface"].isin(surfaces), ["a", "b", "c"]].to_numpy(int)
-        sp = mesh["springs"]
-        sel = sp["kind"].isin(surfaces).to_numpy()
-        self.i, self.j = sp["i"].to_numpy(int)[sel], sp["j"].to_numpy(int)[sel]
+        self.i, self.j, _ = springs_of(mesh, surfaces)
         self.ei, self.ej, side = cut_edge_lines(mesh, surfaces)
         uv = project(x, view)
         self.fill = PolyCollection(uv[self.tri], facecolor=color, edgecolor="none", alpha=0.18, zorder=1)

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 from ..config import fmt, runs_of_sweep, sweep_cuts
-from .data import (PanelData, grid_keys, main_p, mesh_files, positions_files, rows_for, run_key,
-                   select_runs, series_keys, sweep_keys, sweep_of, sweep_summary)
+from .data import (PanelData, grid_keys, main_p, mesh_files, mesh_xyz, positions_files, rows_for,
+                   run_key, select_runs, series_keys, sweep_keys, sweep_of, sweep_summary)
 
 TABLES = {"runs": "results/tables/runs.parquet", "fit": "results/tables/closure_fit.parquet"}
 FORMATS = ("png", "pdf")
@@ -130,7 +130,6 @@ def draw_meshes(d):
 def draw_example(d):
     from ..run import strain_field, widest_radius
     from ..strain import rest_lengths
-    from .data import mesh_xyz
     from .draw import fig_example
 
     k, m, x = d.states[0]
