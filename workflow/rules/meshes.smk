@@ -1,6 +1,14 @@
 # Meshes: one uncut base mesh per replicate (the only step that needs open3d),
 # then one cut mesh per (cut, angle, replicate), so replicate i has the same
 # sampled, triangulated surfaces under every cut.
+# Local rules on a cluster too: few (base + cuts per replicate), seconds each
+# (<= 8 s, <= 350 MB at 2,000 points/surface), and every relaxation waits for
+# them, so they run on the submit host at once instead of waiting in a queue.
+
+
+localrules:
+    base_mesh,
+    cut_mesh,
 
 
 rule base_mesh:

@@ -13,6 +13,12 @@ rule relax:
         relax=config["relax"],
         metrics=config["metrics"],
         config_hash=lambda wc: C.run_hash(config, wc.scene),
+    # one BLAS thread; at 2,000 points/surface a relaxation took <= 12 s and
+    # <= 250 MB RSS (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
+    threads: 1
+    resources:
+        mem_mb=lambda wc, attempt: 1000 * attempt,
+        runtime=lambda wc, attempt: 2 * attempt,
     log:
         "results/logs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.log",
     benchmark:

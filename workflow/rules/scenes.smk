@@ -30,6 +30,11 @@ if TRAJECTORY_SCENES:
             relax=config["relax"],
             metrics=config["metrics"],
             config_hash=lambda wc: C.run_hash(config, wc.scene),
+        # as rule relax, plus writing the path
+        threads: 1
+        resources:
+            mem_mb=lambda wc, attempt: 1000 * attempt,
+            runtime=lambda wc, attempt: 5 * attempt,
         log:
             "results/logs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.log",
         benchmark:

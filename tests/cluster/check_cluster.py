@@ -1,0 +1,148 @@
+"""Checks of tests/cluster/slurm_local.sh; each prints one line per check, exits 1 on failure.
+
+  python tests/cluster/check_cluster.py jobs ACCOUNT PARTITION PROFILE_YAML
+      every job SLURM knows (`scontrol show job -o`; a fresh one-node cluster
+      with MinJobAge=3600, so exactly the jobs the runs submitted) carries the
+      account and partition, asked for memory and a time limit, and COMPLETED
+      with exit code 0:0.  Group jobs (their kept logs name the members): the
+      job reserved the profile's `cores` CPUs, its members ran that many side
+      by side (member intervals from their benchmark files: end = mtime,
+      start = end - s), and its time limit is what its members' runtimes add
+      up to when packed `cores` wide (sum over layers of the longest member).
+  python tests/cluster/check_cluster.py runs LOCAL_DIR CLUSTER_DIR
+      results/tables/runs.parquet of both runs are equal in every column but
+      umbrella.tables.TIMING_COLUMNS, row for row (matched on RUN_KEY).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+RULE_RUNTIME_MIN = {"relax": 2, "relax_trajectory": 5}  # workflow/rules/{relax,scenes}.smk, attempt 1
+
+
+def scontrol_jobs():
+    out = subprocess.run(["scontrol", "show", "job", "-o"], capture_output=True, text=True, check=True).stdout
+    jobs = []
+    for line in out.splitlines():
+        if line.strip() and not line.startswith("No jobs"):
+            jobs.append(dict(re.findall(r"(\S+?)=(\S*)", line)))
+    return jobs
+
+
+def minutes(limit: str) -> int:
+    """SLURM time limit [D-]HH:MM:SS -> minutes."""
+    days, _, hms = limit.rpartition("-")
+    h, m, s = (int(x) for x in hms.split(":"))
+    return int(days or 0) * 1440 + h * 60 + m + math.ceil(s / 60)
+
+
+def group_members(log: Path, workdir: Path):
+    """(rule, benchmark file) of every member a group job's log shows starting
+    (each appears twice: the job's snakemake and the one srun starts for it)."""
+    members, rule = {}, None
+    for line in log.read_text().splitlines():
+        m = re.match(r"\s*(?:local)?rule (\w+):", line)
+        if m:
+            rule = m.group(1)
+        m = re.match(r"\s*benchmark: (\S+)", line)
+        if m and rule:
+            members[m.group(1)] = (rule, workdir / m.group(1))
+            rule = None
+    return list(members.values())
+
+
+def max_overlap(intervals):
+    events = sorted([(a, 1) for a, _ in intervals] + [(b, -1) for _, b in intervals])
+    run = best = 0
+    for _, step in events:
+        run += step
+        best = max(best, run)
+    return best
+
+
+def check_jobs(account, partition, profile_yaml):
+    import yaml
+
+    cores = int(yaml.safe_load(Path(profile_yaml).read_text())["cores"])
+    jobs = scontrol_jobs()
+    failures = []
+    if not jobs:
+        failures.append("no SLURM job at all")
+    groups = 0
+    for j in jobs:
+        jid = j["JobId"]
+        for key, want in (("Account", account), ("Partition", partition), ("JobState", "COMPLETED"),
+                          ("ExitCode", "0:0")):
+            if j.get(key) != want:
+                failures.append(f"job {jid} ({j.get('Comment')}): {key}={j.get(key)}, expected {want}")
+        if j.get("TimeLimit") in (None, "UNLIMITED") or j.get("MinMemoryNode") in (None, "0"):
+            failures.append(f"job {jid}: TimeLimit={j.get('TimeLimit')} MinMemoryNode={j.get('MinMemoryNode')}")
+        log = Path(j.get("StdOut", ""))
+        if "group_" not in str(log):
+            continue
+        groups += 1
+        workdir = Path(j["WorkDir"])
+        members = group_members(log, workdir) if log.is_file() else []
+        if not members:
+            failures.append(f"group job {jid}: no members in its log {log}")
+            continue
+        ncpu = int(j["NumCPUs"])
+        runtimes = sorted((RULE_RUNTIME_MIN[r] for r, _ in members), reverse=True)
+        want_limit = sum(runtimes[::cores])      # layers `cores` wide, longest first
+        spans = []
+        for _, tsv in members:
+            end = tsv.stat().st_mtime
+            s = float(tsv.read_text().splitlines()[1].split("\t")[0])
+            spans.append((end - s, end))
+        side_by_side = max_overlap(spans)
+        busy = sum(b - a for a, b in spans)
+        wall = max(b for _, b in spans) - min(a for a, _ in spans)
+        print(f"  group job {jid}: {len(members)} members, {ncpu} CPUs, TimeLimit {j['TimeLimit']} "
+              f"(members packed {cores} wide: {want_limit} min), RunTime {j['RunTime']}, "
+              f"up to {side_by_side} members at once, members busy {busy / (wall * ncpu):.0%} "
+              f"of {ncpu} CPUs x {wall:.0f} s")
+        if ncpu != cores:
+            failures.append(f"group job {jid}: {ncpu} CPUs, profile cores {cores}")
+        if minutes(j["TimeLimit"]) != want_limit:
+            failures.append(f"group job {jid}: TimeLimit {j['TimeLimit']}, members add up to {want_limit} min")
+        if side_by_side != min(cores, len(members)):
+            failures.append(f"group job {jid}: at most {side_by_side} members at once on {ncpu} CPUs")
+    for f in failures:
+        print("FAIL", f)
+    print(f"jobs: {len(jobs)} SLURM jobs ({groups} group jobs), account {account}, partition {partition}: "
+          f"{'ok' if not failures else f'{len(failures)} problems'}")
+    return not failures
+
+
+def check_runs(local_dir, cluster_dir):
+    import pandas as pd
+    from umbrella.tables import RUN_COLUMNS, RUN_KEY, TIMING_COLUMNS
+
+    tables = {}
+    for name, d in (("local", local_dir), ("cluster", cluster_dir)):
+        t = pd.read_parquet(Path(d) / "results/tables/runs.parquet")
+        if list(t.columns) != list(RUN_COLUMNS):
+            print(f"FAIL {name} runs.parquet columns differ from RUN_COLUMNS")
+            return False
+        tables[name] = t.drop(columns=list(TIMING_COLUMNS)).sort_values(list(RUN_KEY)).reset_index(drop=True)
+    a, b = tables["local"], tables["cluster"]
+    if len(a) != len(b) or not a[list(RUN_KEY)].equals(b[list(RUN_KEY)]):
+        print(f"FAIL runs differ: {len(a)} local rows, {len(b)} cluster rows")
+        return False
+    differ = [c for c in a.columns if not a[c].equals(b[c])]
+    for c in differ:
+        print(f"FAIL column {c}: {int((a[c] != b[c]).sum())} rows differ")
+    print(f"runs: {len(a)} rows x {len(a.columns)} columns (all but {', '.join(TIMING_COLUMNS)}) "
+          f"{'identical' if not differ else 'DIFFER'} between local --cores 2 and SLURM")
+    return not differ
+
+
+if __name__ == "__main__":
+    what, *rest = sys.argv[1:]
+    ok = {"jobs": check_jobs, "runs": check_runs}[what](*rest)
+    sys.exit(0 if ok else 1)
