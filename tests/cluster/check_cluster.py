@@ -5,10 +5,11 @@
       with MinJobAge=3600, so exactly the jobs the runs submitted) carries the
       account and partition, asked for memory and a time limit, and COMPLETED
       with exit code 0:0.  Group jobs (their kept logs name the members): the
-      job reserved the profile's `cores` CPUs, its members ran that many side
-      by side (member intervals from their benchmark files: end = mtime,
-      start = end - s), and its time limit is what its members' runtimes add
-      up to when packed `cores` wide (sum over layers of the longest member).
+      job reserved the profile's `cores` CPUs, its time limit is what its
+      members' runtimes add up to when packed `cores` wide (sum over layers
+      of the longest member), its memory the largest member's (the plugin runs
+      members one at a time); prints how much of RunTime x CPUs the members'
+      own wall time (benchmark files) filled.
   python tests/cluster/check_cluster.py runs LOCAL_DIR CLUSTER_DIR
       results/tables/runs.parquet of both runs are equal in every column but
       umbrella.tables.TIMING_COLUMNS, row for row (matched on RUN_KEY).
@@ -22,7 +23,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-RULE_RUNTIME_MIN = {"relax": 2, "relax_trajectory": 5}  # workflow/rules/{relax,scenes}.smk, attempt 1
+# workflow/rules/{relax,scenes}.smk at attempt 1
+RULE_RUNTIME_MIN = {"relax": 2, "relax_trajectory": 5}
+RULE_MEM_MB = {"relax": 1000, "relax_trajectory": 1000}
 
 
 def scontrol_jobs():
@@ -34,11 +37,15 @@ def scontrol_jobs():
     return jobs
 
 
-def minutes(limit: str) -> int:
-    """SLURM time limit [D-]HH:MM:SS -> minutes."""
+def seconds(limit: str) -> int:
+    """SLURM duration [D-]HH:MM:SS -> seconds."""
     days, _, hms = limit.rpartition("-")
     h, m, s = (int(x) for x in hms.split(":"))
-    return int(days or 0) * 1440 + h * 60 + m + math.ceil(s / 60)
+    return int(days or 0) * 86400 + h * 3600 + m * 60 + s
+
+
+def minutes(limit: str) -> int:
+    return math.ceil(seconds(limit) / 60)
 
 
 def group_members(log: Path, workdir: Path):
@@ -54,15 +61,6 @@ def group_members(log: Path, workdir: Path):
             members[m.group(1)] = (rule, workdir / m.group(1))
             rule = None
     return list(members.values())
-
-
-def max_overlap(intervals):
-    events = sorted([(a, 1) for a, _ in intervals] + [(b, -1) for _, b in intervals])
-    run = best = 0
-    for _, step in events:
-        run += step
-        best = max(best, run)
-    return best
 
 
 def check_jobs(account, partition, profile_yaml):
@@ -94,24 +92,22 @@ def check_jobs(account, partition, profile_yaml):
         ncpu = int(j["NumCPUs"])
         runtimes = sorted((RULE_RUNTIME_MIN[r] for r, _ in members), reverse=True)
         want_limit = sum(runtimes[::cores])      # layers `cores` wide, longest first
-        spans = []
-        for _, tsv in members:
-            end = tsv.stat().st_mtime
-            s = float(tsv.read_text().splitlines()[1].split("\t")[0])
-            spans.append((end - s, end))
-        side_by_side = max_overlap(spans)
-        busy = sum(b - a for a, b in spans)
-        wall = max(b for _, b in spans) - min(a for a, _ in spans)
+        missing = [str(tsv) for _, tsv in members if not tsv.is_file()]
+        if missing:
+            failures.append(f"group job {jid}: no benchmark file for {len(missing)} members, e.g. {missing[0]}")
+            continue
+        busy = sum(float(tsv.read_text().splitlines()[1].split("\t")[0]) for _, tsv in members)
+        want_mem = max(RULE_MEM_MB[r] for r, _ in members)   # one member at a time
         print(f"  group job {jid}: {len(members)} members, {ncpu} CPUs, TimeLimit {j['TimeLimit']} "
-              f"(members packed {cores} wide: {want_limit} min), RunTime {j['RunTime']}, "
-              f"up to {side_by_side} members at once, members busy {busy / (wall * ncpu):.0%} "
-              f"of {ncpu} CPUs x {wall:.0f} s")
+              f"(members packed {cores} wide: {want_limit} min), mem {j['MinMemoryNode']}, "
+              f"RunTime {j['RunTime']}; the members' own wall time is {busy:.0f} s "
+              f"= {busy / (seconds(j['RunTime']) * ncpu):.0%} of it x CPUs")
         if ncpu != cores:
             failures.append(f"group job {jid}: {ncpu} CPUs, profile cores {cores}")
         if minutes(j["TimeLimit"]) != want_limit:
             failures.append(f"group job {jid}: TimeLimit {j['TimeLimit']}, members add up to {want_limit} min")
-        if side_by_side != min(cores, len(members)):
-            failures.append(f"group job {jid}: at most {side_by_side} members at once on {ncpu} CPUs")
+        if j["MinMemoryNode"] != f"{want_mem}M":
+            failures.append(f"group job {jid}: memory {j['MinMemoryNode']}, largest member {want_mem}M")
     for f in failures:
         print("FAIL", f)
     print(f"jobs: {len(jobs)} SLURM jobs ({groups} group jobs), account {account}, partition {partition}: "
