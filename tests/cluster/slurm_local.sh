@@ -180,7 +180,10 @@ timed() {
 
 main() {
     if [ "$(id -u)" -ne 0 ]; then
-        echo "cluster: needs root (starts munged and slurmd)" >&2
+        if command -v sudo >/dev/null && sudo -n true 2>/dev/null; then
+            exec sudo -E --preserve-env=PATH bash "${BASH_SOURCE[0]}" "$@"
+        fi
+        echo "cluster: 0 passed, 1 failed (needs root or sudo: starts munged and slurmd)" >&2
         exit 1
     fi
     install_slurm
@@ -191,7 +194,9 @@ main() {
     trap cleanup EXIT
     trap 'exit 143' TERM INT HUP
     cd "$REPO"
-    if [ -z "${VIRTUAL_ENV:-}" ] && [ -f .venv/bin/activate ]; then . .venv/bin/activate; fi
+    # the caller's virtual environment (again: sudo resets PATH), else the repo's
+    if [ -n "${VIRTUAL_ENV:-}" ] && [ -f "$VIRTUAL_ENV/bin/activate" ]; then . "$VIRTUAL_ENV/bin/activate"
+    elif [ -f .venv/bin/activate ]; then . .venv/bin/activate; fi
     export MPLBACKEND=Agg
     start_slurm
     local d=$SLURM_DIR cfg=config/test.yaml
@@ -213,16 +218,18 @@ main() {
         --slurm-status-command squeue --slurm-keep-successful-logs
     check "SLURM run's outputs (tests/check_outputs.py)" python tests/check_outputs.py "$cluster_dir"
 
-    # docs/cluster.md step 4, resuming: lose one run, run the same command again:
-    # exactly one new SLURM job, nothing else resubmitted
+    # docs/cluster.md step 5, resuming: as if one relaxation and everything
+    # after it had not run (a lone missing intermediate whose products are up
+    # to date is not redone), run the same command again: exactly one new
+    # SLURM job, nothing else resubmitted
     local before after row
-    before=$(scontrol show job -o | grep -c '^JobId=')
+    before=$(scontrol show job -o | grep -c '^JobId=' || true)
     row=$(find "$cluster_dir/results/runs" -name '*.row.parquet' | sort | head -1)
-    rm -f "$row" "${row%.row.parquet}.positions.parquet"
+    rm -f "$row" "${row%.row.parquet}.positions.parquet" "$cluster_dir/results/tables/runs.parquet"
     check "resumed SLURM run (same command, exit 0)" \
         timed resume snakemake --profile "$prof" --configfile "$cfg" --directory "$cluster_dir" \
         --slurm-status-command squeue --slurm-keep-successful-logs
-    after=$(scontrol show job -o | grep -c '^JobId=')
+    after=$(scontrol show job -o | grep -c '^JobId=' || true)
     check "resume submitted exactly 1 SLURM job ($before -> $after)" test "$after" -eq $((before + 1))
     check "resume rewrote the lost run" test -s "$row"
 
