@@ -2,7 +2,7 @@
 # then one cut mesh per (cut, angle, replicate), so replicate i has the same
 # sampled, triangulated surfaces under every cut.
 # Local rules on a cluster too: few (base + cuts per replicate), seconds each
-# (<= 8 s, <= 350 MB at 2,000 points/surface), and every relaxation waits for
+# (<= 15 s, <= 340 MB at 2,000 points/surface), and every relaxation waits for
 # them, so they run on the submit host at once instead of waiting in a queue.
 
 

@@ -13,8 +13,9 @@ rule relax:
         relax=config["relax"],
         metrics=config["metrics"],
         config_hash=lambda wc: C.run_hash(config, wc.scene),
-    # one BLAS thread; at 2,000 points/surface a relaxation took <= 12 s and
-    # <= 250 MB RSS (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
+    # one BLAS thread; the paper study's 418 relaxations (2,000 points/surface)
+    # took <= 46 s and <= 281 MB RSS on a loaded 2-core machine
+    # (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
     threads: 1
     resources:
         mem_mb=lambda wc, attempt: 1000 * attempt,
