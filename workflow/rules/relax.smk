@@ -13,6 +13,13 @@ rule relax:
         relax=config["relax"],
         metrics=config["metrics"],
         config_hash=lambda wc: C.run_hash(config, wc.scene),
+    # one BLAS thread; the paper study's 418 relaxations (2,000 points/surface)
+    # took <= 46 s and <= 281 MB RSS on a loaded 2-core machine
+    # (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
+    threads: 1
+    resources:
+        mem_mb=lambda wc, attempt: 1000 * attempt,
+        runtime=lambda wc, attempt: 2 * attempt,
     log:
         "results/logs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.log",
     benchmark:
