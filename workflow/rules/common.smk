@@ -1,5 +1,14 @@
 # Input functions and the run/mesh lists derived from the validated config.
 # (Only definitions here: snakemake --lint wants defs and rules apart.)
+# Path templates: umbrella.paths (the one definition, also used by the modules).
+
+import json
+import shlex
+import sys
+import tempfile
+
+from snakemake.settings.types import DeploymentMethod
+from umbrella import paths as PATHS
 
 RUNS = C.all_runs(config)
 MESHES = C.all_meshes(config)
@@ -16,9 +25,29 @@ wildcard_constraints:
     p=C.NUMBER_RE,
 
 
+# the relaxation command: the workflow's interpreter, or the conda env's with --sdm conda
+PYTHON = "python" if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method else shlex.quote(sys.executable)
+# (few fields: formatting the command is paid per job, also in a dry run; the row
+# file names the run, its mesh, positions and log follow from umbrella.paths)
+RELAX_CMD = "{PYTHON} -m umbrella.relax_cli {params.job:q} {output.row:q}"
+SYSTEM_TMPDIR = tempfile.gettempdir()
+_RELAX_PARAMS = {}
+
+
+def relax_params(wc):
+    """The relaxation job's parameters as one JSON argument (computed once per scene)."""
+    if wc.scene not in _RELAX_PARAMS:
+        _RELAX_PARAMS[wc.scene] = json.dumps(
+            dict(scene=config["scenes"][wc.scene], relax=config["relax"], metrics=config["metrics"],
+                 config_hash=C.run_hash(config, wc.scene)),
+            sort_keys=True,
+        )
+    return _RELAX_PARAMS[wc.scene]
+
+
 def run_files(kind, runs=None):
     """Output paths of the given runs ('row' or 'positions')."""
-    return [f"results/runs/{C.run_stem(r)}.{kind}.parquet" for r in (RUNS if runs is None else runs)]
+    return [PATHS.run_file(r, kind) for r in (RUNS if runs is None else runs)]
 
 
 def sweep_runs(name):
@@ -26,14 +55,13 @@ def sweep_runs(name):
 
 
 def mesh_files(wc):
-    stem = f"results/meshes/{wc.cut}_{wc.angle}/mesh{wc.mesh}"
-    return {k: f"{stem}.{k}.parquet" for k in ("points", "springs", "triangles")}
+    return PATHS.mesh_files(dict(cut=wc.cut, angle=wc.angle, mesh=wc.mesh))
 
 
 def export_targets():
     if not config["export"]["ply"]:
         return []
-    return [f"results/export/{C.run_stem(r)}.{s}.ply" for r in RUNS for s in ("initial", "final")]
+    return [f"results/export/{PATHS.run_stem(r)}.{s}.ply" for r in RUNS for s in ("initial", "final")]
 
 
 def figure_targets():

@@ -1,37 +1,44 @@
 # Relaxation: one job per (scene, mesh, lambda0, lambdaR, p); sweeps that ask for
-# the same point share it.
+# the same point share it.  The job is a command (umbrella.relax_cli), not a
+# `script:`: it hands its work to a warm worker process that has imported
+# numpy/scipy/pyarrow once and forks one child per job (docs/performance.md);
+# one thread per job, so two cores run two jobs.
 
 
 rule relax:
     input:
         unpack(mesh_files),
     output:
-        row="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.row.parquet",
-        positions="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.positions.parquet",
+        row=PATHS.run_output("row"),
+        positions=PATHS.run_output("positions"),
     params:
-        scene=lambda wc: config["scenes"][wc.scene],
-        relax=config["relax"],
-        metrics=config["metrics"],
-        config_hash=lambda wc: C.run_hash(config, wc.scene),
+        job=relax_params,
+    threads: 1
+    resources:
+        # Snakemake's defaults, as plain values: its default disk and tmpdir are
+        # expressions (input.size_mb, system_tmpdir) evaluated per job, 40 % of a
+        # 4,000-job dry run
+        disk_mb=1000,
+        tmpdir=SYSTEM_TMPDIR,
     log:
-        "results/logs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.log",
+        PATHS.run_log(),
     benchmark:
-        "results/benchmarks/jobs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.tsv"
+        PATHS.run_benchmark()
     conda:
         "../envs/umbrella.yaml"
-    script:
-        "../scripts/relax.py"
+    shell:
+        RELAX_CMD
 
 
 rule export_ply:
     input:
         unpack(mesh_files),
-        positions="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.positions.parquet",
+        positions=PATHS.run_output("positions"),
     output:
-        initial="results/export/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.initial.ply",
-        final="results/export/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.final.ply",
+        initial=f"results/export/{PATHS.RUN}.initial.ply",
+        final=f"results/export/{PATHS.RUN}.final.ply",
     log:
-        "results/logs/export/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.log",
+        PATHS.run_log("export"),
     conda:
         "../envs/umbrella.yaml"
     script:

@@ -11,6 +11,8 @@ import contextlib
 import time
 import traceback
 
+from .paths import mesh_prefix_of
+
 
 @contextlib.contextmanager
 def open_log(path, echo=False):
@@ -39,11 +41,9 @@ def open_log(path, echo=False):
     fh.close()
 
 
-def mesh_prefix(points_path: str) -> str:
-    suffix = ".points.parquet"
-    if not points_path.endswith(suffix):
-        raise ValueError(f"mesh points file must end with {suffix}: {points_path}")
-    return points_path[: -len(suffix)]
+# the mesh prefix of its points file; defined in umbrella.paths (kept here for the
+# scripts that import it from umbrella.jobs)
+mesh_prefix = mesh_prefix_of
 
 
 def relax_job(smk, log):

@@ -1,0 +1,107 @@
+"""The one definition of where runs and meshes live under ``results/``.
+
+Rules use the ``{wildcard}`` templates (``run_output("row")``); modules use
+the functions of a run key or mesh key (dicts of the formatted strings that
+:func:`umbrella.config.runs_of_sweep` makes; extra keys are ignored).  This
+module imports nothing, so the Snakefile and the relaxation job's client
+(:mod:`umbrella.relax_cli`) can use it for free.
+
+    results/meshes/base/mesh{mesh}.{part}.parquet             uncut base mesh
+    results/meshes/{cut}_{angle}/mesh{mesh}.{part}.parquet    cut mesh
+    results/runs/<RUN>.{row,positions,frames}.parquet         one relaxation
+    results/logs/runs/<RUN>.log, results/benchmarks/jobs/runs/<RUN>.tsv
+"""
+
+from __future__ import annotations
+
+import re
+
+RESULTS = "results"
+#: a run below results/runs/ (and below logs/runs/, benchmarks/jobs/runs/)
+RUN = "{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}"
+#: a cut mesh below results/meshes/
+MESH = "{cut}_{angle}/mesh{mesh}"
+#: an uncut base mesh below results/meshes/
+BASE_MESH = "base/mesh{mesh}"
+MESH_PARTS = ("points", "springs", "triangles")
+POINTS_SUFFIX = ".points.parquet"
+
+
+# ----------------------------------------------------------------------------- rule templates
+
+def run_output(kind):
+    """Template of a run's output file: kind row, positions or frames."""
+    return f"{RESULTS}/runs/{RUN}.{kind}.parquet"
+
+
+def run_log(section="runs"):
+    """Template of a run's log (section runs; export for the PLY export)."""
+    return f"{RESULTS}/logs/{section}/{RUN}.log"
+
+
+def run_benchmark():
+    """Template of a run job's ``benchmark:`` TSV."""
+    return f"{RESULTS}/benchmarks/jobs/runs/{RUN}.tsv"
+
+
+def mesh_output(part, base=False):
+    """Template of a mesh file (part points, springs, triangles)."""
+    return f"{RESULTS}/meshes/{BASE_MESH if base else MESH}.{part}.parquet"
+
+
+# ----------------------------------------------------------------------------- keys -> paths
+
+def run_stem(key):
+    """Path stem of a run below results/runs/."""
+    return RUN.format(**key)
+
+
+def run_file(key, kind):
+    """results/runs/... file of run ``key`` (kind row, positions or frames)."""
+    return f"{RESULTS}/runs/{run_stem(key)}.{kind}.parquet"
+
+
+def run_log_file(key, section="runs"):
+    """results/logs/... log of run ``key``."""
+    return run_log(section).format(**key)
+
+
+def mesh_prefix(key):
+    """Prefix of the cut mesh of run or mesh ``key`` (``{cut, angle, mesh}``)."""
+    return f"{RESULTS}/meshes/{MESH.format(**key)}"
+
+
+def mesh_files(key, parts=MESH_PARTS):
+    """``{part: path}`` of the cut mesh of ``key``."""
+    pre = mesh_prefix(key)
+    return {part: f"{pre}.{part}.parquet" for part in parts}
+
+
+def mesh_prefix_of(points_path) -> str:
+    """The mesh prefix of its points file (``P.points.parquet`` -> ``P``)."""
+    points_path = str(points_path)
+    if not points_path.endswith(POINTS_SUFFIX):
+        raise ValueError(f"mesh points file must end with {POINTS_SUFFIX}: {points_path}")
+    return points_path[: -len(POINTS_SUFFIX)]
+
+
+_RUN_RE = None
+
+
+def parse_run_file(path):
+    """``(key, kind)`` of a results/runs/... file: the inverse of :func:`run_file`.
+
+    ``key`` holds the seven wildcards as strings; a path of another shape is a
+    ValueError naming it.
+    """
+    global _RUN_RE
+    if _RUN_RE is None:
+        pat = re.escape(f"{RESULTS}/runs/{RUN}.") + r"(?P<kind>[a-z]+)\.parquet"
+        for name in ("scene", "cut", "angle", "mesh", "lambda0", "lambdaR", "p"):
+            pat = pat.replace(re.escape("{" + name + "}"), f"(?P<{name}>[^/]+?)", 1)
+        _RUN_RE = re.compile(r"(?:.*/)?" + pat)
+    m = _RUN_RE.fullmatch(str(path))
+    if m is None:
+        raise ValueError(f"not a run file (expected {RESULTS}/runs/{RUN}.KIND.parquet): {path}")
+    key = m.groupdict()
+    return key, key.pop("kind")
