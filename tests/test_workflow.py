@@ -221,6 +221,151 @@ def test_figure_save_is_atomic(tmp_path, monkeypatch):
     assert not (tmp_path / "f.pdf").exists()
 
 
+# ----------------------------------------------------------------------------- relaxation command
+
+RUN_KEY = dict(scene="baseline", cut="linear", angle="30", mesh="0", lambda0="0.8", lambdaR="0.95", p="1")
+
+
+def test_run_paths_round_trip():
+    """A run file names its run: parse_run_file inverts run_file, for every kind and under any
+    root, and the rule templates give the same paths as the functions of a key."""
+    from umbrella import paths
+
+    keys = [RUN_KEY, dict(RUN_KEY, scene="pinned_apex", cut="spiral", angle="240", mesh="2",
+                          lambda0="1.175", lambdaR="0.925", p="0.5")]
+    for key in keys:
+        for kind in ("row", "positions", "frames"):
+            f = paths.run_file(key, kind)
+            assert f == paths.run_output(kind).format(**key)
+            assert paths.parse_run_file(f) == (key, kind)
+            assert paths.parse_run_file("/tmp/x/" + f) == (key, kind)
+        assert paths.mesh_prefix_of(paths.mesh_files(key)["points"]) == paths.mesh_prefix(key)
+    for bad in ("results/runs/baseline/linear_30/l0_0.8_lR_0.95_p_1.row.parquet", "x.row.parquet"):
+        with pytest.raises(ValueError, match="not a run file"):
+            paths.parse_run_file(bad)
+
+
+def _command_setup(root, mesh, relax=None):
+    from umbrella import paths
+
+    IO.save_mesh(mesh, root / paths.mesh_prefix(RUN_KEY))
+    params = dict(scene={}, relax=relax or {"solver": "newton", "force_tol": 1e-6},
+                  metrics={"tip_z": [0.02, 0.3]}, config_hash="test")
+    (root / paths.run_log_file(RUN_KEY)).parent.mkdir(parents=True, exist_ok=True)
+    return [sys.executable, "-m", "umbrella.relax_cli", json_dumps(params), paths.run_file(RUN_KEY, "row")]
+
+
+def json_dumps(d):
+    import json
+
+    return json.dumps(d)
+
+
+def _worker_env(tmp_path, warm):
+    env = dict(os.environ, UMBRELLA_WARM="1" if warm else "0", UMBRELLA_WARM_DIR=str(tmp_path))
+    env.pop("SLURM_JOB_ID", None)
+    return env
+
+
+def _stop_worker(env):
+    from umbrella.relax_cli import worker_key
+
+    lock = Path(worker_key(env) + ".lock")
+    if lock.is_file() and lock.read_text().strip():
+        try:
+            os.kill(int(lock.read_text()), signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+
+
+def _wait_for_worker(env, timeout=120):
+    from umbrella.relax_cli import worker_key
+
+    sock, t0 = worker_key(env), time.monotonic()
+    while not os.path.exists(sock):
+        assert time.monotonic() - t0 < timeout, f"no warm worker at {sock} after {timeout} s"
+        time.sleep(0.1)
+
+
+def _job_outputs(root):
+    from umbrella import paths
+
+    row = pd.read_parquet(root / paths.run_file(RUN_KEY, "row")).drop(columns=list(TIMING_COLUMNS))
+    pos = pd.read_parquet(root / paths.run_file(RUN_KEY, "positions"))
+    log = (root / paths.run_log_file(RUN_KEY)).read_text()
+    return row, pos, log
+
+
+def test_relax_command_same_outputs_in_process_and_warm(tmp_path, small_linear30):
+    """The command run in-process (UMBRELLA_WARM=0), by its first warm call (no worker yet: in
+    process, and a worker is started) and by the warm worker's forked child writes identical
+    rows (timings aside) and bit-identical final positions; each log says which process ran it."""
+    results = {}
+    env = _worker_env(tmp_path, True)
+    try:
+        for mode, warm in (("cold", False), ("first", True), ("forked", True)):
+            root = tmp_path / mode
+            cmd = _command_setup(root, small_linear30)
+            if mode == "forked":
+                _wait_for_worker(env)
+            p = subprocess.run(cmd, cwd=root, env=_worker_env(tmp_path, warm), capture_output=True,
+                               text=True, timeout=300)
+            assert p.returncode == 0, p.stdout + p.stderr
+            results[mode] = _job_outputs(root)
+    finally:
+        _stop_worker(env)
+    assert "(in-process)" in results["cold"][2] and "(in-process)" in results["first"][2]
+    assert "(forked by the warm worker)" in results["forked"][2]
+    for mode in ("first", "forked"):
+        pd.testing.assert_frame_equal(results[mode][0], results["cold"][0], check_exact=True)
+        np.testing.assert_array_equal(results[mode][1].to_numpy(), results["cold"][1].to_numpy())
+    assert results["cold"][0]["converged"].all()
+
+
+def test_relax_command_failure_status_and_cancel(tmp_path, small_linear30):
+    """Through the warm worker a failing job exits non-zero with its error in the log, and a
+    cancelled command (SIGTERM, as Snakemake cancels a job) takes its forked child with it
+    before it writes anything."""
+    from umbrella import paths
+
+    env = _worker_env(tmp_path, True)
+    root = tmp_path / "w"
+    cmd = _command_setup(root, small_linear30)
+    try:
+        subprocess.run(cmd, cwd=root, env=env, capture_output=True, timeout=300)  # starts the worker
+        _wait_for_worker(env)
+        bad = cmd[:-1] + [paths.run_file(dict(RUN_KEY, mesh="7"), "row")]  # no such mesh
+        (root / paths.run_log_file(dict(RUN_KEY, mesh="7"))).parent.mkdir(parents=True, exist_ok=True)
+        p = subprocess.run(bad, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+        assert p.returncode != 0
+        assert "forked by the warm worker" in (root / paths.run_log_file(dict(RUN_KEY, mesh="7"))).read_text()
+        assert "ERROR" in (root / paths.run_log_file(dict(RUN_KEY, mesh="7"))).read_text()
+
+        slow = _command_setup(tmp_path / "slow", small_linear30,
+                              relax={"solver": "overdamped", "dt": 1e-6, "max_steps": 10 ** 9,
+                                     "force_tol": 1e-12, "log_every": 10 ** 9})
+        log = tmp_path / "slow" / paths.run_log_file(RUN_KEY)
+        proc = subprocess.Popen(slow, cwd=tmp_path / "slow", env=env)
+        t0 = time.monotonic()
+        while not (log.is_file() and "job process" in log.read_text()):
+            assert time.monotonic() - t0 < 120 and proc.poll() is None, "the slow job did not start"
+            time.sleep(0.05)
+        child = int(re.search(r"job process (\d+) \(forked", log.read_text()).group(1))
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        t0 = time.monotonic()
+        while True:
+            try:
+                os.kill(child, 0)
+            except ProcessLookupError:
+                break
+            assert time.monotonic() - t0 < 30, "the forked job outlived its cancelled command"
+            time.sleep(0.05)
+        assert not (tmp_path / "slow" / paths.run_file(RUN_KEY, "row")).exists()
+    finally:
+        _stop_worker(env)
+
+
 # ----------------------------------------------------------------------------- the pipeline
 
 RUNS_TABLE = "results/tables/runs.parquet"

@@ -118,6 +118,19 @@ def _extend_add(Ff, m, loc, U):
         np.add.at(Ff, (lm[j0:j1, None] + loc[None, j0:]).ravel(), UT[j0:j1, j0:].ravel())
 
 
+ORDERINGS = ("mmd", "metis")
+
+
+def metis_order(G):
+    """METIS nested-dissection order of graph ``G`` (elimination position -> vertex), via pymetis."""
+    import pymetis
+
+    G = sp.csr_matrix(G)
+    G.sort_indices()
+    perm, _iperm = pymetis.nested_dissection(xadj=G.indptr.astype(np.int64), adjncy=G.indices.astype(np.int64))
+    return np.asarray(perm, dtype=np.int64)
+
+
 class Factor:
     """A Cholesky factor ``P A P^T = L L^T`` stored front by front; ``solve(b)`` solves ``A x = b``."""
 
@@ -181,13 +194,13 @@ class CholeskyAnalysis:
     chosen by timing on the umbrella meshes (2,000-16,000 points/surface).
     """
 
-    def __init__(self, G, block=3, leaf=32, relax=16):
+    def __init__(self, G, block=3, leaf=32, relax=16, ordering="mmd"):
         G = sp.csr_matrix(G, dtype=bool)
         n = G.shape[0]
         if G.shape != (n, n):
             raise ValueError(f"graph must be square, got {G.shape}")
         self.n, self.block = n, block
-        order, sizes, parent = _min_degree_tree(G, relax, leaf)
+        order, sizes, parent = _min_degree_tree(G, relax, leaf, ordering)
         starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         nf = len(sizes)
         children: list = [[] for _ in range(nf)]
@@ -333,7 +346,7 @@ class CholeskyAnalysis:
         return Factor(self, L11, L21)
 
 
-def _min_degree_tree(G, relax, leaf):
+def _min_degree_tree(G, relax, leaf, ordering="mmd"):
     """Minimum-degree ordering and supernodal elimination tree of graph ``G``.
 
     The ordering is SuperLU's multiple minimum degree on ``A + A^T``
@@ -352,10 +365,19 @@ def _min_degree_tree(G, relax, leaf):
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
     deg = np.asarray(G.sum(axis=1)).ravel()
     M = (sp.diags(deg + 1.0) - G.astype(float)).tocsc()
-    lu = _splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-    if not np.array_equal(lu.perm_r, lu.perm_c):
-        raise RuntimeError("minimum-degree analysis pivoted off the diagonal")
-    order = np.argsort(lu.perm_c)
+    if ordering == "mmd":
+        lu = _splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+        if not np.array_equal(lu.perm_r, lu.perm_c):
+            raise RuntimeError("minimum-degree analysis pivoted off the diagonal")
+        order = np.argsort(lu.perm_c)
+    elif ordering == "metis":
+        order = metis_order(G)
+        lu = _splu(M[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                   options=dict(SymmetricMode=True))
+        if not np.array_equal(lu.perm_r, np.arange(n)):
+            raise RuntimeError("nested-dissection analysis pivoted off the diagonal")
+    else:
+        raise ValueError(f"ordering {ordering!r} is not accepted; accepted values: {', '.join(ORDERINGS)}")
     L = lu.L.tocsc()
     L.sort_indices()  # column j: the unit diagonal first, then its sub-diagonal rows
     cc = np.diff(L.indptr) - 1  # sub-diagonal entries per column

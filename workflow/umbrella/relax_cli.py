@@ -100,12 +100,12 @@ def run_job(argv, warm=False):
     from .jobs import open_log
 
     with open_log(smk.log[0]) as log:
+        log(f"job process {os.getpid()} ({'forked by the warm worker' if warm else 'in-process'})")
         from .jobs import relax_job
 
         relax_job(smk, log)
         ru = resource.getrusage(resource.RUSAGE_SELF)
-        log(f"job process ({'forked by the warm worker' if warm else 'in-process'}): "
-            f"{time.process_time() - t0:.3f} s CPU in the job, "
+        log(f"job process: {time.process_time() - t0:.3f} s CPU in the job, "
             f"{ru.ru_utime + ru.ru_stime:.3f} s CPU in the process, max RSS {ru.ru_maxrss / 1024:.0f} MB")
     return 0
 
@@ -252,11 +252,14 @@ def serve(path):
 
     if path != worker_key():
         return 0  # this interpreter would not run the code the command asked for
-    lock = open(path + ".lock", "w")
+    lock = open(path + ".lock", "a+")  # not "w": that would blank the holder's pid
     try:
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         return 0  # another worker has this socket
+    lock.truncate(0)
+    lock.write(f"{os.getpid()}\n")  # who serves this socket (tests stop it by this pid)
+    lock.flush()
     for v in THREAD_VARS:  # before numpy loads: the BLAS thread pool is sized once
         os.environ.setdefault(v, "1")
     for mod in PRELOAD:
