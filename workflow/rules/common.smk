@@ -29,7 +29,7 @@ wildcard_constraints:
 PYTHON = "python" if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method else shlex.quote(sys.executable)
 # (few fields: formatting the command is paid per job, also in a dry run; the row
 # file names the run, its mesh, positions and log follow from umbrella.paths)
-RELAX_CMD = "{PYTHON} -m umbrella.relax_cli {params.job:q} {output.row:q}"
+RELAX_CMD = f"{PYTHON} -m umbrella.relax_cli {{params.job:q}} {{output.row:q}}"
 SYSTEM_TMPDIR = tempfile.gettempdir()
 _RELAX_PARAMS = {}
 

@@ -127,7 +127,8 @@ def metis_order(G):
 
     G = sp.csr_matrix(G)
     G.sort_indices()
-    perm, _iperm = pymetis.nested_dissection(xadj=G.indptr.astype(np.int64), adjncy=G.indices.astype(np.int64))
+    perm, _iperm = pymetis.nested_dissection(pymetis.CSRAdjacency(G.indptr.astype(np.int64),
+                                                                  G.indices.astype(np.int64)))
     return np.asarray(perm, dtype=np.int64)
 
 
@@ -194,7 +195,7 @@ class CholeskyAnalysis:
     chosen by timing on the umbrella meshes (2,000-16,000 points/surface).
     """
 
-    def __init__(self, G, block=3, leaf=32, relax=16, ordering="mmd"):
+    def __init__(self, G, block=3, leaf=32, relax=16, ordering="metis"):
         G = sp.csr_matrix(G, dtype=bool)
         n = G.shape[0]
         if G.shape != (n, n):

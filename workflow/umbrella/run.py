@@ -8,6 +8,8 @@ only from the scene's active terms: springs always; a contact term only for
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from . import __version__
@@ -97,7 +99,10 @@ def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None)
     if solver == "newton" and rtol:
         # follow the gradient flow to within rtol x the median spring length
         opts["path_tol"] = float(rtol) * float(np.median(model.terms[0].lengths(x0)))
+    cpu0 = time.process_time()
     res = relax(model, x0, solver=solver, log=log, callback=callback, **opts)
+    if log is not None:  # what the job costs outside its solve (umbrella.overhead_bench reads it)
+        log(f"solver CPU {time.process_time() - cpu0:.3f} s")
     meta = mesh["meta"]
     cut = meta.get("cut", key.get("cut"))
     alpha0 = float(meta.get("alpha0_deg", key.get("angle", 0.0)))
