@@ -367,3 +367,67 @@ def test_stable_argsort_is_numpys_stable_argsort(hi):
     keys = np.random.default_rng(hi).integers(0, hi, size=50_000)
     np.testing.assert_array_equal(_stable_argsort(keys), np.argsort(keys, kind="stable"))
     assert len(_stable_argsort(np.zeros(0, dtype=np.int64))) == 0
+
+
+# ----------------------------------------------------------------------------- fill-reducing ordering
+
+@pytest.mark.parametrize("ordering", ["mmd", "metis"])
+@pytest.mark.parametrize("n,block,density,seed", [(1, 3, 1.0, 0), (60, 3, 0.05, 2), (200, 3, 0.005, 3)])
+def test_each_ordering_solves_exactly(ordering, n, block, density, seed):
+    """Either ordering is a permutation of the points and gives the dense solution (several
+    graph components included)."""
+    A = _random_block_spd(n, block, seed, density)
+    an = CholeskyAnalysis(node_graph(A, block), block=block, ordering=ordering)
+    assert np.array_equal(np.sort(an.perm), np.arange(A.shape[0]))
+    b = np.random.default_rng(seed).normal(size=A.shape[0])
+    x_ref = np.linalg.solve(A.toarray(), b)
+    np.testing.assert_allclose(an.factor(A).solve(b), x_ref, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
+
+
+def test_metis_fill_is_what_its_elimination_tree_says(small_linear30):
+    """The factor's stored entries under METIS's order are at least the exact fill of that order
+    (the filled graph's edges, counted by a dense symbolic elimination) and the amalgamated
+    fronts add at most the zeros the leaf/relax settings allow; an unknown ordering is refused."""
+    from umbrella.cholesky import metis_order
+
+    H, _, _ = _spring_hessian(small_linear30, shift=0.0)
+    G = node_graph(H)
+    order = metis_order(G)
+    n = G.shape[0]
+    Gp = G[order][:, order].toarray() | np.eye(n, dtype=bool)
+    fill = 0
+    for j in range(n):  # symbolic elimination: column j's lower pattern joins its neighbours'
+        rows = np.flatnonzero(Gp[j + 1:, j]) + j + 1
+        fill += len(rows) + 1
+        Gp[np.ix_(rows, rows)] = True
+    an = CholeskyAnalysis(G, ordering="metis")
+    A = (H + 10 * abs(H).sum(axis=1).max() * sp.identity(H.shape[0])).tocsr()
+    nnz_points = an.factor(A).nnz
+    k = 3  # unknowns per point: a point entry is a 3 x 3 block (a diagonal one its lower triangle)
+    exact = (fill - n) * k * k + n * k * (k + 1) // 2
+    assert exact <= nnz_points <= 2 * exact
+    with pytest.raises(ValueError, match="accepted values: mmd, metis"):
+        CholeskyAnalysis(G, ordering="amd")
+
+
+def test_newton_reaches_the_same_minimum_with_either_ordering(small_linear30):
+    """A different elimination order changes only rounding: the same equilibrium to the force
+    tolerance (energy to 1e-12 relative, every spring length to 1e-7)."""
+    from umbrella.run import build_model, positions, strain_field, widest_radius
+
+    model = build_model(small_linear30, {}, strain_field({}, 0.825, 0.975, 1.0), widest_radius(small_linear30))
+    x0 = positions(small_linear30)
+    runs = {}
+    for ordering in ("mmd", "metis"):
+        orig = CholeskyAnalysis.__init__.__defaults__
+        CholeskyAnalysis.__init__.__defaults__ = orig[:-1] + (ordering,)
+        try:
+            runs[ordering] = relax_newton(model, x0, force_tol=1e-9)
+        finally:
+            CholeskyAnalysis.__init__.__defaults__ = orig
+    a, b = runs["mmd"], runs["metis"]
+    assert a.success and b.success
+    assert abs(a.energy - b.energy) <= 1e-12 * abs(a.energy)
+    # the free umbrella's minimum is unique up to a rigid motion (zero modes): compare shapes
+    springs = model.terms[0]
+    np.testing.assert_allclose(springs.lengths(a.x), springs.lengths(b.x), rtol=1e-7)
