@@ -265,7 +265,9 @@ def json_dumps(d):
 
 
 def _worker_env(tmp_path, warm):
-    env = dict(os.environ, UMBRELLA_WARM="1" if warm else "0", UMBRELLA_WARM_DIR=str(tmp_path))
+    # one BLAS thread, as Snakemake sets for a threads: 1 job (threaded BLAS rounds differently)
+    env = dict(os.environ, UMBRELLA_WARM="1" if warm else "0", UMBRELLA_WARM_DIR=str(tmp_path),
+               OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     env.pop("SLURM_JOB_ID", None)
     return env
 
