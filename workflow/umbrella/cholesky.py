@@ -8,10 +8,12 @@ level-3 BLAS) on the fronts of the elimination tree, which is what CHOLMOD
 does -- written here with numpy and scipy.linalg only, the project's stack.
 
 Symbolic analysis (:class:`CholeskyAnalysis`), once per sparsity pattern:
-the fill-reducing ordering is SuperLU's multiple minimum degree on the point
-graph (not on the 3n unknowns: the three coordinates of a point stay
-together); the elimination tree and column counts come from the filled
-pattern of that small factor; the tree is postordered, chains with nested
+the fill-reducing ordering is METIS nested dissection (pymetis; ``ordering=
+"mmd"``: SuperLU's multiple minimum degree, the earlier default, 32 % more
+factorisation flops at 50,000 points/surface) on the point graph (not on the
+3n unknowns: the three coordinates of a point stay together); the
+elimination tree and column counts come from the filled pattern of SuperLU's
+factor of the point Laplacian in that order; the tree is postordered, chains with nested
 structure become supernodes, and small subtrees and short chains are
 amalgamated into dense fronts (a few explicit zeros for far fewer Python
 calls).  A front eliminates a contiguous range of unknowns; its boundary is
@@ -193,6 +195,8 @@ class CholeskyAnalysis:
     one dense front; ``relax``: a supernode is merged into its parent while
     the two have at most this many points together.  The defaults were
     chosen by timing on the umbrella meshes (2,000-16,000 points/surface).
+    ``ordering``: ``"metis"`` (nested dissection, default) or ``"mmd"``
+    (minimum degree); docs/performance.md compares them.
     """
 
     def __init__(self, G, block=3, leaf=32, relax=16, ordering="metis"):
@@ -347,11 +351,12 @@ class CholeskyAnalysis:
         return Factor(self, L11, L21)
 
 
-def _min_degree_tree(G, relax, leaf, ordering="mmd"):
-    """Minimum-degree ordering and supernodal elimination tree of graph ``G``.
+def _min_degree_tree(G, relax, leaf, ordering):
+    """Fill-reducing ordering and supernodal elimination tree of graph ``G``.
 
-    The ordering is SuperLU's multiple minimum degree on ``A + A^T``
-    applied to the point graph's Laplacian + I (SPD, so no pivoting);
+    The ordering (``ordering``: ``"metis"`` nested dissection, or ``"mmd"``,
+    SuperLU's multiple minimum degree on ``A + A^T``) is applied to the point
+    graph's Laplacian + I (SPD, so no pivoting), which SuperLU factors;
     the filled pattern of that factor gives the elimination tree
     (parent of column j: first sub-diagonal entry) and the column
     counts.  The tree is postordered (same fill, every subtree a
