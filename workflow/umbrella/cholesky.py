@@ -8,10 +8,12 @@ level-3 BLAS) on the fronts of the elimination tree, which is what CHOLMOD
 does -- written here with numpy and scipy.linalg only, the project's stack.
 
 Symbolic analysis (:class:`CholeskyAnalysis`), once per sparsity pattern:
-the fill-reducing ordering is SuperLU's multiple minimum degree on the point
-graph (not on the 3n unknowns: the three coordinates of a point stay
-together); the elimination tree and column counts come from the filled
-pattern of that small factor; the tree is postordered, chains with nested
+the fill-reducing ordering is METIS nested dissection (pymetis; ``ordering=
+"mmd"``: SuperLU's multiple minimum degree, the earlier default, 32 % more
+factorisation flops at 50,000 points/surface) on the point graph (not on the
+3n unknowns: the three coordinates of a point stay together); the
+elimination tree and column counts come from the filled pattern of SuperLU's
+factor of the point Laplacian in that order; the tree is postordered, chains with nested
 structure become supernodes, and small subtrees and short chains are
 amalgamated into dense fronts (a few explicit zeros for far fewer Python
 calls).  A front eliminates a contiguous range of unknowns; its boundary is
@@ -118,6 +120,20 @@ def _extend_add(Ff, m, loc, U):
         np.add.at(Ff, (lm[j0:j1, None] + loc[None, j0:]).ravel(), UT[j0:j1, j0:].ravel())
 
 
+ORDERINGS = ("mmd", "metis")
+
+
+def metis_order(G):
+    """METIS nested-dissection order of graph ``G`` (elimination position -> vertex), via pymetis."""
+    import pymetis
+
+    G = sp.csr_matrix(G)
+    G.sort_indices()
+    perm, _iperm = pymetis.nested_dissection(pymetis.CSRAdjacency(G.indptr.astype(np.int64),
+                                                                  G.indices.astype(np.int64)))
+    return np.asarray(perm, dtype=np.int64)
+
+
 class Factor:
     """A Cholesky factor ``P A P^T = L L^T`` stored front by front; ``solve(b)`` solves ``A x = b``."""
 
@@ -179,15 +195,17 @@ class CholeskyAnalysis:
     one dense front; ``relax``: a supernode is merged into its parent while
     the two have at most this many points together.  The defaults were
     chosen by timing on the umbrella meshes (2,000-16,000 points/surface).
+    ``ordering``: ``"metis"`` (nested dissection, default) or ``"mmd"``
+    (minimum degree); docs/performance.md compares them.
     """
 
-    def __init__(self, G, block=3, leaf=32, relax=16):
+    def __init__(self, G, block=3, leaf=32, relax=16, ordering="metis"):
         G = sp.csr_matrix(G, dtype=bool)
         n = G.shape[0]
         if G.shape != (n, n):
             raise ValueError(f"graph must be square, got {G.shape}")
         self.n, self.block = n, block
-        order, sizes, parent = _min_degree_tree(G, relax, leaf)
+        order, sizes, parent = _min_degree_tree(G, relax, leaf, ordering)
         starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         nf = len(sizes)
         children: list = [[] for _ in range(nf)]
@@ -333,11 +351,12 @@ class CholeskyAnalysis:
         return Factor(self, L11, L21)
 
 
-def _min_degree_tree(G, relax, leaf):
-    """Minimum-degree ordering and supernodal elimination tree of graph ``G``.
+def _min_degree_tree(G, relax, leaf, ordering):
+    """Fill-reducing ordering and supernodal elimination tree of graph ``G``.
 
-    The ordering is SuperLU's multiple minimum degree on ``A + A^T``
-    applied to the point graph's Laplacian + I (SPD, so no pivoting);
+    The ordering (``ordering``: ``"metis"`` nested dissection, or ``"mmd"``,
+    SuperLU's multiple minimum degree on ``A + A^T``) is applied to the point
+    graph's Laplacian + I (SPD, so no pivoting), which SuperLU factors;
     the filled pattern of that factor gives the elimination tree
     (parent of column j: first sub-diagonal entry) and the column
     counts.  The tree is postordered (same fill, every subtree a
@@ -352,10 +371,19 @@ def _min_degree_tree(G, relax, leaf):
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
     deg = np.asarray(G.sum(axis=1)).ravel()
     M = (sp.diags(deg + 1.0) - G.astype(float)).tocsc()
-    lu = _splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
-    if not np.array_equal(lu.perm_r, lu.perm_c):
-        raise RuntimeError("minimum-degree analysis pivoted off the diagonal")
-    order = np.argsort(lu.perm_c)
+    if ordering == "mmd":
+        lu = _splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+        if not np.array_equal(lu.perm_r, lu.perm_c):
+            raise RuntimeError("minimum-degree analysis pivoted off the diagonal")
+        order = np.argsort(lu.perm_c)
+    elif ordering == "metis":
+        order = metis_order(G)
+        lu = _splu(M[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                   options=dict(SymmetricMode=True))
+        if not np.array_equal(lu.perm_r, np.arange(n)):
+            raise RuntimeError("nested-dissection analysis pivoted off the diagonal")
+    else:
+        raise ValueError(f"ordering {ordering!r} is not accepted; accepted values: {', '.join(ORDERINGS)}")
     L = lu.L.tocsc()
     L.sort_indices()  # column j: the unit diagonal first, then its sub-diagonal rows
     cc = np.diff(L.indptr) - 1  # sub-diagonal entries per column
