@@ -268,6 +268,7 @@ def serve(path):
         os.unlink(path)
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(path)
+    os.chmod(path, 0o600)  # only this user's commands may hand it jobs
     listener.listen(64)
     signal.signal(signal.SIGTERM, _stop)
     sel = selectors.DefaultSelector()
