@@ -5,7 +5,8 @@ These are the solvers a user might reach for instead of
 race them against it on the same model.  Each takes a
 :class:`umbrella.energy.Model` and returns a
 :class:`umbrella.solvers.RelaxResult` with the same fields, the same
-convergence criterion (``max_i |F_i| <= force_tol``), a ``wall_limit`` and a
+convergence criterion (``max_i |F_i| <= force_tol``), ``wall_limit`` /
+``cpu_limit`` (seconds of either clock, :class:`umbrella.solvers.Clock`) and a
 ``callback(iteration, x)`` called every ``record_every`` iterations, so all
 of them can be traced the same way.
 
@@ -32,11 +33,9 @@ No NaN leaves these solvers: a non-finite state is rolled back (``fire``,
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
-from .solvers import RelaxResult, _record, max_force, stop_message
+from .solvers import Clock, _record, max_force, stop_message
 
 BASELINES = ("lbfgs", "fire", "euler")
 
@@ -58,29 +57,24 @@ def lambda_max(model, x, tol=1e-3):
     return float(val[0])
 
 
-class _Stop(Exception):
-    pass
-
-
-def _finish(x, g, E, ok, msg, nit, mean_step, t0, solver, hist):
-    return RelaxResult(x=x, success=ok, message=msg, nit=nit, energy=float(E),
-                       max_force=max_force(g), mean_step=float(mean_step),
-                       wall_s=time.perf_counter() - t0, solver=solver, history=hist)
+def _finish(x, g, E, ok, msg, nit, mean_step, clock, solver, hist):
+    return clock.result(x=x, success=ok, message=msg, nit=nit, energy=float(E), max_force=max_force(g),
+                        mean_step=float(mean_step), solver=solver, history=hist)
 
 
 def relax_lbfgs(model, x0, force_tol=1e-6, max_iter=200_000, maxcor=10, wall_limit=None,
-                record_every=1, callback=None, log=None, log_every=1000):
+                cpu_limit=None, record_every=1, callback=None, log=None, log_every=1000):
     """scipy's L-BFGS-B on the model until ``max|F| <= force_tol``.
 
     ``maxcor`` is the number of stored correction pairs (scipy's default 10).
     scipy's own stopping tests are disabled (``gtol = ftol = 0``) so the run
-    ends on our criterion, the iteration cap, the wall limit, or scipy's
+    ends on our criterion, the iteration cap, a time limit, or scipy's
     line-search failure (reported in ``message``: at round-off the energy
     cannot resolve a decrease).
     """
     from scipy.optimize import minimize
 
-    t0 = time.perf_counter()
+    clock = Clock(wall_limit, cpu_limit)
     x0 = np.array(x0, dtype=float)
     shape = x0.shape
     cache = {}
@@ -108,7 +102,7 @@ def relax_lbfgs(model, x0, force_tol=1e-6, max_iter=200_000, maxcor=10, wall_lim
         fmax = max_force(g)
         state["best"] = (z.copy(), E, g)
         if record_every and it % record_every == 0:
-            _record(hist, iteration=it, time=time.perf_counter() - t0, energy=E, max_force=fmax)
+            _record(hist, iteration=it, **clock.stamp(), energy=E, max_force=fmax)
             if callback is not None:
                 callback(it, z.reshape(shape))
         if log is not None and it % log_every == 0:
@@ -116,8 +110,8 @@ def relax_lbfgs(model, x0, force_tol=1e-6, max_iter=200_000, maxcor=10, wall_lim
         if fmax <= force_tol:
             state["status"] = "ok"
             raise StopIteration
-        if wall_limit is not None and time.perf_counter() - t0 > wall_limit:
-            state["status"] = "wall"
+        state["status"] = clock.over()
+        if state["status"] is not None:
             raise StopIteration
 
     E0, g0 = model.energy(x0), model.gradient(x0)
@@ -125,7 +119,7 @@ def relax_lbfgs(model, x0, force_tol=1e-6, max_iter=200_000, maxcor=10, wall_lim
         raise ValueError("lbfgs: initial energy is not finite")
     state["best"] = (x0.ravel().copy(), E0, g0)
     if max_force(g0) <= force_tol:
-        return _finish(x0, g0, E0, True, "initial state already converged", 0, 0.0, t0, "lbfgs", hist)
+        return _finish(x0, g0, E0, True, "initial state already converged", 0, 0.0, clock, "lbfgs", hist)
     res = minimize(fun, x0.ravel(), jac=True, method="L-BFGS-B", callback=cb,
                    options=dict(maxiter=int(max_iter), maxcor=int(maxcor), gtol=0.0, ftol=0.0,
                                 maxfun=10 * int(max_iter), maxls=40))
@@ -139,29 +133,29 @@ def relax_lbfgs(model, x0, force_tol=1e-6, max_iter=200_000, maxcor=10, wall_lim
     it = state["it"]
     if state["status"] == "ok" or fmax <= force_tol:
         ok, msg = True, f"max|F| {fmax:.3e} <= force_tol {force_tol:g} after {it} iterations ({res.nfev} evaluations)"
-    elif state["status"] == "wall":
-        ok, msg = False, f"wall-time limit hit after {it} iterations with max|F| {fmax:.3e} > force_tol {force_tol:g}"
+    elif state["status"] in ("wall", "cpu"):
+        what = "wall-time" if state["status"] == "wall" else "CPU-time"
+        ok, msg = False, f"{what} limit hit after {it} iterations with max|F| {fmax:.3e} > force_tol {force_tol:g}"
     else:
         ok, msg = False, (f"scipy stopped ({res.message}) after {it} iterations with max|F| "
                           f"{fmax:.3e} > force_tol {force_tol:g}")
     dx = x - x0
     return _finish(x, g, E, ok, msg, it, float(np.mean(np.linalg.norm(dx, axis=1))) / max(it, 1),
-                   t0, "lbfgs", hist)
+                   clock, "lbfgs", hist)
 
 
-def _should_stop(fmax, force_tol, step, max_steps, t0, wall_limit):
+def _should_stop(fmax, force_tol, step, max_steps, clock):
     """``(stop, status)`` at the head of an explicit loop: "ok" when max|F| <= force_tol,
-    None at the step cap, "wall" past the wall-time limit (see solvers.stop_message)."""
+    None at the step cap, "wall"/"cpu" past a time limit (see solvers.stop_message)."""
     if fmax <= force_tol:
         return True, "ok"
     if step >= max_steps:
         return True, None
-    if wall_limit is not None and time.perf_counter() - t0 > wall_limit:
-        return True, "wall"
-    return False, None
+    over = clock.over()
+    return over is not None, over
 
 
-def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, record_every=100,
+def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, cpu_limit=None, record_every=100,
                callback=None, log=None, log_every=10_000, **params):
     """FIRE descent (JAX-MD's ``fire_descent``, unit masses) until ``max|F| <= force_tol``.
 
@@ -170,7 +164,7 @@ def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, 
     (velocity zeroed, dt multiplied by ``f_dec``).
     """
     p = {**FIRE_DEFAULTS, **params}
-    t0 = time.perf_counter()
+    clock = Clock(wall_limit, cpu_limit)
     x = np.array(x0, dtype=float)
     hist: dict = {}
     F = -model.gradient(x)
@@ -182,7 +176,7 @@ def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, 
     mean_step = np.inf
     while True:
         fmax = max_force(-F)
-        stop, status = _should_stop(fmax, force_tol, step, max_steps, t0, wall_limit)
+        stop, status = _should_stop(fmax, force_tol, step, max_steps, clock)
         if stop:
             break
         # velocity Verlet (mass 1); a step that overflows is undone
@@ -219,7 +213,7 @@ def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, 
             V[:] = 0.0
             resets += 1
         if record_every and step % record_every == 0:
-            _record(hist, step=step, time=time.perf_counter() - t0, energy=model.energy(x),
+            _record(hist, iteration=step, **clock.stamp(), energy=model.energy(x),
                     max_force=max_force(-F), dt=dt)
             if callback is not None:
                 callback(step, x)
@@ -229,18 +223,18 @@ def relax_fire(model, x0, force_tol=1e-6, max_steps=1_000_000, wall_limit=None, 
     fmax = max_force(-F)
     ok, msg = stop_message(status, step, max_steps, f"max|F| {fmax:.3e} <= force_tol {force_tol:g}",
                            f"max|F| {fmax:.3e} > force_tol {force_tol:g}", f" ({resets} restarts)")
-    return _finish(x, -F, E, ok, msg, step, mean_step, t0, "fire", hist)
+    return _finish(x, -F, E, ok, msg, step, mean_step, clock, "fire", hist)
 
 
 def relax_euler(model, x0, force_tol=1e-6, dt=None, safety=1.9, max_steps=10_000_000,
-                check_every=1000, wall_limit=None, record_every=1000, callback=None, log=None,
+                check_every=1000, wall_limit=None, cpu_limit=None, record_every=1000, callback=None, log=None,
                 log_every=100_000):
     """Explicit Euler ``x += dt F`` at the largest stable dt until ``max|F| <= force_tol``.
 
     ``dt`` defaults to ``safety / lambda_max(H(x0))``; the value used is in
     ``history['dt']`` and in the message.
     """
-    t0 = time.perf_counter()
+    clock = Clock(wall_limit, cpu_limit)
     x = np.array(x0, dtype=float)
     hist: dict = {}
     lam = None
@@ -257,7 +251,7 @@ def relax_euler(model, x0, force_tol=1e-6, dt=None, safety=1.9, max_steps=10_000
     mean_step = np.inf
     while True:
         fmax = max_force(g)
-        stop, status = _should_stop(fmax, force_tol, step, max_steps, t0, wall_limit)
+        stop, status = _should_stop(fmax, force_tol, step, max_steps, clock)
         if stop:
             break
         with np.errstate(over="ignore", invalid="ignore"):
@@ -282,7 +276,7 @@ def relax_euler(model, x0, force_tol=1e-6, dt=None, safety=1.9, max_steps=10_000
             saved = (x.copy(), E_new, step)
             E = E_new
         if record_every and step % record_every == 0:
-            _record(hist, step=step, time=time.perf_counter() - t0, energy=model.energy(x),
+            _record(hist, iteration=step, **clock.stamp(), energy=model.energy(x),
                     max_force=max_force(g), mean_step=mean_step, dt=dt)
             if callback is not None:
                 callback(step, x)
@@ -295,7 +289,7 @@ def relax_euler(model, x0, force_tol=1e-6, dt=None, safety=1.9, max_steps=10_000
     ok, msg = stop_message(status, step, max_steps, f"max|F| {fmax:.3e} <= force_tol {force_tol:g}",
                            f"max|F| {fmax:.3e} > force_tol {force_tol:g}", note)
     hist["dt_initial"] = [dt0]
-    return _finish(x, g, E, ok, msg, step, mean_step, t0, "euler", hist)
+    return _finish(x, g, E, ok, msg, step, mean_step, clock, "euler", hist)
 
 
 def relax_baseline(model, x0, solver, **kw):

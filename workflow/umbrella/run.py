@@ -93,10 +93,6 @@ def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None)
         from .effects import trajectory_options  # imported only when a scene asks for it
 
         opts = trajectory_options(opts, solver, scene.get("trajectory", {}))
-    rtol = opts.pop("path_rtol", None)
-    if solver == "newton" and rtol:
-        # follow the gradient flow to within rtol x the median spring length
-        opts["path_tol"] = float(rtol) * float(np.median(model.terms[0].lengths(x0)))
     res = relax(model, x0, solver=solver, log=log, callback=callback, **opts)
     meta = mesh["meta"]
     cut = meta.get("cut", key.get("cut"))
