@@ -74,7 +74,7 @@ def test_callbacks_and_history(tiny):
     seen = []
     res = B.relax_fire(model, x0, force_tol=1e-6, record_every=100, callback=lambda it, x: seen.append(it))
     assert res.success
-    assert seen == res.history["step"] and seen[0] == 100
+    assert seen == res.history["iteration"] and seen[0] == 100
     seen = []
     res = B.relax_lbfgs(model, x0, force_tol=1e-6, record_every=50, callback=lambda it, x: seen.append(it))
     assert res.success and seen == res.history["iteration"]
@@ -111,13 +111,13 @@ def test_unknown_baseline_is_refused(tiny):
 def test_stopwatch_catches_the_papers_stopping_states_exactly(tiny):
     """One overdamped run at the smallest tol gives the states the paper's rule stops in
     for every larger tol (what the accuracy study relies on)."""
-    from umbrella import bench
+    from umbrella import bench_accuracy as BA
     from umbrella.solvers import relax_overdamped
 
     _, model, x0, _ = tiny
     tols = [3e-3, 1e-3]
-    tr = bench.Tracer(model, None, None)
-    sw = bench.StopWatchModel(model, 0.01, tols, tr)
+    tr = BA.Tracer(model, None, None)
+    sw = BA.StopWatchModel(model, 0.01, tols, tr)
     relax_overdamped(sw, x0, dt=0.01, tol=tols[-1], max_steps=50_000)
     for tol in tols:
         alone = relax_overdamped(model, x0, dt=0.01, tol=tol, max_steps=50_000)
@@ -126,39 +126,46 @@ def test_stopwatch_catches_the_papers_stopping_states_exactly(tiny):
         np.testing.assert_allclose(sw.hits[tol]["x"], alone.x, rtol=0, atol=1e-12)
 
 
-def test_cpu_clock_is_restored_and_phase_timer_unpatches(tiny):
-    import scipy.sparse.linalg as spla
+def test_phase_timer_sees_what_the_solver_counts(tiny):
+    """The solver's ``timer`` hook: the timed run is bit-identical to the untimed one; it sees
+    exactly the factorisations the message counts (fixed spring pattern: no re-analysis), one
+    symbolic analysis, two energies (initial, final) and one gradient per accepted step plus
+    the initial one; at least one PCG call per CG solve; phases sum to at most the CPU time."""
+    import re
 
-    from umbrella import bench, cholesky, solvers
+    from umbrella.bench_timing import PhaseTimer, timed
 
     _, model, x0, _ = tiny
-    CA = cholesky.CholeskyAnalysis
-    before = (solvers.time, B.time, spla.splu, solvers._pcg, CA.factor, CA.__init__)
-    with bench.PhaseTimer(model) as pt:
-        r, cpu, wall = bench.timed(relax_newton, model, x0, force_tol=1e-6)
-    assert (solvers.time, B.time, spla.splu, solvers._pcg, CA.factor, CA.__init__) == before
-    assert pt.n["analysis"] == 1 and pt.fill and min(pt.fill) > 0
-    assert "hessian" not in model.__dict__ and "gradient" not in model.__dict__
-    assert r.success and cpu > 0 and wall > 0
-    assert pt.n["factorisation"] >= 1 and pt.t["factorisation"] > 0
+    pt = PhaseTimer()
+    r, cpu, wall = timed(relax_newton, model, x0, force_tol=1e-6, timer=pt)
+    plain = relax_newton(model, x0, force_tol=1e-6)
+    assert np.array_equal(r.x, plain.x) and r.message == plain.message
+    m = re.search(r"(\d+) factorisations, (\d+) CG solves(?:, (\d+) solves preconditioned)?", r.message)
+    rejects = re.search(r"(\d+) rejected steps", r.message)
+    assert pt.n["factorisation"] == int(m[1]) and pt.n["analysis"] == 1
+    assert pt.n["cg"] >= int(m[2]) + int(m[3] or 0)
+    assert pt.n["energy"] == 2
+    assert pt.n["gradient"] == 1 + r.nit - (int(rejects[1]) if rejects else 0)
+    assert pt.fill and min(pt.fill) > 0 and len(pt.fill) == pt.n["factorisation"]
+    assert r.success and cpu > 0 and wall > 0 and pt.t["factorisation"] > 0
     assert sum(pt.t.values()) <= cpu * 1.05 + 1e-3
 
 
 def test_resolution_and_scaling_tables(tmp_path):
-    from umbrella import bench
+    from umbrella import bench, bench_solve
 
     rows = [dict(points_per_surface=n, replicate=i, n_points=2 * n, alpha_ratio=a + 0.001 * i,
                  height_ratio=1.0, radius_rim_ratio=0.9, radius_widest_ratio=0.9, cpu_s=1e-4 * n,
                  wall_s=1e-4 * n, iterations=10, converged=True, factorisations=10, factorisation_s=5e-5 * n,
                  assembly_s=1e-5 * n, cg_s=0.0, line_search_s=1e-6 * n, peak_rss_mb=0.1 * n, factor_nnz=50 * n)
             for n, a in ((500, 0.3), (1000, 0.05), (2000, 0.012), (4000, 0.01)) for i in range(3)]
-    tab, rec = bench.resolution_table(rows, alpha_tol=0.01)
+    tab, rec = bench_solve.resolution_table(rows, alpha_tol=0.01)
     assert rec == 2000 and tab.loc[tab["recommended"], "points_per_surface"].tolist() == [2000]
-    assert bench.resolution_table(rows, alpha_tol=1e-4)[1] is None   # not converged: no recommendation
+    assert bench_solve.resolution_table(rows, alpha_tol=1e-4)[1] is None   # not converged: no recommendation
     scal = [dict(r, chol_factor_s=1e-6 * r["n_points"] ** 1.5, superlu_factor_s=4e-6 * r["n_points"] ** 1.5,
                  chol_solve_s=1e-6 * r["n_points"], superlu_solve_s=1e-6 * r["n_points"], triangular_solve_s=0.0,
                  other_s=0.0, rss_before_mb=1.0) for r in rows if r["replicate"] == 0]
-    df, fits = bench.scaling_table(scal, fit_from=500)
+    df, fits = bench_solve.scaling_table(scal, fit_from=500)
     f = fits.set_index("quantity")
     assert f.loc["cpu_s", "exponent"] == pytest.approx(1.0)
     assert f.loc["chol_factor_s", "exponent"] == pytest.approx(1.5)
@@ -172,6 +179,7 @@ def test_accuracy_study_runs_with_the_configured_relax_options(small_linear30):
     import copy
 
     from umbrella import bench
+    from umbrella.bench_accuracy import accuracy_study
     from umbrella.config import load
 
     mesh = small_linear30
@@ -183,8 +191,8 @@ def test_accuracy_study_runs_with_the_configured_relax_options(small_linear30):
     relax_cfg = load(None, {"sweeps": {"s": {"cut": "linear", "angle": [30], "p": [1.0], "lambda0": [0.825],
                                              "lambdaR": [0.975]}}})["relax"]
     assert relax_cfg["linear_solver"] == "cholesky"
-    summary, trace = bench.accuracy_study(mesh, bench.DEFAULTS["problems"]["example"], cfg, relax_cfg,
-                                          log=lambda m: None)
+    summary, trace = accuracy_study(mesh, bench.DEFAULTS["problems"]["example"], cfg, relax_cfg,
+                                    log=lambda m: None)
     newton = summary[summary["solver"] == "newton"]
     assert newton["reached"].all() and len(trace)
     # every solver is measured against the same reference: the tightest Newton solve
@@ -195,12 +203,12 @@ def test_machine_speed_reports_flops_and_bandwidth_of_the_timed_kernels(monkeypa
     """``machine_speed``: 2 n^3 flops over the best dgemm time, 2 x bytes over the best copy
     time and the best time per small numpy call, checked with a clock that returns known
     intervals."""
-    from umbrella import bench
+    from umbrella import bench_timing
 
     # dgemm 0.5 then 0.25 s; copy 0.25 s both times; 2000 calls in 0.004 then 0.002 s
     ticks = iter([0.0, 0.5, 0.75, 0.754, 10.0, 10.25, 10.5, 10.502])
-    monkeypatch.setattr(bench.time, "perf_counter", lambda: next(ticks))
-    out = bench.machine_speed(n=100, mb=1, repeats=2)
+    monkeypatch.setattr(bench_timing.time, "perf_counter", lambda: next(ticks))
+    out = bench_timing.machine_speed(n=100, mb=1, repeats=2)
     assert out["dgemm_gflops"] == pytest.approx(2 * 100 ** 3 / 0.25 / 1e9)
     assert out["copy_gbs"] == pytest.approx(2 * 2 ** 20 / 0.25 / 1e9)
     assert out["call_us"] == pytest.approx(1.0)

@@ -6,7 +6,8 @@ import scipy.sparse as sp
 
 from umbrella.cholesky import CholeskyAnalysis, node_graph
 from umbrella.energy import Model
-from umbrella.solvers import ShiftedFactoriser, relax_newton
+from umbrella.linalg import ShiftedFactoriser
+from umbrella.solvers import relax_newton
 
 
 def _spring_hessian(mesh, shift=0.0, seed=0):
@@ -49,7 +50,7 @@ def test_single_precision_solve_is_a_float32_accurate_preconditioner():
     """``solve(single=True)`` uses a float32 copy of the factor: on a well-conditioned SPD matrix
     it agrees with the dense solution to float32 accuracy (cond * eps32), returns float64, and
     PCG preconditioned by it reaches the double-precision solution to its tolerance."""
-    from umbrella.solvers import _pcg
+    from umbrella.linalg import pcg
 
     A = _random_block_spd(120, 3, 5, 0.02)
     F = CholeskyAnalysis(node_graph(A)).factor(A)
@@ -63,7 +64,7 @@ def test_single_precision_solve_is_a_float32_accurate_preconditioner():
     assert err <= 10 * np.linalg.cond(dense) * eps32
     assert err > 1e-12  # really computed in single precision
     st = {}
-    x = _pcg(A, b, lambda r: F.solve(r, single=True), rtol=1e-12, maxiter=50, stats=st)
+    x = pcg(A, b, lambda r: F.solve(r, single=True), rtol=1e-12, maxiter=50, stats=st)
     assert st["met"]
     np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-10 * np.abs(x_ref).max())
 
@@ -72,23 +73,23 @@ def test_truncated_pcg_at_negative_curvature_returns_a_descent_direction():
     """Steihaug/truncated Newton: negative curvature along the first direction returns that
     direction, M^-1 b (a descent direction for the energy with gradient -b); later, the last
     iterate; untruncated, nothing.  Checked on diagonal matrices where every quantity is exact."""
-    from umbrella.solvers import _pcg
+    from umbrella.linalg import pcg
 
     b = np.array([1.0, 0.0, 2.0])
     minv = np.array([0.5, 1.0, 0.25])
     pre = lambda r: minv * r  # noqa: E731
     A = sp.diags([-1.0, 2.0, -3.0]).tocsr()  # b^T M^-1 A M^-1 b = -0.25 - 0.75 < 0
     st = {}
-    d = _pcg(A, b, pre, truncate=True, stats=st)
+    d = pcg(A, b, pre, truncate=True, stats=st)
     np.testing.assert_array_equal(d, minv * b)
     assert st == {"it": 0, "met": False, "curvature": True}
     assert float(b @ d) > 0  # descent: gradient -b
-    assert _pcg(A, b, pre, truncate=False) is None
+    assert pcg(A, b, pre, truncate=False) is None
     # curvature met at the second direction: the first CG iterate comes back
     A2 = sp.diags([4.0, 1.0, -0.5]).tocsr()
     b2 = np.array([1.0, 1.0, 1.0])
     st = {}
-    d2 = _pcg(A2, b2, lambda r: r, truncate=True, stats=st)
+    d2 = pcg(A2, b2, lambda r: r, truncate=True, stats=st)
     a0 = (b2 @ b2) / (b2 @ (A2 @ b2))
     np.testing.assert_allclose(d2, a0 * b2, rtol=1e-15)
     assert st["it"] == 1 and st["curvature"]
@@ -100,7 +101,7 @@ def test_pcg_at_its_cap_applies_the_preconditioner_once_per_direction():
     more preconditioner applications (the residual after the last step needs none), and its
     iterate is the plain CG iterate: on a diagonal SPD matrix with the identity preconditioner
     it equals the independently computed ``maxiter``-step CG (Krylov) solution."""
-    from umbrella.solvers import _pcg
+    from umbrella.linalg import pcg
 
     rng = np.random.default_rng(3)
     dvals = np.linspace(1.0, 50.0, 40)
@@ -108,18 +109,18 @@ def test_pcg_at_its_cap_applies_the_preconditioner_once_per_direction():
     b = rng.normal(size=40)
     calls = []
     st = {}
-    x = _pcg(A, b, lambda r: calls.append(1) or r.copy(), maxiter=3, truncate=True, stats=st)
+    x = pcg(A, b, lambda r: calls.append(1) or r.copy(), maxiter=3, truncate=True, stats=st)
     assert st == {"it": 3, "met": False, "curvature": False} and len(calls) == 3
     # CG's k-th iterate minimises the A-norm error over the Krylov space span{b, Ab, A^2 b}
     K = np.stack([b, dvals * b, dvals ** 2 * b], axis=1)
     c = np.linalg.solve(K.T @ (dvals[:, None] * K), K.T @ b)
     np.testing.assert_allclose(x, K @ c, rtol=1e-9, atol=1e-12)
-    assert _pcg(A, b, lambda r: r, maxiter=3) is None  # untruncated: not converged is nothing
+    assert pcg(A, b, lambda r: r, maxiter=3) is None  # untruncated: not converged is nothing
 
 def test_shifted_matrix_is_exact_whatever_pattern_came_before(small_linear30):
     """``shifted_free`` caches the diagonal slots of the last pattern: alternating two patterns,
     a matrix without stored diagonal, and pinned DOFs must each give exactly H + s I."""
-    from umbrella.solvers import hessian_diagonal, shifted_free
+    from umbrella.linalg import hessian_diagonal, shifted_free
 
     _, term, x = _spring_hessian(small_linear30, seed=1)
     H1, H2 = term.hessian(x), term.hessian(1.1 * x)  # one pattern (shared arrays), other values

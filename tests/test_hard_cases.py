@@ -87,7 +87,7 @@ def check_stable(res, model, x0, force_tol=FORCE_TOL):
     tol = ROUNDOFF * abs(E0) + 1e-300
     assert np.isfinite(E0)
     assert res.x.shape == x0.shape and np.all(np.isfinite(res.x)), "non-finite final state"
-    for k in ("energy", "max_force", "mean_step", "wall_s"):
+    for k in ("energy", "max_force", "mean_step", "wall_s", "cpu_s"):
         assert np.isfinite(getattr(res, k)), f"{k} = {getattr(res, k)}"
     assert res.energy <= E0 + tol, f"final energy {res.energy!r} > initial {E0!r}"
     assert res.energy == pytest.approx(model.energy(res.x), rel=1e-12, abs=1e-300)
@@ -463,15 +463,14 @@ def test_default_solver_lands_in_the_flows_minimum_where_plain_newton_did_not():
     """Spiral 30 deg, p = 2, (0.875, 0.95), 2000 points/surface, replicate 0 (the cut-angle series):
     exact growing-step Newton ends in a higher minimum (measured E 9.569); the path-controlled
     flow and overdamped-then-Newton both end at E 8.233.  The default (inexact steps) must too."""
-    from umbrella import bench
+    from umbrella import bench_problems as BP
     from umbrella.solvers import relax_newton
 
-    mesh = bench.make_mesh(2000, 0, "spiral", 30.0)
-    model, x0, _ = bench.problem_model(mesh, {"lambda0": 0.875, "lambdaR": 0.95, "p": 2.0})
-    path_tol = 0.1 * float(np.median(model.terms[0].lengths(x0)))
-    flow = relax_newton(model, x0, force_tol=1e-8, path_tol=path_tol, reuse_factor=False)
+    mesh = BP.make_mesh(2000, 0, "spiral", 30.0)
+    model, x0, _ = BP.problem_model(mesh, {"lambda0": 0.875, "lambdaR": 0.95, "p": 2.0})
+    flow = relax_newton(model, x0, force_tol=1e-8, path_rtol=0.1, reuse_factor=False)
     default = relax_newton(model, x0, force_tol=1e-8)
     assert flow.success and default.success
     assert default.energy == pytest.approx(flow.energy, rel=1e-9)
-    a_flow, a_def = (bench.metrics_of(mesh, r.x)["alpha_ratio"] for r in (flow, default))
+    a_flow, a_def = (BP.metrics_of(mesh, r.x)["alpha_ratio"] for r in (flow, default))
     assert a_def == pytest.approx(a_flow, abs=1e-6)

@@ -10,7 +10,7 @@ from umbrella import fit, metrics
 from umbrella.energy import Model, Springs
 from umbrella.geometry import clytia_profile, fit_profile
 from umbrella.run import build_model, positions, relax_run, widest_radius
-from umbrella.solvers import relax_newton, relax_overdamped
+from umbrella.solvers import options_of, relax, relax_newton, relax_overdamped
 from umbrella.strain import PowerLaw, StrainField, rest_lengths
 
 BASELINE = {"effects": []}
@@ -190,7 +190,7 @@ def test_flow_following_newton_and_overdamped_reach_the_same_equilibrium(mesh200
 def test_newton_follows_the_flow_into_its_basin_under_extreme_strain():
     """lambda0 = 2, lambdaR = 1.2: the energy has several minima.  Overdamped
     flow (large stable dt) + Newton polish defines the flow's minimum; the
-    error-controlled flow mode (path_tol) lands in it, plain Newton jumps to
+    error-controlled flow mode (path_rtol) lands in it, plain Newton jumps to
     a lower one (measured: 1351.50 vs 901.85 on this mesh)."""
     from umbrella.geometry import profiles
     from umbrella.mesh import apply_cut, build_base_mesh
@@ -199,7 +199,8 @@ def test_newton_follows_the_flow_into_its_basin_under_extreme_strain():
     model, x0 = _mesh_model(mesh, StrainField.radial(2.0, 1.2, 1.0))
     flow = relax_overdamped(model, x0, dt=0.15, tol=1e-7, max_steps=20_000)
     ref = relax_newton(model, flow.x, force_tol=1e-9)
-    follow = relax_newton(model, x0, force_tol=1e-9, path_tol=1.0)
+    # a local error bound of 1 length unit
+    follow = relax_newton(model, x0, force_tol=1e-9, path_rtol=1.0 / np.median(model.terms[0].lengths(x0)))
     assert ref.success and follow.success, (ref.message, follow.message)
     assert follow.energy == pytest.approx(ref.energy, rel=1e-9)
     assert np.all(np.diff(follow.history["energy"]) <= 0)
@@ -328,3 +329,26 @@ def test_compare_minima_matches_runs_and_tells_minima_apart():
     assert report.startswith("1 of 2 runs in the same minimum")
     assert "0 lower, 1 higher; closure class changed in 1; both converged in 1" in report
     assert "mesh 1, lambda0 0.825" in report and ": E 12 vs 11.988, alpha ratio 0.3000 vs 0.0500 (under vs proper)" in report
+
+
+def test_relax_refuses_unknown_options_and_ignores_the_other_solvers(small_linear30):
+    """A misspelt option is an error naming it; an option of the other solver (a config's
+    relax section holds both solvers' settings) is ignored: the run is bit-identical."""
+    model, x0 = _mesh_model(small_linear30, StrainField.radial(0.85, 0.95, 1.0))
+    with pytest.raises(ValueError, match=r"unknown solver option\(s\) 'forse_tol'; newton takes: .*force_tol"):
+        relax(model, x0, solver="newton", forse_tol=1e-6)
+    with pytest.raises(ValueError, match=r"unknown solver option\(s\) 'path_tol'"):
+        relax(model, x0, solver="overdamped", path_tol=0.1)
+    a = relax(model, x0, solver="newton", force_tol=1e-6, dt=0.01, tol=1e-6, max_steps=10, log_every=5)
+    b = relax_newton(model, x0, force_tol=1e-6)
+    assert np.array_equal(a.x, b.x) and a.nit == b.nit
+
+
+def test_every_relax_config_key_is_a_solver_option():
+    """The schema's relax section and the solvers agree on names: each key but `solver` is an
+    option of one of them (a key only one solver takes is ignored by the other, see relax)."""
+    from umbrella import config as C
+
+    keys = set(C.schema()["properties"]["relax"]["properties"]) - {"solver"}
+    assert keys <= set(options_of("newton")) | set(options_of("overdamped")), keys
+    assert "path_rtol" in options_of("newton")

@@ -3,7 +3,7 @@
 from umbrella.jobs import open_log
 
 with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
-    from umbrella.bench import accuracy_study
+    from umbrella.bench_accuracy import accuracy_study
     from umbrella.jobs import mesh_prefix
     from umbrella.meshio import atomic_write_parquet, load_mesh
 

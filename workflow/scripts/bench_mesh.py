@@ -3,7 +3,7 @@
 from umbrella.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.bench import make_mesh
+    from umbrella.bench_problems import make_mesh
     from umbrella.jobs import mesh_prefix
     from umbrella.meshio import save_mesh
 

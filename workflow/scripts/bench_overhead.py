@@ -6,7 +6,8 @@ from umbrella.jobs import open_log
 with open_log(snakemake.log[0]) as log:  # noqa: F821
     import tempfile
 
-    from umbrella.bench import md_table, overhead_study
+    from umbrella.bench import md_table
+    from umbrella.bench_overhead import overhead_study
     from umbrella.meshio import atomic_write_parquet
 
     smk = snakemake  # noqa: F821

@@ -13,7 +13,7 @@ from umbrella.jobs import open_log
 with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     import pandas as pd
 
-    from umbrella.bench import solve_benchmark
+    from umbrella.bench_solve import solve_benchmark
     from umbrella.jobs import mesh_prefix
     from umbrella.meshio import atomic_write_parquet, load_mesh
 

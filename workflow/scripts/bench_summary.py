@@ -3,9 +3,13 @@
 from umbrella.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.bench import summary_markdown, write_text_atomic
+    from pathlib import Path
+
+    from umbrella.bench import summary_markdown
+    from umbrella.meshio import atomic_path
 
     text = summary_markdown(snakemake.input, snakemake.params.targets)  # noqa: F821
-    write_text_atomic(snakemake.output[0], text)  # noqa: F821
+    with atomic_path(snakemake.output[0]) as tmp:  # noqa: F821
+        Path(tmp).write_text(text)
     log(text)
     print(text, flush=True)

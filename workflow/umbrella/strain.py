@@ -96,11 +96,6 @@ class StrainField:
         ar, at = lrr_eff * vr, ltt_eff * vt
         return np.stack([c * ar - s * at, s * ar + c * at, lzz * v[:, 2]], axis=1)
 
-    def magnitude(self, xyz, R):
-        """Scalar strain shown on meshes: ``l_rr(r)`` (the field the paper varies)."""
-        xyz = np.asarray(xyz, dtype=float)
-        return self.rr(np.hypot(xyz[:, 0], xyz[:, 1]), R)
-
 
 def rest_lengths(xyz, i, j, field: StrainField, R: float):
     """Target lengths ``|0.5 (lambda(x_i) + lambda(x_j)) (x_i - x_j)|`` per spring."""
