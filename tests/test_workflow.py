@@ -175,7 +175,7 @@ def test_only_atomic_writers():
     allowed = {("jobs.py", 'open(path, "w")'),     # job logs are streamed on purpose
                # the warm worker's lock (its pid) and stderr, beside its socket in /tmp
                ("relax_cli.py", 'open(path + ".lock", "a+")'), ("relax_cli.py", 'open(path + ".log", "ab")'),
-               ("overhead_bench.py", "cfgfile.write_text(")}   # a config in a TemporaryDirectory
+               ("bench_overhead.py", "cfgfile.write_text(")}   # a config in a TemporaryDirectory
     hits = []
     for p in _writer_files():
         if p.name == "meshio.py" or p.name in FIGURE_AND_BENCH_WRITERS:

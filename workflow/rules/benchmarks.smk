@@ -182,6 +182,7 @@ rule bench_overhead:
     output:
         table="results/benchmarks/overhead.parquet",
         imports="results/benchmarks/overhead_imports.parquet",
+        calls="results/benchmarks/overhead_calls.parquet",
     params:
         relax=config["relax"],
         metrics=config["metrics"],

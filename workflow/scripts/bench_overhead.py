@@ -12,11 +12,12 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
 
     smk = snakemake  # noqa: F821
     with tempfile.TemporaryDirectory() as tmp:
-        table, imports = overhead_study(Path(smk.scriptdir).resolve().parent, Path(smk.input.points).resolve(), tmp,
-                                        smk.params.relax, smk.params.metrics,
-                                        repeats=int(smk.params.overhead["repeats"]),
-                                        snakefile=Path(smk.scriptdir).resolve().parents[1] / "Snakefile")
+        table, imports, calls = overhead_study(Path(smk.input.points).resolve(), tmp, smk.params.relax,
+                                               smk.params.metrics, repeats=int(smk.params.overhead["repeats"]),
+                                               snakefile=Path(smk.scriptdir).resolve().parents[1] / "Snakefile",
+                                               dry_run_jobs=int(smk.params.overhead["dry_run_jobs"]))
     log("\n" + md_table(table.drop(columns=["command"])))
     log("\n" + md_table(imports.head(12)))
     atomic_write_parquet(table, smk.output.table)
     atomic_write_parquet(imports, smk.output.imports)
+    atomic_write_parquet(calls, smk.output.calls)

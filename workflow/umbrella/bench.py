@@ -79,7 +79,7 @@ DEFAULTS = {
     # minute-long, memory-bound solve is at the mercy of the shared machine's speed)
     "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "repeats_large": 2,
               "cpu_cap_s": 1500.0},
-    "overhead": {"repeats": 5, "points_per_surface": 500},
+    "overhead": {"repeats": 5, "points_per_surface": 500, "dry_run_jobs": 4000},
     "cost": {"tsv_dir": "results/benchmarks/jobs", "cores": 2},   # per-job TSVs of a pipeline run, if any
     "targets": {"speedup_vs_overdamped": 100.0, "default_solve_s": 1.0, "solve_50k_s": 60.0,
                 "study_s": 900.0},
@@ -347,11 +347,10 @@ def gather(study, inp, out, params, log=print):
         acc = pd.read_parquet(inp.accuracy)
         _, meta = read_parquet_checked(inp.mesh)
         by = ov.set_index("what")
-        job = by.loc["relaxation job (relax_job, small mesh)"]
         col = "cpu_min_s"
         bare = float(by.loc["python -c pass", col])
-        smk = float(by.loc["snakemake script preamble", col]) - bare if "snakemake script preamble" in by.index else 0.0
-        per_job = float(job[col]) - float(job["solve_s"]) + max(smk, 0.0)
+        # what rule relax runs: the command, forked by the warm worker (CPU outside the solver)
+        per_job = float(by.loc["relaxation command (warm)", col])
         o3d = float(by.loc["import open3d", col]) - bare if "import open3d" in by.index else 0.0
         newton = acc[(acc["solver"] == "newton") & np.isclose(acc["tol"], params.force_tol)]
         solve_s = float(newton["cpu_s"].mean())

@@ -1,16 +1,37 @@
-"""Studies 3 and 4: per-job overhead of a relaxation job, and the projected cost of the study.
+"""Study 4: what a job costs outside its solve, a large sweep's dry run, the projected study cost.
 
-:func:`overhead_study` -- process start and imports of a relaxation job, and
-which heavy modules it loads; :func:`study_cost` -- projection of the
-shipped study's wall time (from :func:`read_job_tsvs` of a pipeline run
-where there is one).
+* :func:`command_overhead` -- the pipeline's relaxation command
+  (``python -m umbrella.relax_cli``, what rule ``relax`` runs) on one small
+  mesh, ``repeats`` times in each mode: ``in-process`` (``UMBRELLA_WARM=0``:
+  a fresh interpreter imports everything) and ``warm`` (the job is forked by
+  a warm worker that imported once).  Per call: the command's wall time, the
+  solver's wall time (the row's ``wall_s``), their difference (wall time
+  outside the solver), the command's own CPU time, the job's CPU time
+  (command + forked child, whose CPU time its log's last line gives: it is
+  not the command's descendant), the solver's CPU time (the log's ``solver
+  CPU`` line), the CPU time outside the solver and the 1-minute load.
+* :func:`overhead_study` -- fresh interpreters importing what jobs import
+  (bare Python, numpy + scipy.sparse, open3d for base meshes, the relaxation
+  job's imports and which heavy modules they load), the command above, and
+  the dry runs of the shipped study and of a ``dry_run_jobs``-relaxation
+  sweep (:func:`dry_run_cost`).
+* :func:`study_cost` -- projection of the shipped study's wall time (from
+  :func:`read_job_tsvs` of a pipeline run where there is one).
+
+Outside Snakemake::
+
+    python -m umbrella.bench_overhead --points results/meshes/linear_30/mesh0.points.parquet \\
+        --repeats 7 --dry-run-jobs 4000 --out results/benchmarks/overhead_command.parquet
 """
 
 from __future__ import annotations
 
-import json
 import math
+import json
 import os
+import re
+import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -20,38 +41,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from . import paths
 
 HEAVY = ("open3d", "matplotlib", "seaborn")
-RELAX_IMPORTS = "import umbrella.jobs, umbrella.run, umbrella.meshio, umbrella.tables, pandas"
-
-_JOB_CHILD = r"""
-import json, sys, time, types
-t0 = time.perf_counter()
-from umbrella.jobs import open_log, relax_job
-t_import = time.perf_counter() - t0
-import umbrella.solvers as S
-S.time = types.SimpleNamespace(perf_counter=time.process_time, process_time=time.process_time)  # the row's wall_s: solve CPU time
-wc = types.SimpleNamespace(scene="baseline", cut="linear", angle="30", mesh="0",
-                           lambda0="0.825", lambdaR="0.975", p="1")
-smk = types.SimpleNamespace(
-    wildcards=wc, input=types.SimpleNamespace(points={points!r}),
-    output=types.SimpleNamespace(row={out!r} + "/row.parquet", positions={out!r} + "/positions.parquet"),
-    params=types.SimpleNamespace(scene={{}}, relax={relax!r}, metrics={metrics!r}, config_hash="bench"),
-    log=[{out!r} + "/job.log"])
-with open_log(smk.log[0]) as log:
-    relax_job(smk, log)
-heavy = sorted(m for m in sys.modules if m.split(".")[0] in {heavy!r})
-print(json.dumps(dict(import_s=t_import, total_s=time.perf_counter() - t0, heavy=heavy,
-                      n_modules=len(sys.modules))))
-"""
+RELAX_IMPORTS = "import umbrella.relax_cli, umbrella.jobs, umbrella.run, umbrella.meshio, umbrella.tables"
 
 
 def _children_cpu():
-    import resource
-
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
-
 
 def _run_timed(cmd, env=None, capture=False):
     """``(completed process, wall s, CPU s of the child)``."""
@@ -93,29 +91,147 @@ def importtime(stmt, env=None):
     return cum
 
 
-def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repeats=5,
-                   snakefile=None):
-    """Per-job cost of a relaxation job outside the solve.
+RUN_KEY = dict(scene="baseline", cut="linear", angle="30", mesh="0", lambda0="0.825", lambdaR="0.975", p="1")
+FIGURES_OFF = ("contractile", "extensile", "spiral", "linear15", "linear45", "angles")
 
-    Returns ``(table, imports)``: ``table`` has one row per measured command
-    (wall and CPU time of fresh processes, min and median over
-    ``repeats``): bare interpreter, numpy + scipy.sparse, the imports of
-    Snakemake's script preamble, open3d (base-mesh jobs only), the
-    relaxation job's imports (with the heavy modules they load), and a
-    complete relaxation job (the pipeline's ``relax_job`` on the given
-    small mesh, outside Snakemake) with its solve time and the heavy modules
-    loaded by then (its ``solve_s`` is the solve's CPU time); with
-    ``snakefile``, the dry run of the shipped study (DAG construction);
-    ``imports`` the import time per top-level package of the relaxation job
-    (``-X importtime``).
+
+
+def _solver_cpu(log_text):
+    m = re.search(r"solver CPU ([0-9.]+) s", log_text)
+    return float(m.group(1)) if m else float("nan")
+
+
+def _job_cpu(log_text):
+    m = re.search(r"job process: [0-9.]+ s CPU in the job, ([0-9.]+) s CPU in the process", log_text)
+    return float(m.group(1)) if m else float("nan")
+
+
+def command_overhead(points, workdir, relax_cfg=None, metrics_cfg=None, repeats=5, idle_wait_s=120):
+    """Table (one row per call) of the relaxation command's cost in each mode; see the module doc."""
+    import pandas as pd
+
+    from .relax_cli import worker_key
+
+    workdir = Path(workdir)
+    prefix = paths.mesh_prefix_of(str(points))
+    dest = workdir / paths.mesh_prefix(RUN_KEY)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    for part in paths.MESH_PARTS:
+        shutil.copyfile(f"{prefix}.{part}.parquet", f"{dest}.{part}.parquet")
+    (workdir / paths.run_log_file(RUN_KEY)).parent.mkdir(parents=True, exist_ok=True)
+    params = dict(scene={}, relax=dict(relax_cfg or {"solver": "newton", "force_tol": 1e-6}),
+                  metrics=dict(metrics_cfg or {}), config_hash="bench")
+    cmd = [sys.executable, "-m", "umbrella.relax_cli", json.dumps(params), paths.run_file(RUN_KEY, "row")]
+    base_env = dict(os.environ, UMBRELLA_WARM_DIR=str(workdir), OMP_NUM_THREADS="1",
+                    OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    base_env.pop("SLURM_JOB_ID", None)
+    rows = []
+    worker = None
+    try:
+        for mode in ("in-process", "warm"):
+            env = dict(base_env, UMBRELLA_WARM="0" if mode == "in-process" else "1")
+            if mode == "warm":
+                subprocess.run(cmd, cwd=workdir, env=env, check=True, capture_output=True)  # starts it
+                worker = worker_key(env)
+                t0 = time.monotonic()
+                while not os.path.exists(worker) and time.monotonic() - t0 < idle_wait_s:
+                    time.sleep(0.1)
+            for i in range(int(repeats)):
+                c0, w0 = _children_cpu(), time.perf_counter()
+                subprocess.run(cmd, cwd=workdir, env=env, check=True, capture_output=True)
+                wall, cpu = time.perf_counter() - w0, _children_cpu() - c0
+                row = pd.read_parquet(workdir / paths.run_file(RUN_KEY, "row"))
+                log = (workdir / paths.run_log_file(RUN_KEY)).read_text()
+                solve = float(row["wall_s"].iloc[0])
+                forked = "(forked by the warm worker)" in log
+                job_cpu = (cpu + _job_cpu(log)) if forked else cpu
+                rows.append(dict(mode=mode, call=i, forked=forked, wall_s=wall, solve_wall_s=solve,
+                                 outside_solver_wall_s=wall - solve, command_cpu_s=cpu, cpu_s=job_cpu,
+                                 solver_cpu_s=_solver_cpu(log),
+                                 outside_solver_cpu_s=job_cpu - _solver_cpu(log),
+                                 n_points=int(row["n_points"].iloc[0]), load_1min=os.getloadavg()[0]))
+    finally:
+        if worker is not None:
+            _stop_worker(worker)
+    return pd.DataFrame(rows)
+
+
+def _stop_worker(sock):
+    import signal
+
+    try:
+        pid = int(Path(sock + ".lock").read_text().strip())
+        os.kill(pid, signal.SIGTERM)
+    except (OSError, ValueError):
+        pass
+
+
+def big_sweep_config(n_jobs):
+    """A study config of about ``n_jobs`` relaxations (one linear-30 sweep, 4 p, figures off)."""
+    import numpy as np
+
+    meshes, n_p = 2, 4
+    per = max(1, round(n_jobs / (meshes * n_p)))
+    n_l0 = max(1, int(np.sqrt(per)))
+    n_lr = max(1, round(per / n_l0))
+    sweep = dict(cut="linear", angle=[30], meshes=meshes, p=[1.0, 2.0, 3.0, 0.5],
+                 lambda0=[round(float(x), 6) for x in np.linspace(0.8, 0.9, n_l0)],
+                 lambdaR=[round(float(x), 6) for x in np.linspace(0.925, 1.0, n_lr)])
+    return dict(sweeps=dict(big=sweep), figures={k: None for k in FIGURES_OFF}), meshes * n_p * n_l0 * n_lr
+
+
+def dry_run_cost(n_jobs, snakefile, repeats=1):
+    """``snakemake -n`` of a ``n_jobs``-relaxation study (nothing built): wall, CPU, peak RSS."""
+    import pandas as pd
+    import yaml
+
+    cfg, n = big_sweep_config(n_jobs)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        cfgfile = Path(tmp) / "big.yaml"
+        cfgfile.write_text(yaml.safe_dump(cfg))
+        cmd = [sys.executable, "-m", "snakemake", "-s", str(snakefile), "-n", "--quiet", "rules", "--nolock",
+               "--directory", str(Path(tmp) / "work"), "--configfile", str(cfgfile)]
+        for i in range(int(repeats)):
+            c0, w0 = _children_cpu(), time.perf_counter()
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            wall, cpu = time.perf_counter() - w0, _children_cpu() - c0
+            if p.returncode:
+                raise RuntimeError(f"dry run failed: {(p.stdout + p.stderr)[-2000:]}")
+            m = re.search(r"^relax\s+(\d+)", p.stdout, re.M)
+            rows.append(dict(relax_jobs=int(m.group(1)) if m else n, call=i, wall_s=wall, cpu_s=cpu,
+                             max_rss_mb=resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
+                             load_1min=os.getloadavg()[0], command=" ".join(cmd[1:])))
+    return pd.DataFrame(rows)
+
+
+def summarise(calls):
+    """Median per mode of the command table (what the targets speak of)."""
+    cols = ["wall_s", "solve_wall_s", "outside_solver_wall_s", "cpu_s", "solver_cpu_s", "outside_solver_cpu_s",
+            "command_cpu_s", "load_1min"]
+    return calls.groupby("mode", sort=False)[cols].median().reset_index()
+
+
+def overhead_study(mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repeats=5,
+                   snakefile=None, dry_run_jobs=0):
+    """Per-job cost outside the solve; returns ``(table, imports, calls)``.
+
+    ``table`` has one row per measured command (wall and CPU time, min and
+    median over ``repeats``): bare interpreter, numpy + scipy.sparse, open3d
+    (base-mesh jobs only), the relaxation job's imports (with the heavy
+    modules they load), the relaxation command in each mode (its
+    ``cpu_min_s`` is the CPU time *outside the solver*; ``solve_s`` the
+    solver's CPU time), and with ``snakefile`` the dry runs of the shipped
+    study and of a ``dry_run_jobs``-relaxation sweep.  ``imports`` is the
+    import time per top-level package of the relaxation job (``-X
+    importtime``); ``calls`` the per-call table of :func:`command_overhead`.
     """
-    env = dict(os.environ, PYTHONPATH=str(workflow_dir))
+    env = dict(os.environ)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
     for label, stmt in (("python -c pass", "pass"),
                         ("import numpy, scipy.sparse", "import numpy, scipy.sparse, scipy.sparse.linalg"),
-                        ("snakemake script preamble", "import pickle; from snakemake import script"),
                         ("import open3d", "import open3d"),
                         ("relaxation job imports", RELAX_IMPORTS)):
         try:
@@ -131,22 +247,14 @@ def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_c
     for r in rows:
         if r["what"] == "relaxation job imports":
             r["heavy_modules"] = p.stdout.strip()
-    child = _JOB_CHILD.format(workflow=str(workflow_dir), points=str(mesh_points), out=str(out_dir),
-                              relax=dict(relax_cfg or {"solver": "newton", "force_tol": 1e-6}),
-                              metrics=dict(metrics_cfg or {}), heavy=HEAVY)
-    walls, cpus, info = [], [], None
-    for _ in range(repeats):
-        p, w, c = _run_timed([sys.executable, "-c", child], env, capture=True)
-        walls.append(w)
-        cpus.append(c)
-        info = json.loads(p.stdout.strip().splitlines()[-1])
-    row_df = pd.read_parquet(out_dir / "row.parquet")
-    rows.append(dict(what="relaxation job (relax_job, small mesh)", command="umbrella.jobs.relax_job",
-                     wall_min_s=min(walls), wall_median_s=float(np.median(walls)), cpu_min_s=min(cpus),
-                     cpu_median_s=float(np.median(cpus)), repeats=len(walls),
-                     heavy_modules=",".join(info["heavy"]) or "none",
-                     solve_s=float(row_df["wall_s"].iloc[0]), n_points=int(row_df["n_points"].iloc[0]),
-                     import_s=info["import_s"]))
+    calls = command_overhead(mesh_points, out_dir, relax_cfg, metrics_cfg, repeats=repeats)
+    for mode, d in calls.groupby("mode", sort=False):
+        rows.append(dict(what=f"relaxation command ({mode})", command="python -m umbrella.relax_cli",
+                         wall_min_s=float(d["outside_solver_wall_s"].min()),
+                         wall_median_s=float(d["outside_solver_wall_s"].median()),
+                         cpu_min_s=float(d["outside_solver_cpu_s"].min()),
+                         cpu_median_s=float(d["outside_solver_cpu_s"].median()), repeats=len(d),
+                         solve_s=float(d["solver_cpu_s"].median()), n_points=int(d["n_points"].iloc[0])))
     if snakefile is not None and Path(snakefile).is_file():
         # building the shipped study's DAG (every job missing): paid once per invocation
         with tempfile.TemporaryDirectory() as tmp:
@@ -158,10 +266,15 @@ def overhead_study(workflow_dir, mesh_points, out_dir, relax_cfg=None, metrics_c
                                  wall_min_s=w, wall_median_s=w, cpu_min_s=c, cpu_median_s=c, repeats=1))
             except subprocess.CalledProcessError:
                 pass
+        if dry_run_jobs:
+            d = dry_run_cost(dry_run_jobs, snakefile).iloc[0]
+            rows.append(dict(what=f"snakemake -n ({int(d['relax_jobs'])} relaxations)", command=d["command"],
+                             wall_min_s=d["wall_s"], wall_median_s=d["wall_s"], cpu_min_s=d["cpu_s"],
+                             cpu_median_s=d["cpu_s"], repeats=1))
     imp = importtime(RELAX_IMPORTS, env)
     imports = pd.DataFrame(sorted(imp.items(), key=lambda kv: -kv[1]), columns=["package", "import_us"])
     imports["import_s"] = imports["import_us"] / 1e6
-    return pd.DataFrame(rows), imports
+    return pd.DataFrame(rows), imports, calls
 
 
 def read_job_tsvs(root):
@@ -214,7 +327,9 @@ def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_
             if sel.any():
                 n_meas = int(sel.sum())
                 wall_m = float(tsv.loc[sel, "s"].mean())
-                if "cpu_time" in tsv:
+                # a relaxation forked by the warm worker is not the command's
+                # descendant: its TSV cpu_time is the command's own (umbrella.relax_cli)
+                if "cpu_time" in tsv and kind != "relax":
                     cpu_m = float(pd.to_numeric(tsv.loc[sel, "cpu_time"], errors="coerce").mean())
         model_s = per_job_overhead_s + work
         per = cpu_m if np.isfinite(cpu_m) else model_s
@@ -234,3 +349,32 @@ def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_
                    ignore_index=True)
     df["cores"] = cores
     return df
+
+
+def main(argv=None):
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--points", required=True, help="a cut mesh's .points.parquet (its springs/triangles beside it)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--dry-run-jobs", type=int, default=0, help="also time a dry run of this many relaxations")
+    ap.add_argument("--snakefile", default=str(Path(__file__).resolve().parents[2] / "Snakefile"))
+    ap.add_argument("--out", help="Parquet file for the per-call table (the dry run beside it)")
+    a = ap.parse_args(argv)
+    from .meshio import atomic_write_parquet
+
+    with tempfile.TemporaryDirectory() as tmp:
+        calls = command_overhead(a.points, tmp, repeats=a.repeats)
+    print(summarise(calls).to_string(index=False))
+    if a.out:
+        atomic_write_parquet(calls, a.out)
+    if a.dry_run_jobs:
+        dry = dry_run_cost(a.dry_run_jobs, a.snakefile)
+        print(dry.drop(columns=["command"]).to_string(index=False))
+        if a.out:
+            atomic_write_parquet(dry, str(a.out).replace(".parquet", "") + "_dry_run.parquet")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

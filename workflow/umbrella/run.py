@@ -97,7 +97,7 @@ def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None)
         opts = trajectory_options(opts, solver, scene.get("trajectory", {}))
     cpu0 = time.process_time()
     res = relax(model, x0, solver=solver, log=log, callback=callback, **opts)
-    if log is not None:  # what the job costs outside its solve (umbrella.overhead_bench reads it)
+    if log is not None:  # what the job costs outside its solve (umbrella.bench_overhead reads it)
         log(f"solver CPU {time.process_time() - cpu0:.3f} s")
     meta = mesh["meta"]
     cut = meta.get("cut", key.get("cut"))
