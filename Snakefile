@@ -22,6 +22,7 @@ include: "workflow/rules/meshes.smk"
 include: "workflow/rules/relax.smk"
 include: "workflow/rules/tables.smk"
 include: "workflow/rules/figures.smk"
+include: "workflow/rules/refinement.smk"
 include: "workflow/rules/benchmarks.smk"
 include: "workflow/rules/scenes.smk"
 

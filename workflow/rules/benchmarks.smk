@@ -52,6 +52,7 @@ rule benchmarks:
         overhead="results/benchmarks/overhead.parquet",
         imports="results/benchmarks/overhead_imports.parquet",
         cost="results/benchmarks/study_cost.parquet",
+        refinement=REFINEMENT_TARGETS,  # workflow/rules/refinement.smk
         figures=[
             "results/benchmarks/accuracy.png",
             "results/benchmarks/resolution.png",

@@ -1,6 +1,10 @@
 # Meshes: one uncut base mesh per replicate (the only step that needs open3d),
-# then one cut mesh per (cut, angle, replicate), so replicate i has the same
-# sampled, triangulated surfaces under every cut.
+# then one cut mesh per (cut, angle, replicate).  The base mesh stores the
+# replicate's sampled points and their triangles: with mesh.cut_faces: jagged
+# (the paper) a cut removes the wedge's points and triangles, so replicate i
+# has the same triangulated surfaces under every cut; with `exact` the cut job
+# keeps the samples away from the cut, adds samples on the cut faces and
+# triangulates them (no open3d), so replicate i has the same samples there.
 
 
 rule base_mesh:
@@ -30,6 +34,7 @@ rule cut_mesh:
         triangles="results/meshes/{cut}_{angle}/mesh{mesh}.triangles.parquet",
     params:
         mesh=config["mesh"],
+        geometry=config["geometry"],
     log:
         "results/logs/meshes/{cut}_{angle}/mesh{mesh}.log",
     benchmark:

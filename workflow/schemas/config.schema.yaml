@@ -78,6 +78,13 @@ properties:
         exclusiveMinimum: 0
         exclusiveMaximum: 1
         default: 0.1
+      cut_faces:
+        description: >
+          jagged (the paper): the wedge's points and their base triangles are removed, leaving
+          a ragged boundary ~0.7 h outside each wedge face; exact: the faces are sampled and
+          triangulated conformingly (every cut-edge point on the cut surface), see docs/refinement.md
+        enum: [jagged, exact]
+        default: jagged
 
   relax:
     type: object
@@ -290,6 +297,49 @@ properties:
         description: also write initial and final states of every run as PLY (ParaView)
         type: boolean
         default: false
+
+  refinement:
+    description: >
+      resolution study of the `benchmarks` target (workflow/rules/refinement.smk,
+      docs/refinement.md): every point x cut_faces mode x resolution x mesh is one relaxation
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      resolutions:
+        type: array
+        minItems: 2
+        uniqueItems: true
+        items: {type: integer, minimum: 100, maximum: 200000}
+        default: [1000, 2000, 4000, 8000, 16000, 32000]
+      meshes: {type: integer, minimum: 1, maximum: 100, default: 3, description: replicates per resolution}
+      meshes_at_max: {type: integer, minimum: 1, maximum: 100, default: 1, description: replicates at the finest}
+      modes:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        items: {enum: [jagged, exact]}
+        default: [jagged, exact]
+      tol: {type: number, exclusiveMinimum: 0, default: 0.02, description: alpha-ratio change per doubling counted as converged}
+      points:
+        description: named study points
+        type: object
+        minProperties: 1
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          required: [cut, angle, lambda0, lambdaR, p]
+          properties:
+            cut: {enum: [linear, spiral]}
+            angle: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 360}
+            lambda0: {type: number, exclusiveMinimum: 0}
+            lambdaR: {type: number, exclusiveMinimum: 0}
+            p: {type: number, minimum: 0}
+        default:
+          example: {cut: linear, angle: 30, lambda0: 0.825, lambdaR: 0.975, p: 1.0}
+          under: {cut: linear, angle: 30, lambda0: 0.9, lambdaR: 0.975, p: 1.0}
+          extensile: {cut: linear, angle: 30, lambda0: 1.15, lambdaR: 1.05, p: 1.0}
+          spiral: {cut: spiral, angle: 30, lambda0: 0.825, lambdaR: 0.975, p: 1.0}
 
   benchmarks:
     description: settings of the `benchmarks` target (not part of `all`)

@@ -420,11 +420,13 @@ def _min_angles(p):
     return np.degrees(np.arccos(np.clip(cosang.max(axis=1), -1, 1)))
 
 
-def _fill_rim_notches(tri, xyz, P2, n_points, max_mouth, min_angle_deg):
+def _fill_rim_notches(tri, xyz, P2, n_points, max_mouth, min_angle_deg, protect=None):
     """Close notches of the rim: for consecutive rim vertices a -> b -> c where the
     rim turns inwards at b, add the triangle (a, c, b) if its new edge a-c is at most
     ``max_mouth`` long (3-D), its minimum angle is at least ``min_angle_deg``, a-c is
     not an edge yet and no rim vertex lies inside it; shortest mouths first.
+    With ``protect`` (bool per point), notches at protected b (points of an
+    exact cut face, e.g. its apex corner) are left open.
     Returns (tri, n_added)."""
     try:
         loops = boundary_loops(tri, n_points)
@@ -444,6 +446,8 @@ def _fill_rim_notches(tri, xyz, P2, n_points, max_mouth, min_angle_deg):
                 - (pc[:, 1] - pa[:, 1]) * (pb[:, 0] - pa[:, 0]))
         mouth = np.linalg.norm(xyz[c] - xyz[a], axis=1)
         cand = np.flatnonzero((turn > 0) & (mouth <= max_mouth))
+        if protect is not None:
+            cand = cand[~protect[b[cand]]]
         if len(cand):
             ang = _min_angles(xyz[np.column_stack([a[cand], c[cand], b[cand]])])
             cand = cand[ang >= min_angle_deg]
@@ -493,11 +497,13 @@ def _remove_misoriented(tri, n_points):
     return tri[~bad], int(bad.sum())
 
 
-def _peel_hull_slivers(tri, xyz, n_points, min_angle_deg, max_edge):
+def _peel_hull_slivers(tri, xyz, n_points, min_angle_deg, max_edge, protect=None):
     """Remove boundary triangles with one boundary edge and an interior opposite
     vertex whose 3-D minimum angle is below ``min_angle_deg`` or whose boundary
     edge is longer than ``max_edge`` (Delaunay hull slivers and long chords
-    along the rim), repeatedly.  Keeps every point referenced."""
+    along the rim), repeatedly.  Keeps every point referenced.  With
+    ``protect`` (bool per point), a triangle whose boundary edge joins two
+    protected points (a segment of an exact cut face) is never removed."""
     removed = 0
     for _ in range(1000):
         uk, inv, cnt, de = _edge_table(tri, n_points)
@@ -514,6 +520,8 @@ def _peel_hull_slivers(tri, xyz, n_points, min_angle_deg, max_edge):
             break
         blen = np.linalg.norm(xyz[tri[cand, k]] - xyz[tri[cand, (k + 1) % 3]], axis=1)
         bad_sel = (_min_angles(xyz[tri[cand]]) < min_angle_deg) | (blen > max_edge)
+        if protect is not None:
+            bad_sel &= ~(protect[tri[cand, k]] & protect[tri[cand, (k + 1) % 3]])
         bad, kb = cand[bad_sel], k[bad_sel]
         if len(bad) == 0:
             break
@@ -731,8 +739,13 @@ def _unique_edges(tri):
 
 def apply_cut(base: dict, cut: str, alpha0_deg: float, pitch_deg: float = 45.0,
               core: float = 0.1, cross_neighbours: int = 3,
-              min_main_fraction: float = 0.5) -> dict:
+              min_main_fraction: float = 0.5, cut_faces: str = "jagged",
+              profiles: dict | None = None) -> dict:
     """Cut a base mesh and build its springs.
+
+    ``cut_faces='exact'`` (with ``profiles``) hands a linear or spiral cut to
+    :func:`apply_exact_cut`; the default ``'jagged'`` is the paper's
+    construction described here (``cut='none'`` is the same in both modes).
 
     Points in the cut-away wedge (:func:`umbrella.cuts.in_cut` with R = the
     widest radius of all base points) are removed together with every
@@ -762,6 +775,13 @@ def apply_cut(base: dict, cut: str, alpha0_deg: float, pitch_deg: float = 45.0,
     and ``meta`` (the base meta plus cut, alpha0_deg, pitch_deg, core, R,
     cross_neighbours and per-surface removal counts).
     """
+    if cut_faces not in CUT_FACES:
+        raise ValueError(f"cut_faces must be one of {CUT_FACES}, got {cut_faces!r}")
+    if cut_faces == "exact" and cut != "none":
+        if profiles is None:
+            raise ValueError("cut_faces='exact' needs the surface profiles")
+        return apply_exact_cut(base, profiles, cut, alpha0_deg, pitch_deg, core,
+                               cross_neighbours)
     P, T = base["points"], base["triangles"]
     meta = dict(base.get("meta", {}))
     xyz = P[["x", "y", "z"]].to_numpy(dtype=float)
@@ -830,9 +850,15 @@ def apply_cut(base: dict, cut: str, alpha0_deg: float, pitch_deg: float = 45.0,
                                         "surface": s}))
         e = _unique_edges(tn)
         spring_frames.append(pd.DataFrame({"i": e[:, 0], "j": e[:, 1], "kind": s}))
-    # cross springs
-    ids = {s: new_id[kept_idx][surf[kept_idx] == s] for s in SURFACES}
-    pos = xyz[kept_idx]
+    cross = _cross_pairs(xyz[kept_idx], surf[kept_idx], cross_neighbours)
+    spring_frames.append(pd.DataFrame({"i": cross[:, 0], "j": cross[:, 1], "kind": "cross"}))
+    return _finish_mesh(points, spring_frames, tri_frames, meta)
+
+
+def _cross_pairs(pos, surf, cross_neighbours):
+    """Cross springs: unordered pairs (i < j, each once) from every point to its
+    ``cross_neighbours`` nearest points of the other surface (ids = row numbers)."""
+    ids = {s: np.flatnonzero(surf == s) for s in SURFACES}
     pairs = []
     for a, b in (("outer", "inner"), ("inner", "outer")):
         k = min(int(cross_neighbours), len(ids[b]))
@@ -841,8 +867,11 @@ def apply_cut(base: dict, cut: str, alpha0_deg: float, pitch_deg: float = 45.0,
         _, nn = cKDTree(pos[ids[b]]).query(pos[ids[a]], k=k)
         nn = np.asarray(nn).reshape(len(ids[a]), k)
         pairs.append(np.column_stack([np.repeat(ids[a], k), ids[b][nn].ravel()]))
-    cross = np.unique(np.sort(np.vstack(pairs), axis=1), axis=0)
-    spring_frames.append(pd.DataFrame({"i": cross[:, 0], "j": cross[:, 1], "kind": "cross"}))
+    return np.unique(np.sort(np.vstack(pairs), axis=1), axis=0)
+
+
+def _finish_mesh(points, spring_frames, tri_frames, meta):
+    """Assemble the cut-mesh dict from its parts (int64 ids, per-surface counts)."""
     springs = pd.concat(spring_frames, ignore_index=True)
     springs["i"] = springs["i"].astype(np.int64)
     springs["j"] = springs["j"].astype(np.int64)
@@ -856,3 +885,235 @@ def apply_cut(base: dict, cut: str, alpha0_deg: float, pitch_deg: float = 45.0,
     meta["n_points"] = int(len(points))
     meta["n_springs"] = int(len(springs))
     return dict(points=points, springs=springs, triangles=triangles, meta=meta)
+
+
+# ----------------------------------------------------------------------------- exact cut faces
+
+CUT_FACES = ("jagged", "exact")
+EDGE_SPACING = 0.6      # arc spacing of the samples on an exact cut face, in mean spacings h
+EDGE_CLEARANCE = 0.4    # random samples closer than this (x h) to a cut face are dropped
+EXACT_MIN_ANGLE_DEG = 0.05  # floor on every triangle's 3-D angle in an exact cut mesh (checked)
+
+
+def surface_spacing(prof: Profile, n: int) -> float:
+    """Mean point spacing ``h = sqrt(area / n)`` of ``n`` points on ``prof``."""
+    return float(np.sqrt(prof.area / int(n)))
+
+
+def _z_of_arc(prof: Profile, s):
+    """Height at meridian arc length ``s`` from the apex (inverse of ``arc_from_apex``)."""
+    z, _, _, arc = prof.table
+    return np.interp(s, arc[::-1], z[::-1])
+
+
+def face_points(prof: Profile, s, cut: str, alpha0_deg: float, side: int,
+                pitch_deg: float = 45.0, core: float = 0.1, R: float = 1.0):
+    """Points at meridian arc lengths ``s`` on one face of the cut, on the surface.
+
+    The face ``side`` = +1 (left, counter-clockwise of the bisector) is the
+    curve ``theta = theta_c(r) + alpha0/2`` of the surface, ``side`` = -1 the
+    curve ``theta_c(r) - alpha0/2`` (:func:`umbrella.cuts.cut_centreline`),
+    i.e. exactly the boundary of :func:`umbrella.cuts.in_cut`'s wedge.
+    Returns ``(len(s), 3)`` points with r = prof.r(z) exactly.
+    """
+    from .cuts import cut_centreline
+
+    z = _z_of_arc(prof, np.asarray(s, dtype=float))
+    r = prof.r(z)
+    th = cut_centreline(r, cut, pitch_deg, core, R) + side * np.deg2rad(alpha0_deg) / 2.0
+    return np.column_stack([r * np.cos(th), r * np.sin(th), z])
+
+
+def sample_face(prof: Profile, cut: str, alpha0_deg: float, side: int, spacing: float,
+                pitch_deg: float = 45.0, core: float = 0.1, R: float = 1.0, fine: float = 0.02):
+    """Samples of one cut face from the apex (excluded) to the rim (included).
+
+    The face curve (:func:`face_points`) is tabulated every ``fine * spacing``
+    of meridian arc; its 3-D arc length L is split into ``ceil(L / spacing)``
+    equal parts, so consecutive samples are at most ``spacing`` apart along the
+    curve and the last one is the face's corner on the rim (z = 0).
+
+    Returns ``(samples (k, 3), fine_curve (m, 3))``; the fine curve (apex
+    included) is what distances to the face are measured against.
+    """
+    S = float(prof.table[3][0])
+    sf = np.linspace(0.0, S, int(np.ceil(S / (fine * spacing))) + 1)
+    cf = face_points(prof, sf, cut, alpha0_deg, side, pitch_deg, core, R)
+    Lf = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(cf, axis=0), axis=1))]
+    m = max(1, int(np.ceil(Lf[-1] / spacing)))
+    sk = np.interp(Lf[-1] * np.arange(1, m + 1) / m, Lf, sf)
+    sk[-1] = S
+    return face_points(prof, sk, cut, alpha0_deg, side, pitch_deg, core, R), cf
+
+
+def _exact_surface(prof, xyz, h, cut, alpha0_deg, pitch_deg, core, R, min_angle_deg,
+                   max_mouth, where):
+    """One surface of an exact cut: (points, is_face, kept_index, triangles, report).
+
+    ``xyz`` are the surface's random samples; kept are those outside the wedge
+    and at least ``EDGE_CLEARANCE * h`` from both faces (``kept_index`` into
+    ``xyz``).  The points are the kept samples, then the apex, then the left and
+    the right face samples.  Triangles: the plane Delaunay triangulation
+    (:func:`plane_coords`) restricted to the kept side of the wedge, rim
+    slivers peeled and rim notches closed as for the jagged meshes, the cut
+    faces untouched.
+    """
+    from scipy.spatial import Delaunay
+
+    from .cuts import angular_offset, in_cut
+
+    faces, fine = zip(*(sample_face(prof, cut, alpha0_deg, side, EDGE_SPACING * h,
+                                    pitch_deg, core, R) for side in (1, -1)))
+    near = cKDTree(np.vstack(fine)).query(xyz, k=1)[0] < EDGE_CLEARANCE * h
+    kept = np.flatnonzero(~near & ~in_cut(xyz, cut, alpha0_deg, pitch_deg, core, R))
+    apex = np.array([[0.0, 0.0, float(prof.z_apex)]])
+    pts = np.vstack([xyz[kept], apex, faces[0], faces[1]])
+    n, nk = len(pts), len(kept)
+    is_face = np.zeros(n, dtype=bool)
+    is_face[nk:] = True
+    left = np.arange(nk + 1, nk + 1 + len(faces[0]))
+    right = np.arange(left[-1] + 1, n)
+    P2 = plane_coords(prof, pts)
+    dt = Delaunay(P2)
+    if len(getattr(dt, "coplanar", [])):
+        raise MeshError(f"{where}: Delaunay left {len(dt.coplanar)} points out")
+    tri = np.asarray(dt.simplices, dtype=np.int64)
+    # ccw in the plane = outward on the surface (module docstring)
+    a, b, c = P2[tri[:, 0]], P2[tri[:, 1]], P2[tri[:, 2]]
+    cw = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) < 0
+    tri[cw] = tri[cw][:, [0, 2, 1]]
+    # drop the triangles of the wedge: centroid strictly inside it (an edge-sample
+    # triangle of the kept side has its centroid >~ h/5 outside the face)
+    cen = pts[tri].mean(axis=1)
+    off = np.abs(angular_offset(cen, cut, pitch_deg, core, R))
+    tri = tri[off >= np.deg2rad(alpha0_deg) / 2.0]
+    # every face segment (apex -> first sample -> ... -> rim corner) must be an edge
+    uk, _, _, _ = _edge_table(tri, n)
+    have = set(uk.tolist())
+    for chain in (np.r_[nk, left], np.r_[nk, right]):
+        lo, hi = np.minimum(chain[:-1], chain[1:]), np.maximum(chain[:-1], chain[1:])
+        missing = np.flatnonzero(~np.isin(lo * n + hi, list(have)))
+        if len(missing):
+            raise MeshError(f"{where}: {len(missing)} cut-face segments are not Delaunay "
+                            f"edges (first at arc {np.linalg.norm(P2[chain[missing[0]]]):.2f}); "
+                            f"alpha0 = {alpha0_deg} deg is too narrow for exact faces at "
+                            "this spacing")
+    tri, peeled = _peel_hull_slivers(tri, pts, n, min_angle_deg, max_mouth * h, protect=is_face)
+    tri, notches = _fill_rim_notches(tri, pts, P2, n, max_mouth * h, min_angle_deg,
+                                     protect=is_face)
+    used = np.zeros(n, dtype=bool)
+    used[tri.ravel()] = True
+    if not used[is_face].all():
+        raise MeshError(f"{where}: {int((~used[is_face]).sum())} cut-face points in no triangle")
+    rep = dict(peeled=int(peeled), notches=int(notches), dropped_near_face=int(near.sum()),
+               face_points=int(is_face.sum()))
+    # points in no triangle (random samples cut off by the rim peeling) are dropped
+    keep = np.flatnonzero(used)
+    remap = np.full(n, -1, dtype=np.int64)
+    remap[keep] = np.arange(len(keep))
+    rep["unreferenced"] = int(n - len(keep))
+    return pts[keep], is_face[keep], kept[keep[keep < nk]], remap[tri], rep
+
+
+def triangle_quality(xyz, tri, prof: Profile | None = None) -> dict:
+    """Quality of triangles ``tri`` over points ``xyz``: minimum 3-D angle (deg),
+    minimum area, and with ``prof`` the number whose normal points inward."""
+    p = np.asarray(xyz, float)[np.asarray(tri, dtype=np.int64)]
+    nrm = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    out = dict(min_angle_deg=float(_min_angles(p).min()) if len(p) else float("nan"),
+               min_area=float(0.5 * np.linalg.norm(nrm, axis=1).min()) if len(p) else 0.0)
+    if prof is not None:
+        ref = surface_normals(prof, p.mean(axis=1))
+        out["inverted"] = int(np.sum(np.einsum("ij,ij->i", nrm, ref) <= 0))
+    return out
+
+
+def apply_exact_cut(base: dict, profiles: dict, cut: str, alpha0_deg: float,
+                    pitch_deg: float = 45.0, core: float = 0.1, cross_neighbours: int = 3,
+                    min_angle_deg: float = 10.0, max_mouth: float = 3.0) -> dict:
+    """Cut a base mesh with *exact* (conforming) cut faces and build its springs.
+
+    Per surface (mean spacing h = sqrt(area / points_per_surface)): the base
+    mesh's random samples inside the wedge or within ``EDGE_CLEARANCE * h`` of
+    a cut face are dropped; every other sample is kept with its base_id and
+    exact position (so replicate i has the same samples away from the cut
+    under every cut); the two face curves ``theta = theta_c(r) +- alpha0/2``
+    are sampled at arc spacing <= ``EDGE_SPACING * h`` from the apex to the
+    rim (:func:`sample_face`) and the apex point (r = 0) is added; the points
+    are triangulated by Delaunay in the plane parametrisation and the wedge's
+    triangles deleted, which is the constrained Delaunay triangulation of the
+    kept side (checked: every face segment is an edge, else
+    :class:`MeshError`).  The base triangles are not used.
+
+    Guarantees (each checked, :class:`MeshError` otherwise): each surface is a
+    disc (:func:`assert_disc`) whose boundary is the rim plus the two faces;
+    every triangle is outward-oriented with 3-D minimum angle >=
+    ``EXACT_MIN_ANGLE_DEG``; no triangle and no cross spring crosses the
+    wedge (a cross spring whose midpoint lies inside the wedge is dropped);
+    ``cut_edge`` is True exactly for the face samples and the apex, which lie
+    on the cut surface to rounding.
+
+    Returns the dict of :func:`apply_cut` (new points have base_id -1).
+    """
+    from .cuts import in_cut, side_of_bisector
+
+    if cut not in ("linear", "spiral"):
+        raise ValueError(f"exact cut faces need a linear or spiral cut, got {cut!r}")
+    if not 0.0 < alpha0_deg < 360.0:
+        raise ValueError(f"alpha0_deg must be in (0, 360), got {alpha0_deg}")
+    P = base["points"]
+    meta = dict(base.get("meta", {}))
+    xyz = P[["x", "y", "z"]].to_numpy(dtype=float)
+    base_id = P["base_id"].to_numpy(dtype=np.int64)
+    surf = P["surface"].to_numpy(dtype=object)
+    R = float(np.hypot(xyz[:, 0], xyz[:, 1]).max())
+    npts = int(meta.get("points_per_surface", 0)) or None
+    meta.update(cut=cut, alpha0_deg=float(alpha0_deg), pitch_deg=float(pitch_deg),
+                core=float(core), R=R, cross_neighbours=int(cross_neighbours),
+                cut_faces="exact", edge_spacing=EDGE_SPACING, edge_clearance=EDGE_CLEARANCE)
+    frames, tri_frames, spring_frames, offset = [], [], [], 0
+    for s in SURFACES:
+        on = np.flatnonzero(surf == s)
+        prof = profiles[s]
+        h = surface_spacing(prof, npts or len(on))
+        where = f"exact {cut} cut of {alpha0_deg} deg, {s} surface"
+        pts, face, kept, tri, rep = _exact_surface(prof, xyz[on], h, cut, alpha0_deg, pitch_deg,
+                                                   core, R, min_angle_deg, max_mouth, where)
+        assert_disc(tri, len(pts), where=where)
+        q = triangle_quality(pts, tri, prof)
+        qf = triangle_quality(pts, tri[face[tri].any(axis=1)])
+        if q["inverted"] or not q["min_angle_deg"] >= EXACT_MIN_ANGLE_DEG:
+            raise MeshError(f"{where}: {q['inverted']} inward triangles, minimum angle "
+                            f"{q['min_angle_deg']:.3g} deg (floor {EXACT_MIN_ANGLE_DEG})")
+        tri = _canonical_triangles(tri)
+        bid = np.full(len(pts), -1, dtype=np.int64)
+        bid[:len(kept)] = base_id[on][kept]
+        frames.append(pd.DataFrame({"base_id": bid, "x": pts[:, 0], "y": pts[:, 1],
+                                    "z": pts[:, 2], "surface": s, "cut_edge": face}))
+        tn = tri + offset
+        tri_frames.append(pd.DataFrame({"a": tn[:, 0], "b": tn[:, 1], "c": tn[:, 2],
+                                        "surface": s}))
+        e = _unique_edges(tn)
+        spring_frames.append(pd.DataFrame({"i": e[:, 0], "j": e[:, 1], "kind": s}))
+        offset += len(pts)
+        meta.update({f"spacing_{s}": h, f"min_angle_deg_{s}": q["min_angle_deg"],
+                     f"min_angle_deg_at_face_{s}": qf["min_angle_deg"],
+                     f"removed_by_cut_{s}": int(len(on) - len(kept)),
+                     f"dropped_near_face_{s}": rep["dropped_near_face"],
+                     f"face_points_{s}": rep["face_points"],
+                     f"rim_peeled_{s}": rep["peeled"], f"rim_notches_filled_{s}": rep["notches"],
+                     f"dropped_unreferenced_after_cut_{s}": rep["unreferenced"]})
+    points = pd.concat(frames, ignore_index=True)
+    points.insert(0, "id", np.arange(len(points), dtype=np.int64))
+    pos = points[["x", "y", "z"]].to_numpy()
+    cross = _cross_pairs(pos, points["surface"].to_numpy(dtype=object), cross_neighbours)
+    mid = 0.5 * (pos[cross[:, 0]] + pos[cross[:, 1]])
+    # a pair bridges the wedge if its ends are on opposite sides of the bisector and
+    # its midpoint is inside the wedge (by more than rounding)
+    side = side_of_bisector(pos, cut, pitch_deg, core, R)
+    bridging = ((side[cross[:, 0]] != side[cross[:, 1]])
+                & in_cut(mid, cut, alpha0_deg - 1e-7, pitch_deg, core, R))
+    meta["cross_dropped_bridging"] = int(bridging.sum())
+    cross = cross[~bridging]
+    spring_frames.append(pd.DataFrame({"i": cross[:, 0], "j": cross[:, 1], "kind": "cross"}))
+    return _finish_mesh(points, spring_frames, tri_frames, meta)

@@ -1,0 +1,72 @@
+# Resolution study (part of `benchmarks`; docs/refinement.md): closure, height and rim
+# radius vs points per surface, jagged vs exact cut faces.  Base meshes (one per
+# resolution and replicate) are built by the same script as the study's; each
+# (resolution, mode, replicate) job cuts and relaxes every study point.
+
+from umbrella import refinement as R
+
+REFINE = R.study(config)
+REFINE_JOBS = R.jobs(config)
+REFINEMENT_TARGETS = [
+    "results/benchmarks/refinement.parquet",
+    "results/benchmarks/refinement.md",
+    "results/benchmarks/refinement.png",
+]
+
+
+rule refine_base:
+    output:
+        points="results/refinement/meshes/n{n}/mesh{mesh}.points.parquet",
+        triangles="results/refinement/meshes/n{n}/mesh{mesh}.triangles.parquet",
+    wildcard_constraints:
+        n=r"[0-9]+",
+    params:
+        geometry=config["geometry"],
+        mesh=lambda wc: {**config["mesh"], "points_per_surface": int(wc.n)},
+    log:
+        "results/logs/refinement/meshes/n{n}/mesh{mesh}.log",
+    benchmark:
+        "results/benchmarks/jobs/refinement/meshes/n{n}/mesh{mesh}.tsv"
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/base_mesh.py"
+
+
+rule refine_runs:
+    input:
+        points="results/refinement/meshes/n{n}/mesh{mesh}.points.parquet",
+        triangles="results/refinement/meshes/n{n}/mesh{mesh}.triangles.parquet",
+    output:
+        "results/refinement/runs/n{n}/{faces}/mesh{mesh}.parquet",
+    wildcard_constraints:
+        n=r"[0-9]+",
+        faces=r"jagged|exact",
+    params:
+        cfg={k: config[k] for k in ("geometry", "mesh", "relax", "metrics", "refinement")},
+    log:
+        "results/logs/refinement/runs/n{n}/{faces}/mesh{mesh}.log",
+    benchmark:
+        "results/benchmarks/jobs/refinement/runs/n{n}/{faces}/mesh{mesh}.tsv"
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/refine_runs.py"
+
+
+rule refine_table:
+    input:
+        [f"results/refinement/runs/n{n}/{m}/mesh{i}.parquet"
+         for n, i in REFINE_JOBS for m in REFINE["modes"]],
+    output:
+        table=REFINEMENT_TARGETS[0],
+        markdown=REFINEMENT_TARGETS[1],
+        figure=REFINEMENT_TARGETS[2],
+    params:
+        tol=REFINE["tol"],
+    log:
+        "results/logs/benchmarks/refinement.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/refine_table.py"

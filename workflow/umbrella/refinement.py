@@ -1,0 +1,183 @@
+"""Resolution study: does closure converge under mesh refinement? (docs/refinement.md)
+
+For each study point (a phase-diagram point: cut, angle, lambda0, lambdaR, p),
+each cut-face mode (``jagged`` = the paper's construction, ``exact`` =
+conforming cut faces, :func:`umbrella.mesh.apply_exact_cut`), each resolution
+(points per surface) and each replicate, one relaxation gives the alpha
+ratio, the height ratio and the rim radius ratio.  :func:`summarise` reduces
+them to mean +- std per (point, mode, resolution) with the successive
+differences of the means between consecutive resolutions;
+:func:`converged_from` says from which resolution on every successive
+difference stays within a tolerance.  Plain functions: the Snakemake rules
+(workflow/rules/refinement.smk) are thin adapters.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .geometry import profiles as _profiles
+
+QUANTITIES = {  # column -> label
+    "alpha_ratio": r"$\alpha_\mathrm{final}/\alpha_\mathrm{initial}$",
+    "height_ratio": r"$h_\mathrm{final}/h_\mathrm{initial}$",
+    "radius_rim_ratio": r"$r_\mathrm{rim,final}/r_\mathrm{rim,initial}$",
+}
+ROW_COLUMNS = ["point", "cut_faces", "points_per_surface", "mesh", "cut", "angle", "lambda0",
+               "lambdaR", "p", "alpha_initial", "alpha_final", *QUANTITIES, "converged",
+               "n_points", "wall_s"]
+TOL = 0.02  # convergence tolerance on the alpha ratio per doubling (issue 18)
+
+
+def study(cfg) -> dict:
+    """The study's settings from the validated config's ``refinement`` section:
+    ``points`` {name: dict(cut, angle, lambda0, lambdaR, p)}, ``resolutions``
+    (sorted points per surface), ``meshes`` {resolution: replicates} and
+    ``modes``."""
+    r = cfg["refinement"]
+    res = sorted(int(n) for n in r["resolutions"])
+    top = max(res)
+    meshes = {n: int(r["meshes_at_max"] if n == top else r["meshes"]) for n in res}
+    return dict(points=r["points"], resolutions=res, meshes=meshes, modes=list(r["modes"]),
+                tol=float(r["tol"]))
+
+
+def jobs(cfg):
+    """(points_per_surface, replicate) pairs of the study."""
+    st = study(cfg)
+    return [(n, i) for n in st["resolutions"] for i in range(st["meshes"][n])]
+
+
+def run_replicate(base: dict, cfg, mode: str, log=None) -> pd.DataFrame:
+    """Every study point on one base mesh in one cut-face mode: one row each.
+
+    The base mesh (:func:`umbrella.mesh.build_base_mesh`) is cut once per
+    distinct (cut, angle) and relaxed at each point with the config's
+    ``relax`` and ``metrics`` settings, exactly as a relaxation job does.
+    """
+    from .mesh import apply_cut
+    from .run import relax_run
+
+    mcfg = cfg["mesh"]
+    profs = _profiles(cfg["geometry"])
+    st = study(cfg)
+    meshes, rows = {}, []
+    for name, pt in st["points"].items():
+        ck = (pt["cut"], float(pt["angle"]))
+        if ck not in meshes:
+            meshes[ck] = apply_cut(base, ck[0], ck[1], pitch_deg=mcfg["spiral_pitch_deg"],
+                                   core=mcfg["spiral_core"],
+                                   cross_neighbours=mcfg["cross_neighbours"], cut_faces=mode,
+                                   profiles=profs)
+        key = dict(lambda0=float(pt["lambda0"]), lambdaR=float(pt["lambdaR"]), p=float(pt["p"]),
+                   cut=ck[0], angle=ck[1])
+        row, _ = relax_run(meshes[ck], {}, key, cfg["relax"], cfg["metrics"])
+        row.update(point=name, cut_faces=mode,
+                   points_per_surface=int(base["meta"]["points_per_surface"]),
+                   mesh=int(base["meta"]["index"]), cut=ck[0], angle=ck[1], **{
+                       k: key[k] for k in ("lambda0", "lambdaR", "p")})
+        if log:
+            log(f"{name} {mode} n={row['points_per_surface']} mesh {row['mesh']}: alpha ratio "
+                f"{row['alpha_ratio']:.4f} (alpha_initial {row['alpha_initial']:.3f}), "
+                f"converged {row['converged']}, {row['wall_s']:.1f} s")
+        rows.append({c: row[c] for c in ROW_COLUMNS})
+    return pd.DataFrame(rows, columns=ROW_COLUMNS)
+
+
+def summarise(rows: pd.DataFrame) -> pd.DataFrame:
+    """Mean, std (ddof 1; NaN for one replicate) and count per (point, cut_faces,
+    points_per_surface) of each quantity and of alpha_initial, plus ``d_<q>``:
+    the change of the mean from the previous (coarser) resolution (NaN at the
+    coarsest).  Rows whose solver did not converge are left out and counted in
+    ``not_converged``."""
+    ok = rows[rows["converged"].astype(bool)]
+    keys = ["point", "cut_faces", "points_per_surface"]
+    qs = ["alpha_initial", *QUANTITIES]
+    g = ok.groupby(keys, sort=True)
+    out = g[qs].agg(["mean", "std", "count"])
+    out.columns = [f"{q}_{s}" for q, s in out.columns]
+    out = out.reset_index()
+    nc = rows.groupby(keys)["converged"].apply(lambda c: int((~c.astype(bool)).sum()))
+    out = out.merge(nc.rename("not_converged").reset_index(), on=keys, how="right")
+    out = out.sort_values(keys).reset_index(drop=True)
+    for q in QUANTITIES:
+        out[f"d_{q}"] = out.groupby(["point", "cut_faces"])[f"{q}_mean"].diff()
+    return out
+
+
+def converged_from(table: pd.DataFrame, tol: float = TOL, quantity: str = "alpha_ratio"):
+    """{(point, cut_faces): smallest resolution n such that every successive
+    difference of ``quantity`` between n and any finer studied resolution is
+    within ``tol`` (None if the last one is not)}."""
+    out = {}
+    for (pt, mode), sub in table.groupby(["point", "cut_faces"]):
+        sub = sub.sort_values("points_per_surface")
+        n = sub["points_per_surface"].to_numpy()
+        d = np.abs(sub[f"d_{quantity}"].to_numpy(float))   # d[k]: step from n[k-1] to n[k]
+        good = [k for k in range(len(n)) if np.all(d[k + 1:] <= tol)]
+        out[(pt, mode)] = int(n[good[0]]) if len(n) > 1 and d[-1] <= tol else None
+    return out
+
+
+def markdown(table: pd.DataFrame, tol: float = TOL) -> str:
+    """The study table as Markdown: per point and mode, mean +- std (n replicates)
+    of each quantity per resolution and the successive difference of the alpha ratio."""
+    lines = []
+    conv = converged_from(table, tol)
+    for (pt, mode), sub in table.groupby(["point", "cut_faces"], sort=False):
+        c = conv[(pt, mode)]
+        lines += [f"### {pt}, {mode} (alpha ratio within {tol} per doubling from: "
+                  f"{c if c else 'not reached'})", "",
+                  "| points/surface | meshes | alpha_initial (deg) | alpha ratio | d alpha ratio "
+                  "| height ratio | rim radius ratio |", "|---|---|---|---|---|---|---|"]
+        for _, r in sub.sort_values("points_per_surface").iterrows():
+            def ms(q, f="{:.4f}"):
+                m, s = r[f"{q}_mean"], r[f"{q}_std"]
+                return f.format(m) + ("" if not np.isfinite(s) else " ± " + f.format(s))
+            d = r["d_alpha_ratio"]
+            lines.append(f"| {int(r['points_per_surface'])} | {int(r['alpha_ratio_count'])} | "
+                         f"{ms('alpha_initial', '{:.3f}')} | {ms('alpha_ratio')} | "
+                         f"{'' if not np.isfinite(d) else f'{d:+.4f}'} | {ms('height_ratio')} | "
+                         f"{ms('radius_rim_ratio')} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def figure(table: pd.DataFrame, tol: float = TOL):
+    """Mean +- std of each quantity vs points per surface (log axis), one column
+    per study point, jagged and exact; the last row shows |successive
+    difference| of the alpha ratio with the tolerance as a dashed line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = list(dict.fromkeys(table["point"]))
+    rows = [*QUANTITIES, "d_alpha_ratio"]
+    fig, axes = plt.subplots(len(rows), len(pts), figsize=(3.0 * len(pts), 2.2 * len(rows)),
+                             layout="constrained", squeeze=False, sharex=True)
+    style = {"jagged": dict(color="tab:red", marker="o"), "exact": dict(color="tab:blue", marker="s")}
+    for j, pt in enumerate(pts):
+        for mode, st in style.items():
+            sub = table[(table["point"] == pt) & (table["cut_faces"] == mode)].sort_values(
+                "points_per_surface")
+            if sub.empty:
+                continue
+            n = sub["points_per_surface"].to_numpy(float)
+            for i, q in enumerate(QUANTITIES):
+                axes[i, j].errorbar(n, sub[f"{q}_mean"], yerr=np.nan_to_num(sub[f"{q}_std"]),
+                                    capsize=2, ms=4, lw=1, label=mode, **st)
+            axes[-1, j].plot(n, np.abs(sub["d_alpha_ratio"]), lw=1, ms=4, label=mode, **st)
+        axes[-1, j].axhline(tol, color="k", ls="--", lw=0.8)
+        axes[-1, j].set_yscale("log")
+        axes[0, j].set_title(pt, fontsize=9)
+        axes[-1, j].set_xlabel("points per surface")
+        axes[-1, j].set_xscale("log")
+    for i, q in enumerate(QUANTITIES):
+        axes[i, 0].set_ylabel(QUANTITIES[q], fontsize=8)
+    axes[-1, 0].set_ylabel(r"|$\Delta$ alpha ratio| per doubling", fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Resolution study: mean ± std over meshes; dashed: tolerance "
+                 f"{tol}", fontsize=9)
+    return fig
