@@ -982,10 +982,14 @@ def _exact_surface(prof, xyz, h, cut, alpha0_deg, pitch_deg, core, R, min_angle_
     a, b, c = P2[tri[:, 0]], P2[tri[:, 1]], P2[tri[:, 2]]
     cw = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) < 0
     tri[cw] = tri[cw][:, [0, 2, 1]]
-    # drop the triangles of the wedge: centroid strictly inside it (an edge-sample
-    # triangle of the kept side has its centroid >~ h/5 outside the face)
-    cen = pts[tri].mean(axis=1)
-    off = np.abs(angular_offset(cen, cut, pitch_deg, core, R))
+    # drop the triangles of the wedge: plane centroid inside it.  Classified in the
+    # plane, where the triangulation lives (a 3-D centroid lies inside the surface,
+    # at a smaller radius, which moves a spiral's theta_c)
+    cen = P2[tri].mean(axis=1)
+    s_c = np.hypot(cen[:, 0], cen[:, 1])
+    r_c = prof.r(_z_of_arc(prof, s_c))
+    on_surf = np.column_stack([r_c * cen[:, 0] / s_c, r_c * cen[:, 1] / s_c, np.zeros(len(cen))])
+    off = np.abs(angular_offset(on_surf, cut, pitch_deg, core, R))
     tri = tri[off >= np.deg2rad(alpha0_deg) / 2.0]
     # every face segment (apex -> first sample -> ... -> rim corner) must be an edge
     uk, _, _, _ = _edge_table(tri, n)
@@ -1107,12 +1111,14 @@ def apply_exact_cut(base: dict, profiles: dict, cut: str, alpha0_deg: float,
     points.insert(0, "id", np.arange(len(points), dtype=np.int64))
     pos = points[["x", "y", "z"]].to_numpy()
     cross = _cross_pairs(pos, points["surface"].to_numpy(dtype=object), cross_neighbours)
-    mid = 0.5 * (pos[cross[:, 0]] + pos[cross[:, 1]])
     # a pair bridges the wedge if its ends are on opposite sides of the bisector and
-    # its midpoint is inside the wedge (by more than rounding)
+    # its segment (sampled at 31 interior points) enters the wedge by more than rounding
     side = side_of_bisector(pos, cut, pitch_deg, core, R)
-    bridging = ((side[cross[:, 0]] != side[cross[:, 1]])
-                & in_cut(mid, cut, alpha0_deg - 1e-7, pitch_deg, core, R))
+    enters = np.zeros(len(cross), dtype=bool)
+    for t in np.linspace(0.0, 1.0, 33)[1:-1]:
+        seg = (1.0 - t) * pos[cross[:, 0]] + t * pos[cross[:, 1]]
+        enters |= in_cut(seg, cut, alpha0_deg - 1e-7, pitch_deg, core, R)
+    bridging = enters & (side[cross[:, 0]] != side[cross[:, 1]])
     meta["cross_dropped_bridging"] = int(bridging.sum())
     cross = cross[~bridging]
     spring_frames.append(pd.DataFrame({"i": cross[:, 0], "j": cross[:, 1], "kind": "cross"}))

@@ -1,0 +1,203 @@
+"""Exact (conforming) cut faces: geometry, topology, quality, replicate identity, convergence."""
+
+import numpy as np
+import pytest
+
+from umbrella import cuts as C
+from umbrella import mesh as M
+from umbrella import metrics
+from umbrella.geometry import SURFACES, profiles
+
+N = 800
+CASES = [("linear", 30.0), ("linear", 15.0), ("spiral", 30.0), ("spiral", 90.0), ("linear", 240.0)]
+
+
+@pytest.fixture(scope="module")
+def profs():
+    return profiles()
+
+
+@pytest.fixture(scope="module")
+def base(profs):
+    return M.build_base_mesh(profs, N, seed=11, index=0, method="delaunay")
+
+
+@pytest.fixture(scope="module")
+def meshes(base, profs):
+    return {c: M.apply_cut(base, *c, cut_faces="exact", profiles=profs) for c in CASES}
+
+
+def _xyz(P):
+    return P[["x", "y", "z"]].to_numpy(float)
+
+
+def _tris(m, s):
+    T = m["triangles"]
+    return T.loc[T["surface"] == s, ["a", "b", "c"]].to_numpy()
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_cut_edge_points_lie_on_the_cut_surface(meshes, profs, case):
+    cut, a = case
+    m = meshes[case]
+    P, R = m["points"], m["meta"]["R"]
+    for s in SURFACES:
+        on = (P["surface"] == s).to_numpy()
+        x = _xyz(P)[on & P["cut_edge"].to_numpy()]
+        r = np.hypot(x[:, 0], x[:, 1])
+        # on the surface of revolution ...
+        np.testing.assert_allclose(r, profs[s].r(x[:, 2]), rtol=0, atol=1e-9 * R)
+        # ... and on a face theta = theta_c(r) +- alpha0/2 (apex: r = 0, z = z_apex)
+        apex = r < 1e-9 * R
+        assert apex.sum() == 1 and np.isclose(x[apex, 2], profs[s].z_apex)
+        th = np.arctan2(x[~apex, 1], x[~apex, 0])
+        tc = C.cut_centreline(r[~apex], cut, 45.0, 0.1, R)
+        d = np.minimum(np.abs(C.wrap_angle(th - tc - np.radians(a) / 2)),
+                       np.abs(C.wrap_angle(th - tc + np.radians(a) / 2)))
+        assert np.max(d * r[~apex]) < 1e-9 * R
+        # both faces reach the rim (z = 0) and the apex's first samples
+        assert np.isclose(x[:, 2].min(), 0.0, atol=1e-9 * R)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_disc_orientation_quality_and_nothing_in_the_wedge(meshes, profs, case):
+    cut, a = case
+    m = meshes[case]
+    P, R = m["points"], m["meta"]["R"]
+    x = _xyz(P)
+    for s in SURFACES:
+        tri = _tris(m, s)
+        c = M.check_disc(tri, len(P))
+        on = (P["surface"] == s).to_numpy()
+        assert c["is_disc"] and c["unreferenced"] == len(P) - on.sum()
+        # outward normals (independent of the plane orientation used to build them)
+        p = x[tri]
+        nrm = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        assert np.all(np.einsum("ij,ij->i", nrm, M.surface_normals(profs[s], p.mean(1))) > 0)
+        q = M.triangle_quality(x, tri, profs[s])
+        assert q["inverted"] == 0 and q["min_angle_deg"] >= M.EXACT_MIN_ANGLE_DEG
+        assert q["min_area"] > 0
+        # no triangle inside the wedge
+        assert not C.in_cut(p.mean(1), cut, a, 45.0, 0.1, R).any()
+        # the boundary is the rim plus the two faces: every face point is on it, and
+        # every other boundary point is near the rim
+        loop = M.boundary_loops(tri, len(P))[0]
+        edge = P["cut_edge"].to_numpy()
+        assert set(np.flatnonzero(edge & on)) <= set(loop)
+        h = M.surface_spacing(profs[s], N)
+        other = [v for v in loop if not edge[v]]
+        assert x[other, 2].max() <= M.RIM_Z_MAX * h
+        # consecutive face points along the boundary are joined (the faces are edges)
+        lp = np.asarray(loop)
+        e = edge[lp] & edge[np.roll(lp, -1)]
+        assert e.sum() >= edge[on].sum() - 3
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_cross_springs_do_not_bridge_the_wedge(meshes, case):
+    cut, a = case
+    m = meshes[case]
+    P, S, R = m["points"], m["springs"], m["meta"]["R"]
+    x = _xyz(P)
+    cr = S[S["kind"] == "cross"]
+    i, j = cr["i"].to_numpy(), cr["j"].to_numpy()
+    surf = P["surface"].to_numpy()
+    assert np.all(surf[i] != surf[j])
+    # straight segment sampled at 9 points: none strictly inside the wedge away from its ends
+    for t in np.linspace(0.1, 0.9, 9):
+        seg = (1 - t) * x[i] + t * x[j]
+        side = C.side_of_bisector(x, cut, 45.0, 0.1, R)
+        crossing = (side[i] != side[j]) & C.in_cut(seg, cut, a - 1e-6, 45.0, 0.1, R)
+        assert not crossing.any()
+    deg = np.bincount(np.r_[i, j], minlength=len(P))
+    assert deg.min() >= 1
+
+
+def test_cut_edge_marks_exactly_the_new_points(meshes):
+    for m in meshes.values():
+        P = m["points"]
+        np.testing.assert_array_equal(P["cut_edge"].to_numpy(), P["base_id"].to_numpy() < 0)
+        assert np.array_equal(P["id"].to_numpy(), np.arange(len(P)))
+
+
+def test_replicate_identity_away_from_the_cut(base, meshes, profs):
+    """The random samples kept are the base's own, bit for bit, and exactly those
+    outside the wedge and >= EDGE_CLEARANCE h from its faces (checked against an
+    independent, 10x finer face polyline)."""
+    bp = base["points"].set_index("base_id")
+    far_sets = []
+    for (cut, a), m in meshes.items():
+        P, R = m["points"], m["meta"]["R"]
+        kept = P[P["base_id"] >= 0]
+        np.testing.assert_array_equal(_xyz(kept), bp.loc[kept["base_id"], ["x", "y", "z"]].to_numpy())
+        for s in SURFACES:
+            bs = base["points"][base["points"]["surface"] == s]
+            h = M.surface_spacing(profs[s], N)
+            fine = np.vstack([M.sample_face(profs[s], cut, a, side, 0.06 * h, R=R, fine=0.01)[0]
+                              for side in (1, -1)] + [[[0, 0, profs[s].z_apex]]])
+            d = np.min(np.linalg.norm(_xyz(bs)[:, None, :] - fine[None], axis=2), axis=1)
+            wedge = C.in_cut(_xyz(bs), cut, a, 45.0, 0.1, R)
+            want = set(bs["base_id"][(d >= M.EDGE_CLEARANCE * h * 1.001) & ~wedge])
+            got = set(kept["base_id"][kept["surface"] == s])
+            border = set(bs["base_id"][np.abs(d - M.EDGE_CLEARANCE * h) < 0.002 * h])
+            assert want - border <= got <= want | border
+            far_sets.append(set(bs["base_id"][(d > 2 * h) & ~wedge]))
+    # a sample far from every cut is in every mesh, with the same position
+    common = set.intersection(*far_sets[0::2]) | set.intersection(*far_sets[1::2])
+    for m in meshes.values():
+        assert common <= set(m["points"]["base_id"]) or not common
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_alpha_initial_is_alpha0(meshes, case):
+    """The face samples of both faces sit at the same arc lengths, so the tip means are
+    rotations of each other by alpha0 about the axis, and the apex is the centre."""
+    cut, a = case
+    m = meshes[case]
+    P = m["points"]
+    row = metrics.compute(P, _xyz(P), cut, a, R=m["meta"]["R"], tip_z=(0.02, 0.3))
+    assert abs(row["alpha_initial"] - a) < 1e-9
+    assert row["alpha_ratio"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_jagged_alpha_initial_is_off_by_the_spacing(base, profs):
+    """What the exact faces fix: the jagged cut's initial angle exceeds alpha0 by O(h/R)."""
+    m = M.apply_cut(base, "linear", 30.0)
+    P = m["points"]
+    row = metrics.compute(P, _xyz(P), "linear", 30.0, R=m["meta"]["R"], tip_z=(0.02, 0.3))
+    h = M.surface_spacing(profs["outer"], N)
+    assert 30.0 < row["alpha_initial"] < 30.0 + np.degrees(8 * h / m["meta"]["R"])
+
+
+def test_default_and_uncut_are_the_paper_construction(base, profs):
+    a = M.apply_cut(base, "spiral", 30.0)
+    b = M.apply_cut(base, "spiral", 30.0, cut_faces="jagged", profiles=profs)
+    for k in ("points", "springs", "triangles"):
+        assert a[k].equals(b[k])
+    u = M.apply_cut(base, "none", 30.0, cut_faces="exact", profiles=profs)
+    assert u["points"].equals(M.apply_cut(base, "none", 30.0)["points"])
+    with pytest.raises(ValueError, match="cut_faces"):
+        M.apply_cut(base, "linear", 30.0, cut_faces="smooth")
+    with pytest.raises(ValueError, match="profiles"):
+        M.apply_cut(base, "linear", 30.0, cut_faces="exact")
+
+
+def test_exact_closure_converges_faster_than_jagged(profs):
+    """Cheap convergence property at the paper's example point (one replicate, 600 vs
+    1200 points): the exact faces' alpha ratio moves less than the jagged one's
+    (measured in docs/refinement.md: exact moves < 0.02 per doubling from 1000 on)."""
+    from umbrella.run import relax_run
+
+    key = dict(lambda0=0.825, lambdaR=0.975, p=1.0)
+    relax_cfg = dict(solver="newton", force_tol=1e-6)
+    ratio = {}
+    for n in (600, 1200):
+        b = M.build_base_mesh(profs, n, seed=20251213, index=0, method="delaunay")
+        for mode in ("jagged", "exact"):
+            m = M.apply_cut(b, "linear", 30.0, cut_faces=mode, profiles=profs)
+            row, res = relax_run(m, {}, key, relax_cfg, dict(tip_z=(0.02, 0.3)))
+            assert res.success
+            ratio[mode, n] = row["alpha_ratio"]
+    d_exact = abs(ratio["exact", 600] - ratio["exact", 1200])
+    d_jagged = abs(ratio["jagged", 600] - ratio["jagged", 1200])
+    assert d_exact < d_jagged and d_exact < 0.05
