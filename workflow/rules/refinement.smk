@@ -3,7 +3,12 @@
 # resolution and replicate) are built by the same script as the study's; each
 # (resolution, mode, replicate) job cuts and relaxes every study point.
 
+from umbrella import plots as P
 from umbrella import refinement as R
+
+# config `workdir` (e.g. config/converged.yaml): the whole results tree lives there
+if config["workdir"]:
+    workdir: config["workdir"]
 
 REFINE = R.study(config)
 REFINE_JOBS = R.jobs(config)
@@ -70,3 +75,25 @@ rule refine_table:
         "../envs/umbrella.yaml"
     script:
         "../scripts/refine_table.py"
+
+
+if config["refinement"]["compare_with"]:
+
+    rule refinement_compare:
+        input:
+            jagged=config["refinement"]["compare_with"],
+            exact="results/tables/runs.parquet",
+        output:
+            "results/figures/compare/fig3d_jagged_vs_exact.png",
+        params:
+            sweep=config["figures"]["contractile"],
+            keys=lambda wc: P.sweep_keys(config["sweeps"][config["figures"]["contractile"]]),
+            ps=[P.fmt(p) for p in config["sweeps"][config["figures"]["contractile"]]["p"]],
+            band=config["metrics"]["proper_band"],
+            mode=config["mesh"]["cut_faces"],
+        log:
+            "results/logs/figures/compare/fig3d_jagged_vs_exact.log",
+        conda:
+            "../envs/umbrella.yaml"
+        script:
+            "../scripts/refine_compare.py"

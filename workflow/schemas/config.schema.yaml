@@ -298,6 +298,14 @@ properties:
         type: boolean
         default: false
 
+  workdir:
+    description: >
+      directory (relative to where snakemake is started, or absolute) that holds this study's
+      whole results/ tree instead of the launch directory; set by config/converged.yaml so the
+      converged study never overwrites the paper's results (run paths do not name the resolution)
+    type: [string, "null"]
+    default: null
+
   refinement:
     description: >
       resolution study of the `benchmarks` target (workflow/rules/refinement.smk,
@@ -321,6 +329,12 @@ properties:
         items: {enum: [jagged, exact]}
         default: [jagged, exact]
       tol: {type: number, exclusiveMinimum: 0, default: 0.02, description: alpha-ratio change per doubling counted as converged}
+      compare_with:
+        description: >
+          runs table of a jagged study (relative to this study's directory) to draw beside this
+          study's Fig. 3d (target `refinement_compare`); null = none
+        type: [string, "null"]
+        default: null
       points:
         description: named study points
         type: object

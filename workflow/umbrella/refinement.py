@@ -181,3 +181,36 @@ def figure(table: pd.DataFrame, tol: float = TOL):
     fig.suptitle("Resolution study: mean ± std over meshes; dashed: tolerance "
                  f"{tol}", fontsize=9)
     return fig
+
+
+def phase_diagrams_side_by_side(runs_a, runs_b, keys, ps, band=(-0.1, 0.1), labels=("a", "b"),
+                                title=""):
+    """Fig. 3d of two studies, one above the other: the mean alpha ratio per
+    (lambda0, lambdaR) for each p, from the runs tables ``runs_a`` and
+    ``runs_b`` at the same sweep ``keys`` (same colour scale, phase lines at
+    ``band``).  Uses the figure code's own heatmap (:func:`umbrella.plots.draw_heatmap`)."""
+    from . import plots as P
+
+    P._theme()
+    fig, axes = P.plt.subplots(2, len(ps), layout="constrained", squeeze=False,
+                               figsize=(2.3 * len(ps) + 1.2, 6.6))
+    for row, (runs, label) in enumerate(zip((runs_a, runs_b), labels)):
+        summ = P.sweep_summary(runs, keys)
+        for ax, p in zip(axes[row], ps):
+            sub = summ[np.isclose(summ["p"].astype(float), float(p))]
+            P.draw_heatmap(ax, sub.assign(converged=True), "alpha_ratio_mean", "alpha_ratio",
+                           band=band, missing_text="n.c.")
+            ax.set_title(f"{label}\n{P.p_title(p)}", fontsize=7)
+        for ax in axes[row][1:]:
+            ax.set_ylabel("")
+    P._colorbar(fig, list(axes.ravel()), "alpha_ratio", cax=False, fraction=0.025, pad=0.02)
+    fig.suptitle(title, fontsize=8)
+    return fig
+
+
+def study_label(runs, mode: str) -> str:
+    """'<n> points/surface, <mode> cut faces' of a runs table: n from its cut runs'
+    n_points (both surfaces, less the wedge), rounded to 100."""
+    cut = runs[runs["cut"] != "none"]
+    n = np.median(cut["n_points"] / (2.0 * (1.0 - cut["angle"].astype(float) / 360.0)))
+    return f"{int(round(float(n), -2))} points/surface, {mode} cut faces"

@@ -1,0 +1,19 @@
+"""Snakemake adapter: Fig. 3d of the jagged study beside this (exact) study's."""
+
+from umbrella.jobs import open_log
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    import pandas as pd
+
+    from umbrella import refinement as R
+    from umbrella.meshio import atomic_path
+
+    smk = snakemake  # noqa: F821
+    a, b = pd.read_parquet(smk.input.jagged), pd.read_parquet(smk.input.exact)
+    labels = (R.study_label(a, "jagged"), R.study_label(b, smk.params.mode))
+    fig = R.phase_diagrams_side_by_side(a, b, smk.params.keys, smk.params.ps, smk.params.band,
+                                        labels, title=f"Fig. 3d ({smk.params.sweep}): "
+                                        "mean alpha ratio; white lines: proper band")
+    with atomic_path(smk.output[0]) as tmp:
+        fig.savefig(tmp, dpi=130, format="png")
+    log(f"{labels}")
