@@ -10,7 +10,7 @@
 workdir: converged
 
 refinement:
-  # `snakemake --cores 2 --configfile config/converged.yaml refinement_compare`: this study's
+  # `snakemake --cores 2 refinement_compare --configfile config/converged.yaml`: this study's
   # Fig. 3d beside the paper study's (run `snakemake --cores 2` first), path relative to workdir
   compare_with: ../results/tables/runs.parquet
 

@@ -87,7 +87,7 @@ if config["refinement"]["compare_with"]:
             "results/figures/compare/fig3d_jagged_vs_exact.png",
         params:
             sweep=config["figures"]["contractile"],
-            keys=lambda wc: P.sweep_keys(config["sweeps"][config["figures"]["contractile"]]),
+            run_keys=lambda wc: P.sweep_keys(config["sweeps"][config["figures"]["contractile"]]),
             ps=[P.fmt(p) for p in config["sweeps"][config["figures"]["contractile"]]["p"]],
             band=config["metrics"]["proper_band"],
             mode=config["mesh"]["cut_faces"],
