@@ -185,7 +185,7 @@ def test_default_and_uncut_are_the_paper_construction(base, profs):
 def test_exact_closure_converges_faster_than_jagged(profs):
     """Cheap convergence property at the paper's example point (one replicate, 600 vs
     1200 points): the exact faces' alpha ratio moves less than the jagged one's
-    (measured in docs/refinement.md: exact moves < 0.02 per doubling from 1000 on)."""
+    (measured here: exact 0.042, jagged 0.128; docs/refinement.md for the full study)."""
     from umbrella.run import relax_run
 
     key = dict(lambda0=0.825, lambdaR=0.975, p=1.0)
@@ -200,4 +200,4 @@ def test_exact_closure_converges_faster_than_jagged(profs):
             ratio[mode, n] = row["alpha_ratio"]
     d_exact = abs(ratio["exact", 600] - ratio["exact", 1200])
     d_jagged = abs(ratio["jagged", 600] - ratio["jagged", 1200])
-    assert d_exact < d_jagged and d_exact < 0.05
+    assert d_exact < d_jagged / 2 and d_exact < 0.05
