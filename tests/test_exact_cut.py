@@ -75,8 +75,9 @@ def test_disc_orientation_quality_and_nothing_in_the_wedge(meshes, profs, case):
         nrm = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
         assert np.all(np.einsum("ij,ij->i", nrm, M.surface_normals(profs[s], p.mean(1))) > 0)
         q = M.triangle_quality(x, tri, profs[s])
-        assert q["inverted"] == 0 and q["min_angle_deg"] >= M.EXACT_MIN_ANGLE_DEG
-        assert q["min_area"] > 0
+        assert q["inverted"] == 0 and q["min_area"] > 0
+        at_face = P["cut_edge"].to_numpy()[tri].any(axis=1)
+        assert M.triangle_quality(x, tri[at_face])["min_angle_deg"] >= M.EXACT_MIN_ANGLE_DEG
         # no triangle inside the wedge
         assert not C.in_cut(p.mean(1), cut, a, 45.0, 0.1, R).any()
         # the boundary is the rim plus the two faces: every face point is on it, and

@@ -892,7 +892,7 @@ def _finish_mesh(points, spring_frames, tri_frames, meta):
 CUT_FACES = ("jagged", "exact")
 EDGE_SPACING = 0.6      # arc spacing of the samples on an exact cut face, in mean spacings h
 EDGE_CLEARANCE = 0.4    # random samples closer than this (x h) to a cut face are dropped
-EXACT_MIN_ANGLE_DEG = 0.05  # floor on every triangle's 3-D angle in an exact cut mesh (checked)
+EXACT_MIN_ANGLE_DEG = 0.1   # floor on the 3-D angles of the triangles at an exact cut face (checked)
 
 
 def surface_spacing(prof: Profile, n: int) -> float:
@@ -1051,8 +1051,10 @@ def apply_exact_cut(base: dict, profiles: dict, cut: str, alpha0_deg: float,
 
     Guarantees (each checked, :class:`MeshError` otherwise): each surface is a
     disc (:func:`assert_disc`) whose boundary is the rim plus the two faces;
-    every triangle is outward-oriented with 3-D minimum angle >=
-    ``EXACT_MIN_ANGLE_DEG``; no triangle and no cross spring crosses the
+    every triangle is outward-oriented with positive area, and those touching a
+    face have 3-D angles >= ``EXACT_MIN_ANGLE_DEG`` (away from the faces the
+    smallest angles are set by near-coincident random samples, the same in
+    both modes: ~0.1 deg at 4000 points); no triangle and no cross spring crosses the
     wedge (a cross spring whose midpoint lies inside the wedge is dropped);
     ``cut_edge`` is True exactly for the face samples and the apex, which lie
     on the cut surface to rounding.
@@ -1086,9 +1088,10 @@ def apply_exact_cut(base: dict, profiles: dict, cut: str, alpha0_deg: float,
         assert_disc(tri, len(pts), where=where)
         q = triangle_quality(pts, tri, prof)
         qf = triangle_quality(pts, tri[face[tri].any(axis=1)])
-        if q["inverted"] or not q["min_angle_deg"] >= EXACT_MIN_ANGLE_DEG:
-            raise MeshError(f"{where}: {q['inverted']} inward triangles, minimum angle "
-                            f"{q['min_angle_deg']:.3g} deg (floor {EXACT_MIN_ANGLE_DEG})")
+        if q["inverted"] or not q["min_area"] > 0 or not qf["min_angle_deg"] >= EXACT_MIN_ANGLE_DEG:
+            raise MeshError(f"{where}: {q['inverted']} inward triangles, minimum area "
+                            f"{q['min_area']:.3g}, minimum angle at the faces "
+                            f"{qf['min_angle_deg']:.3g} deg (floor {EXACT_MIN_ANGLE_DEG})")
         tri = _canonical_triangles(tri)
         bid = np.full(len(pts), -1, dtype=np.int64)
         bid[:len(kept)] = base_id[on][kept]
