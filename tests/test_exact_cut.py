@@ -202,3 +202,59 @@ def test_exact_closure_converges_faster_than_jagged(profs):
     d_exact = abs(ratio["exact", 600] - ratio["exact", 1200])
     d_jagged = abs(ratio["jagged", 600] - ratio["jagged", 1200])
     assert d_exact < d_jagged / 2 and d_exact < 0.05
+
+
+# ----------------------------------------------------------------------------- the study's tables
+
+def _synthetic_rows():
+    """alpha = -0.4 + 40/sqrt(n) +- 0.01 (two meshes), exact; jagged drifts by 0.1 per doubling."""
+    import pandas as pd
+
+    from umbrella import refinement as RF
+
+    rows = []
+    for n in (1000, 2000, 4000, 8000):
+        for mesh, e in ((0, -0.01), (1, 0.01)):
+            for mode, a in (("exact", -0.4 + 40 / np.sqrt(n)), ("jagged", -0.1 * np.log2(n / 1000))):
+                rows.append(dict(point="x", cut_faces=mode, points_per_surface=n, mesh=mesh,
+                                 cut="linear", angle=30.0, lambda0=0.8, lambdaR=0.9, p=1.0,
+                                 alpha_initial=30.0, alpha_final=0.0, alpha_ratio=a + e,
+                                 height_ratio=1.0, radius_rim_ratio=1.0, converged=True,
+                                 n_points=2 * n, wall_s=1.0))
+    rows.append(dict(rows[-1], mesh=2, alpha_ratio=99.0, converged=False))
+    return pd.DataFrame(rows, columns=RF.ROW_COLUMNS)
+
+
+def test_summarise_means_std_and_successive_differences():
+    from umbrella import refinement as RF
+
+    t = RF.summarise(_synthetic_rows())
+    ex = t[t["cut_faces"] == "exact"].set_index("points_per_surface")
+    n = np.array([1000, 2000, 4000, 8000])
+    np.testing.assert_allclose(ex["alpha_ratio_mean"], -0.4 + 40 / np.sqrt(n), atol=1e-12)
+    np.testing.assert_allclose(ex["alpha_ratio_std"], np.sqrt(2) * 0.01, atol=1e-12)
+    np.testing.assert_allclose(ex["d_alpha_ratio"].iloc[1:], np.diff(40 / np.sqrt(n)), atol=1e-12)
+    assert np.isnan(ex["d_alpha_ratio"].iloc[0])
+    jg = t[t["cut_faces"] == "jagged"].set_index("points_per_surface")
+    assert jg.loc[8000, "not_converged"] == 1 and jg.loc[8000, "alpha_ratio_count"] == 2
+    # 40/sqrt(n) steps: 0.370, 0.262, 0.185 -> within 0.3 from 2000 on, within 0.2 from 4000;
+    # jagged steps 0.1 -> within 0.2 from 1000, never within 0.05
+    conv = RF.converged_from(t, tol=0.2)
+    assert conv[("x", "exact")] == 4000 and conv[("x", "jagged")] == 1000
+    assert RF.converged_from(t, tol=0.3)[("x", "exact")] == 2000
+    assert RF.converged_from(t, tol=0.05)[("x", "jagged")] is None
+    assert "### x, exact" in RF.markdown(t, 0.2)
+
+
+def test_zero_crossings_interpolate_the_proper_point():
+    import pandas as pd
+
+    from umbrella import refinement as RF
+
+    l0 = np.array([0.8, 0.85, 0.9])
+    runs = pd.DataFrame(dict(scene="baseline", cut="linear", angle=30.0, p=1.0, lambdaR=0.975,
+                             lambda0=l0, alpha_ratio=4.0 * (l0 - 0.83), converged=True))
+    z = RF.zero_crossings(runs)
+    assert len(z) == 1 and z["lambda0_proper"].iloc[0] == pytest.approx(0.83, abs=1e-12)
+    runs["alpha_ratio"] = 1.0 + l0
+    assert np.isnan(RF.zero_crossings(runs)["lambda0_proper"].iloc[0])

@@ -214,3 +214,33 @@ def study_label(runs, mode: str) -> str:
     cut = runs[runs["cut"] != "none"]
     n = np.median(cut["n_points"] / (2.0 * (1.0 - cut["angle"].astype(float) / 360.0)))
     return f"{int(round(float(n), -2))} points/surface, {mode} cut faces"
+
+
+def point_means(runs, lambda0, lambdaR, p, cols=("alpha_ratio", "height_ratio", "radius_rim_ratio",
+                                                  "radius_widest_ratio", "c1_measured",
+                                                  "c2_measured")) -> pd.DataFrame:
+    """Mean over converged meshes of ``cols`` per (cut, angle) of the baseline-scene runs at
+    one (lambda0, lambdaR, p), with the number of meshes ``n``."""
+    r = runs[(runs["scene"] == "baseline") & runs["converged"].astype(bool)
+             & np.isclose(runs["lambda0"].astype(float), lambda0)
+             & np.isclose(runs["lambdaR"].astype(float), lambdaR)
+             & np.isclose(runs["p"].astype(float), p)]
+    g = r.groupby(["cut", "angle"])
+    return g[list(cols)].mean().join(g.size().rename("n")).reset_index()
+
+
+def zero_crossings(runs, cut="linear", angle=30.0, quantity="alpha_ratio") -> pd.DataFrame:
+    """Where the proper band lies: per (p, lambdaR), the lambda0 at which the mean
+    ``quantity`` over meshes crosses 0 (linear interpolation between grid points; NaN if
+    it does not change sign on the lambda0 grid) for the baseline-scene runs of one cut."""
+    r = runs[(runs["scene"] == "baseline") & (runs["cut"] == cut)
+             & np.isclose(runs["angle"].astype(float), angle) & runs["converged"].astype(bool)]
+    m = r.groupby(["p", "lambdaR", "lambda0"])[quantity].mean().reset_index()
+    rows = []
+    for (p, lR), sub in m.groupby(["p", "lambdaR"]):
+        sub = sub.sort_values("lambda0")
+        x, y = sub["lambda0"].to_numpy(float), sub[quantity].to_numpy(float)
+        k = np.flatnonzero(np.sign(y[:-1]) * np.sign(y[1:]) <= 0)
+        z = float(x[k[0]] - y[k[0]] * (x[k[0] + 1] - x[k[0]]) / (y[k[0] + 1] - y[k[0]])) if len(k) else np.nan
+        rows.append(dict(p=float(p), lambdaR=float(lR), lambda0_proper=z))
+    return pd.DataFrame(rows)
