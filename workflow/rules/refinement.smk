@@ -69,6 +69,7 @@ rule refine_table:
         figure=REFINEMENT_TARGETS[2],
     params:
         tol=REFINE["tol"],
+        points=REFINE["points"],
     log:
         "results/logs/benchmarks/refinement.log",
     conda:

@@ -14,7 +14,7 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
     atomic_write_parquet(table, out.table)
     with atomic_path(out.markdown) as tmp, open(tmp, "w") as fh:
         fh.write(R.markdown(table, tol))
-    fig = R.figure(table, tol)
+    fig = R.figure(table, tol, snakemake.params.points)  # noqa: F821
     with atomic_path(out.figure) as tmp:
         fig.savefig(tmp, dpi=130, format="png")
     log(f"{len(rows)} runs; converged from: {R.converged_from(table, tol)}")

@@ -144,16 +144,19 @@ def markdown(table: pd.DataFrame, tol: float = TOL) -> str:
     return "\n".join(lines)
 
 
-def figure(table: pd.DataFrame, tol: float = TOL):
+def figure(table: pd.DataFrame, tol: float = TOL, points: dict | None = None):
     """Mean +- std of each quantity vs points per surface (log axis), one column
-    per study point, jagged and exact; the last row shows |successive
+    per study point (in the order of ``points``, the study's point settings, which
+    also title the columns), jagged and exact; the last row shows |successive
     difference| of the alpha ratio with the tolerance as a dashed line."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FixedLocator, NullLocator
 
-    pts = list(dict.fromkeys(table["point"]))
+    pts = [p for p in (points or {}) if p in set(table["point"])] or list(
+        dict.fromkeys(table["point"]))
     rows = [*QUANTITIES, "d_alpha_ratio"]
     fig, axes = plt.subplots(len(rows), len(pts), figsize=(3.0 * len(pts), 2.2 * len(rows)),
                              layout="constrained", squeeze=False, sharex=True)
@@ -171,9 +174,17 @@ def figure(table: pd.DataFrame, tol: float = TOL):
             axes[-1, j].plot(n, np.abs(sub["d_alpha_ratio"]), lw=1, ms=4, label=mode, **st)
         axes[-1, j].axhline(tol, color="k", ls="--", lw=0.8)
         axes[-1, j].set_yscale("log")
-        axes[0, j].set_title(pt, fontsize=9)
+        st = (points or {}).get(pt)
+        axes[0, j].set_title(pt if st is None else (
+            f"{pt}: {st['cut']} {st['angle']:g}°\n$\\lambda_0$ {st['lambda0']:g}, "
+            f"$\\lambda_R$ {st['lambdaR']:g}, p {st['p']:g}"), fontsize=8)
         axes[-1, j].set_xlabel("points per surface")
         axes[-1, j].set_xscale("log")
+        ns = sorted(table["points_per_surface"].unique())
+        axes[-1, j].xaxis.set_major_locator(FixedLocator(ns))
+        axes[-1, j].xaxis.set_minor_locator(NullLocator())
+        axes[-1, j].set_xticklabels([f"{n // 1000}k" if n >= 1000 else str(n) for n in ns],
+                                    fontsize=7)
     for i, q in enumerate(QUANTITIES):
         axes[i, 0].set_ylabel(QUANTITIES[q], fontsize=8)
     axes[-1, 0].set_ylabel(r"|$\Delta$ alpha ratio| per doubling", fontsize=8)
