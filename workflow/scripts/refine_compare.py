@@ -6,7 +6,6 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
     import pandas as pd
 
     from umbrella import refinement as R
-    from umbrella.meshio import atomic_path
 
     smk = snakemake  # noqa: F821
     a, b = pd.read_parquet(smk.input.jagged), pd.read_parquet(smk.input.exact)
@@ -14,6 +13,5 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
     fig = R.phase_diagrams_side_by_side(a, b, smk.params.run_keys, smk.params.ps, smk.params.band,
                                         labels, title=f"Fig. 3d ({smk.params.sweep}): "
                                         "mean alpha ratio; white lines: proper band")
-    with atomic_path(smk.output[0]) as tmp:
-        fig.savefig(tmp, dpi=130, format="png")
+    R.save_figure(fig, smk.output[0])
     log(f"{labels}")

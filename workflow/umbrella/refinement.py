@@ -255,3 +255,24 @@ def zero_crossings(runs, cut="linear", angle=30.0, quantity="alpha_ratio") -> pd
         z = float(x[k[0]] - y[k[0]] * (x[k[0] + 1] - x[k[0]]) / (y[k[0] + 1] - y[k[0]])) if len(k) else np.nan
         rows.append(dict(p=float(p), lambdaR=float(lR), lambda0_proper=z))
     return pd.DataFrame(rows)
+
+
+def save_figure(fig, path, dpi=130):
+    """PNG through :func:`umbrella.meshio.atomic_path` (temporary name, then rename)."""
+    from .meshio import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+
+
+def write_study(rows: pd.DataFrame, table_path, markdown_path, figure_path, tol=TOL, points=None):
+    """The study's outputs from its rows: :func:`summarise` as parquet, its Markdown
+    (:func:`markdown`) and :func:`figure`, each written atomically.  Returns the table."""
+    from .meshio import atomic_path, atomic_write_parquet
+
+    table = summarise(rows)
+    atomic_write_parquet(table, table_path)
+    with atomic_path(markdown_path) as tmp, open(tmp, "w") as fh_tmp:
+        fh_tmp.write(markdown(table, tol))
+    save_figure(figure(table, tol, points), figure_path)
+    return table
