@@ -15,7 +15,7 @@ refinement:
   compare_with: ../results/tables/runs.parquet
 
 mesh:
-  points_per_surface: 4000      # the alpha ratio moves < 0.02 per doubling from here (docs/refinement.md)
+  points_per_surface: 2000      # exact faces: the alpha ratio moves < 0.02 per doubling from 1000 on (docs/refinement.md)
   cut_faces: exact
   cross_neighbours: 3
   seed: 20251213
