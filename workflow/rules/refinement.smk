@@ -92,6 +92,7 @@ if config["refinement"]["compare_with"]:
             ps=[P.fmt(p) for p in config["sweeps"][config["figures"]["contractile"]]["p"]],
             band=config["metrics"]["proper_band"],
             mode=config["mesh"]["cut_faces"],
+            points=config["mesh"]["points_per_surface"],
         log:
             "results/logs/figures/compare/fig3d_jagged_vs_exact.log",
         conda:

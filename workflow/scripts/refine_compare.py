@@ -9,7 +9,8 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
 
     smk = snakemake  # noqa: F821
     a, b = pd.read_parquet(smk.input.jagged), pd.read_parquet(smk.input.exact)
-    labels = (R.study_label(a, "jagged"), R.study_label(b, smk.params.mode))
+    labels = (R.study_label(a, "jagged"),
+              f"{smk.params.points} points/surface, {smk.params.mode} cut faces")
     fig = R.phase_diagrams_side_by_side(a, b, smk.params.run_keys, smk.params.ps, smk.params.band,
                                         labels, title=f"Fig. 3d ({smk.params.sweep}): "
                                         "mean alpha ratio; white lines: proper band")

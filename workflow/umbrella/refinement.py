@@ -211,17 +211,19 @@ def phase_diagrams_side_by_side(runs_a, runs_b, keys, ps, band=(-0.1, 0.1), labe
             sub = summ[np.isclose(summ["p"].astype(float), float(p))]
             P.draw_heatmap(ax, sub.assign(converged=True), "alpha_ratio_mean", "alpha_ratio",
                            band=band, missing_text="n.c.")
-            ax.set_title(f"{label}\n{P.p_title(p)}", fontsize=7)
+            ax.set_title(P.p_title(p), fontsize=8)
         for ax in axes[row][1:]:
             ax.set_ylabel("")
+        axes[row][0].set_ylabel(f"{label}\n" + axes[row][0].get_ylabel(), fontsize=8)
     P._colorbar(fig, list(axes.ravel()), "alpha_ratio", cax=False, fraction=0.025, pad=0.02)
     fig.suptitle(title, fontsize=8)
     return fig
 
 
 def study_label(runs, mode: str) -> str:
-    """'<n> points/surface, <mode> cut faces' of a runs table: n from its cut runs'
-    n_points (both surfaces, less the wedge), rounded to 100."""
+    """'<n> points/surface, <mode> cut faces' of a jagged study's runs table: n from its
+    cut runs' n_points (both surfaces, less the wedge), rounded to 100.  (An exact mesh
+    has other counts: label it from its config.)"""
     cut = runs[runs["cut"] != "none"]
     n = np.median(cut["n_points"] / (2.0 * (1.0 - cut["angle"].astype(float) / 360.0)))
     return f"{int(round(float(n), -2))} points/surface, {mode} cut faces"
