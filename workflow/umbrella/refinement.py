@@ -210,7 +210,7 @@ def phase_diagrams_side_by_side(runs_a, runs_b, keys, ps, band=(-0.1, 0.1), labe
         for ax, p in zip(axes[row], ps):
             sub = summ[np.isclose(summ["p"].astype(float), float(p))]
             P.draw_heatmap(ax, sub.assign(converged=True), "alpha_ratio_mean", "alpha_ratio",
-                           band=band, missing_text="n.c.")
+                           band=band, missing_text="no run")
             ax.set_title(P.p_title(p), fontsize=8)
         for ax in axes[row][1:]:
             ax.set_ylabel("")
