@@ -1,0 +1,18 @@
+"""Snakemake adapter: Fig. 3d of the jagged study beside this (exact) study's."""
+
+from umbrella.jobs import open_log
+
+with open_log(snakemake.log[0]) as log:  # noqa: F821
+    import pandas as pd
+
+    from umbrella import refinement as R
+
+    smk = snakemake  # noqa: F821
+    a, b = pd.read_parquet(smk.input.jagged), pd.read_parquet(smk.input.exact)
+    labels = (R.study_label(a, "jagged"),
+              f"{smk.params.points} points/surface, {smk.params.mode} cut faces")
+    fig = R.phase_diagrams_side_by_side(a, b, smk.params.run_keys, smk.params.ps, smk.params.band,
+                                        labels, title=f"Fig. 3d ({smk.params.sweep}): "
+                                        "mean alpha ratio; white lines: proper band")
+    R.save_figure(fig, smk.output[0])
+    log(f"{labels}")

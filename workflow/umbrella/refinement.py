@@ -1,0 +1,280 @@
+"""Resolution study: does closure converge under mesh refinement? (docs/refinement.md)
+
+For each study point (a phase-diagram point: cut, angle, lambda0, lambdaR, p),
+each cut-face mode (``jagged`` = the paper's construction, ``exact`` =
+conforming cut faces, :func:`umbrella.mesh.apply_exact_cut`), each resolution
+(points per surface) and each replicate, one relaxation gives the alpha
+ratio, the height ratio and the rim radius ratio.  :func:`summarise` reduces
+them to mean +- std per (point, mode, resolution) with the successive
+differences of the means between consecutive resolutions;
+:func:`converged_from` says from which resolution on every successive
+difference stays within a tolerance.  Plain functions: the Snakemake rules
+(workflow/rules/refinement.smk) are thin adapters.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .geometry import profiles as _profiles
+
+QUANTITIES = {  # column -> label
+    "alpha_ratio": r"$\alpha_\mathrm{final}/\alpha_\mathrm{initial}$",
+    "height_ratio": r"$h_\mathrm{final}/h_\mathrm{initial}$",
+    "radius_rim_ratio": r"$r_\mathrm{rim,final}/r_\mathrm{rim,initial}$",
+}
+ROW_COLUMNS = ["point", "cut_faces", "points_per_surface", "mesh", "cut", "angle", "lambda0",
+               "lambdaR", "p", "alpha_initial", "alpha_final", *QUANTITIES, "converged",
+               "n_points", "wall_s"]
+TOL = 0.02  # convergence tolerance on the alpha ratio per doubling (issue 18)
+
+
+def study(cfg) -> dict:
+    """The study's settings from the validated config's ``refinement`` section:
+    ``points`` {name: dict(cut, angle, lambda0, lambdaR, p)}, ``resolutions``
+    (sorted points per surface), ``meshes`` {resolution: replicates} and
+    ``modes``."""
+    r = cfg["refinement"]
+    res = sorted(int(n) for n in r["resolutions"])
+    top = max(res)
+    meshes = {n: int(r["meshes_at_max"] if n == top else r["meshes"]) for n in res}
+    return dict(points=r["points"], resolutions=res, meshes=meshes, modes=list(r["modes"]),
+                tol=float(r["tol"]))
+
+
+def jobs(cfg):
+    """(points_per_surface, replicate) pairs of the study."""
+    st = study(cfg)
+    return [(n, i) for n in st["resolutions"] for i in range(st["meshes"][n])]
+
+
+def run_replicate(base: dict, cfg, mode: str, log=None) -> pd.DataFrame:
+    """Every study point on one base mesh in one cut-face mode: one row each.
+
+    The base mesh (:func:`umbrella.mesh.build_base_mesh`) is cut once per
+    distinct (cut, angle) and relaxed at each point with the config's
+    ``relax`` and ``metrics`` settings, exactly as a relaxation job does.
+    """
+    from .mesh import apply_cut
+    from .run import relax_run
+
+    mcfg = cfg["mesh"]
+    profs = _profiles(cfg["geometry"])
+    st = study(cfg)
+    meshes, rows = {}, []
+    for name, pt in st["points"].items():
+        ck = (pt["cut"], float(pt["angle"]))
+        if ck not in meshes:
+            meshes[ck] = apply_cut(base, ck[0], ck[1], pitch_deg=mcfg["spiral_pitch_deg"],
+                                   core=mcfg["spiral_core"],
+                                   cross_neighbours=mcfg["cross_neighbours"], cut_faces=mode,
+                                   profiles=profs)
+        key = dict(lambda0=float(pt["lambda0"]), lambdaR=float(pt["lambdaR"]), p=float(pt["p"]),
+                   cut=ck[0], angle=ck[1])
+        row, _ = relax_run(meshes[ck], {}, key, cfg["relax"], cfg["metrics"])
+        row.update(point=name, cut_faces=mode,
+                   points_per_surface=int(base["meta"]["points_per_surface"]),
+                   mesh=int(base["meta"]["index"]), cut=ck[0], angle=ck[1], **{
+                       k: key[k] for k in ("lambda0", "lambdaR", "p")})
+        if log:
+            log(f"{name} {mode} n={row['points_per_surface']} mesh {row['mesh']}: alpha ratio "
+                f"{row['alpha_ratio']:.4f} (alpha_initial {row['alpha_initial']:.3f}), "
+                f"converged {row['converged']}, {row['wall_s']:.1f} s")
+        rows.append({c: row[c] for c in ROW_COLUMNS})
+    return pd.DataFrame(rows, columns=ROW_COLUMNS)
+
+
+def summarise(rows: pd.DataFrame) -> pd.DataFrame:
+    """Mean, std (ddof 1; NaN for one replicate) and count per (point, cut_faces,
+    points_per_surface) of each quantity and of alpha_initial, plus ``d_<q>``:
+    the change of the mean from the previous (coarser) resolution (NaN at the
+    coarsest).  Rows whose solver did not converge are left out and counted in
+    ``not_converged``."""
+    ok = rows[rows["converged"].astype(bool)]
+    keys = ["point", "cut_faces", "points_per_surface"]
+    qs = ["alpha_initial", *QUANTITIES]
+    g = ok.groupby(keys, sort=True)
+    out = g[qs].agg(["mean", "std", "count"])
+    out.columns = [f"{q}_{s}" for q, s in out.columns]
+    out = out.reset_index()
+    nc = rows.groupby(keys)["converged"].apply(lambda c: int((~c.astype(bool)).sum()))
+    out = out.merge(nc.rename("not_converged").reset_index(), on=keys, how="right")
+    out = out.sort_values(keys).reset_index(drop=True)
+    for q in QUANTITIES:
+        out[f"d_{q}"] = out.groupby(["point", "cut_faces"])[f"{q}_mean"].diff()
+    return out
+
+
+def converged_from(table: pd.DataFrame, tol: float = TOL, quantity: str = "alpha_ratio"):
+    """{(point, cut_faces): smallest resolution n such that every successive
+    difference of ``quantity`` between n and any finer studied resolution is
+    within ``tol`` (None if the last one is not)}."""
+    out = {}
+    for (pt, mode), sub in table.groupby(["point", "cut_faces"]):
+        sub = sub.sort_values("points_per_surface")
+        n = sub["points_per_surface"].to_numpy()
+        d = np.abs(sub[f"d_{quantity}"].to_numpy(float))   # d[k]: step from n[k-1] to n[k]
+        good = [k for k in range(len(n)) if np.all(d[k + 1:] <= tol)]
+        out[(pt, mode)] = int(n[good[0]]) if len(n) > 1 and d[-1] <= tol else None
+    return out
+
+
+def markdown(table: pd.DataFrame, tol: float = TOL) -> str:
+    """The study table as Markdown: per point and mode, mean +- std (n replicates)
+    of each quantity per resolution and the successive difference of the alpha ratio."""
+    lines = []
+    conv = converged_from(table, tol)
+    for (pt, mode), sub in table.groupby(["point", "cut_faces"], sort=False):
+        c = conv[(pt, mode)]
+        lines += [f"### {pt}, {mode} (alpha ratio within {tol} per doubling from: "
+                  f"{c if c else 'not reached'})", "",
+                  "| points/surface | meshes | alpha_initial (deg) | alpha ratio | d alpha ratio "
+                  "| height ratio | rim radius ratio |", "|---|---|---|---|---|---|---|"]
+        for _, r in sub.sort_values("points_per_surface").iterrows():
+            def ms(q, f="{:.4f}"):
+                m, s = r[f"{q}_mean"], r[f"{q}_std"]
+                return f.format(m) + ("" if not np.isfinite(s) else " ± " + f.format(s))
+            d = r["d_alpha_ratio"]
+            lines.append(f"| {int(r['points_per_surface'])} | {int(r['alpha_ratio_count'])} | "
+                         f"{ms('alpha_initial', '{:.3f}')} | {ms('alpha_ratio')} | "
+                         f"{'' if not np.isfinite(d) else f'{d:+.4f}'} | {ms('height_ratio')} | "
+                         f"{ms('radius_rim_ratio')} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def figure(table: pd.DataFrame, tol: float = TOL, points: dict | None = None):
+    """Mean +- std of each quantity vs points per surface (log axis), one column
+    per study point (in the order of ``points``, the study's point settings, which
+    also title the columns), jagged and exact; the last row shows |successive
+    difference| of the alpha ratio with the tolerance as a dashed line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    pts = [p for p in (points or {}) if p in set(table["point"])] or list(
+        dict.fromkeys(table["point"]))
+    rows = [*QUANTITIES, "d_alpha_ratio"]
+    fig, axes = plt.subplots(len(rows), len(pts), figsize=(3.0 * len(pts), 2.2 * len(rows)),
+                             layout="constrained", squeeze=False, sharex=True)
+    style = {"jagged": dict(color="tab:red", marker="o"), "exact": dict(color="tab:blue", marker="s")}
+    for j, pt in enumerate(pts):
+        for mode, st in style.items():
+            sub = table[(table["point"] == pt) & (table["cut_faces"] == mode)].sort_values(
+                "points_per_surface")
+            if sub.empty:
+                continue
+            n = sub["points_per_surface"].to_numpy(float)
+            for i, q in enumerate(QUANTITIES):
+                axes[i, j].errorbar(n, sub[f"{q}_mean"], yerr=np.nan_to_num(sub[f"{q}_std"]),
+                                    capsize=2, ms=4, lw=1, label=mode, **st)
+            axes[-1, j].plot(n, np.abs(sub["d_alpha_ratio"]), lw=1, ms=4, label=mode, **st)
+        axes[-1, j].axhline(tol, color="k", ls="--", lw=0.8)
+        axes[-1, j].set_yscale("log")
+        st = (points or {}).get(pt)
+        axes[0, j].set_title(pt if st is None else (
+            f"{pt}: {st['cut']} {st['angle']:g}°\n$\\lambda_0$ {st['lambda0']:g}, "
+            f"$\\lambda_R$ {st['lambdaR']:g}, p {st['p']:g}"), fontsize=8)
+        axes[-1, j].set_xlabel("points per surface")
+        axes[-1, j].set_xscale("log")
+        ns = sorted(table["points_per_surface"].unique())
+        axes[-1, j].xaxis.set_major_locator(FixedLocator(ns))
+        axes[-1, j].xaxis.set_minor_locator(NullLocator())
+        axes[-1, j].set_xticklabels([f"{n // 1000}k" if n >= 1000 else str(n) for n in ns],
+                                    fontsize=7)
+    for i, q in enumerate(QUANTITIES):
+        axes[i, 0].set_ylabel(QUANTITIES[q], fontsize=8)
+    axes[-1, 0].set_ylabel(r"|$\Delta$ alpha ratio| per doubling", fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Resolution study: mean ± std over meshes; dashed: tolerance "
+                 f"{tol}", fontsize=9)
+    return fig
+
+
+def phase_diagrams_side_by_side(runs_a, runs_b, keys, ps, band=(-0.1, 0.1), labels=("a", "b"),
+                                title=""):
+    """Fig. 3d of two studies, one above the other: the mean alpha ratio per
+    (lambda0, lambdaR) for each p, from the runs tables ``runs_a`` and
+    ``runs_b`` at the same sweep ``keys`` (same colour scale, phase lines at
+    ``band``).  Uses the figure code's own heatmap (:func:`umbrella.plots.draw_heatmap`)."""
+    from . import plots as P
+
+    P._theme()
+    fig, axes = P.plt.subplots(2, len(ps), layout="constrained", squeeze=False,
+                               figsize=(2.3 * len(ps) + 1.2, 6.6))
+    for row, (runs, label) in enumerate(zip((runs_a, runs_b), labels)):
+        summ = P.sweep_summary(runs, keys)
+        for ax, p in zip(axes[row], ps):
+            sub = summ[np.isclose(summ["p"].astype(float), float(p))]
+            P.draw_heatmap(ax, sub.assign(converged=True), "alpha_ratio_mean", "alpha_ratio",
+                           band=band, missing_text="no run")
+            ax.set_title(P.p_title(p), fontsize=8)
+        for ax in axes[row][1:]:
+            ax.set_ylabel("")
+        axes[row][0].set_ylabel(f"{label}\n" + axes[row][0].get_ylabel(), fontsize=8)
+    P._colorbar(fig, list(axes.ravel()), "alpha_ratio", cax=False, fraction=0.025, pad=0.02)
+    fig.suptitle(title, fontsize=8)
+    return fig
+
+
+def study_label(runs, mode: str) -> str:
+    """'<n> points/surface, <mode> cut faces' of a jagged study's runs table: n from its
+    cut runs' n_points (both surfaces, less the wedge), rounded to 100.  (An exact mesh
+    has other counts: label it from its config.)"""
+    cut = runs[runs["cut"] != "none"]
+    n = np.median(cut["n_points"] / (2.0 * (1.0 - cut["angle"].astype(float) / 360.0)))
+    return f"{int(round(float(n), -2))} points/surface, {mode} cut faces"
+
+
+def point_means(runs, lambda0, lambdaR, p, cols=("alpha_ratio", "height_ratio", "radius_rim_ratio",
+                                                  "radius_widest_ratio", "c1_measured",
+                                                  "c2_measured")) -> pd.DataFrame:
+    """Mean over converged meshes of ``cols`` per (cut, angle) of the baseline-scene runs at
+    one (lambda0, lambdaR, p), with the number of meshes ``n``."""
+    r = runs[(runs["scene"] == "baseline") & runs["converged"].astype(bool)
+             & np.isclose(runs["lambda0"].astype(float), lambda0)
+             & np.isclose(runs["lambdaR"].astype(float), lambdaR)
+             & np.isclose(runs["p"].astype(float), p)]
+    g = r.groupby(["cut", "angle"])
+    return g[list(cols)].mean().join(g.size().rename("n")).reset_index()
+
+
+def zero_crossings(runs, cut="linear", angle=30.0, quantity="alpha_ratio") -> pd.DataFrame:
+    """Where the proper band lies: per (p, lambdaR), the lambda0 at which the mean
+    ``quantity`` over meshes crosses 0 (linear interpolation between grid points; NaN if
+    it does not change sign on the lambda0 grid) for the baseline-scene runs of one cut."""
+    r = runs[(runs["scene"] == "baseline") & (runs["cut"] == cut)
+             & np.isclose(runs["angle"].astype(float), angle) & runs["converged"].astype(bool)]
+    m = r.groupby(["p", "lambdaR", "lambda0"])[quantity].mean().reset_index()
+    rows = []
+    for (p, lR), sub in m.groupby(["p", "lambdaR"]):
+        sub = sub.sort_values("lambda0")
+        x, y = sub["lambda0"].to_numpy(float), sub[quantity].to_numpy(float)
+        k = np.flatnonzero(np.sign(y[:-1]) * np.sign(y[1:]) <= 0)
+        z = float(x[k[0]] - y[k[0]] * (x[k[0] + 1] - x[k[0]]) / (y[k[0] + 1] - y[k[0]])) if len(k) else np.nan
+        rows.append(dict(p=float(p), lambdaR=float(lR), lambda0_proper=z))
+    return pd.DataFrame(rows)
+
+
+def save_figure(fig, path, dpi=130):
+    """PNG through :func:`umbrella.meshio.atomic_path` (temporary name, then rename)."""
+    from .meshio import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+
+
+def write_study(rows: pd.DataFrame, table_path, markdown_path, figure_path, tol=TOL, points=None):
+    """The study's outputs from its rows: :func:`summarise` as parquet, its Markdown
+    (:func:`markdown`) and :func:`figure`, each written atomically.  Returns the table."""
+    from .meshio import atomic_path, atomic_write_parquet
+
+    table = summarise(rows)
+    atomic_write_parquet(table, table_path)
+    with atomic_path(markdown_path) as tmp, open(tmp, "w") as fh_tmp:
+        fh_tmp.write(markdown(table, tol))
+    save_figure(figure(table, tol, points), figure_path)
+    return table
