@@ -16,6 +16,11 @@ except C.ConfigError as err:
 config.clear()
 config.update(_cfg)
 
+# config `workdir` (e.g. config/converged.yaml): the whole results tree is written there
+if config["workdir"]:
+
+    workdir: config["workdir"]
+
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/meshes.smk"

@@ -6,10 +6,6 @@
 from umbrella import plots as P
 from umbrella import refinement as R
 
-# config `workdir` (e.g. config/converged.yaml): the whole results tree lives there
-if config["workdir"]:
-    workdir: config["workdir"]
-
 REFINE = R.study(config)
 REFINE_JOBS = R.jobs(config)
 REFINEMENT_TARGETS = [
