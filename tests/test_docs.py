@@ -31,8 +31,7 @@ DOCS = [ROOT / "README.md", ROOT / "config" / "README.md", *sorted((ROOT / "docs
 
 # Pages written in parallel on other branches (issues 14, 15, 17, 18): a link to one of
 # them is checked once it exists.  Empty this set once they are all merged.
-PENDING = {"docs/cluster.md", "docs/robustness.md", "docs/refinement.md", "docs/performance.md",
-           "docs/solver.md", "docs/extending.md"}
+PENDING = {"docs/robustness.md"}
 
 
 def section(text, heading):
