@@ -337,7 +337,7 @@ class _NS:
 
 
 def test_relax_job_fails_clearly_on_corrupt_mesh(saved_mesh, tmp_path):
-    """The relaxation job (what scripts/relax.py runs) names the bad file; its log says why."""
+    """The relaxation job (what umbrella.relax_cli runs) names the bad file; its log says why."""
     prefix = _copy_mesh(saved_mesh, tmp_path)
     IO.mesh_paths(prefix)["points"].write_bytes(b"\x00" * 100)
     smk = _NS(input=_NS(points=str(prefix) + ".points.parquet"),

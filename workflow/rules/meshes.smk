@@ -17,8 +17,8 @@ localrules:
 
 rule base_mesh:
     output:
-        points="results/meshes/base/mesh{mesh}.points.parquet",
-        triangles="results/meshes/base/mesh{mesh}.triangles.parquet",
+        points=PATHS.mesh_output("points", base=True),
+        triangles=PATHS.mesh_output("triangles", base=True),
     params:
         geometry=config["geometry"],
         mesh=config["mesh"],
@@ -34,12 +34,12 @@ rule base_mesh:
 
 rule cut_mesh:
     input:
-        points="results/meshes/base/mesh{mesh}.points.parquet",
-        triangles="results/meshes/base/mesh{mesh}.triangles.parquet",
+        points=PATHS.mesh_output("points", base=True),
+        triangles=PATHS.mesh_output("triangles", base=True),
     output:
-        points="results/meshes/{cut}_{angle}/mesh{mesh}.points.parquet",
-        springs="results/meshes/{cut}_{angle}/mesh{mesh}.springs.parquet",
-        triangles="results/meshes/{cut}_{angle}/mesh{mesh}.triangles.parquet",
+        points=PATHS.mesh_output("points"),
+        springs=PATHS.mesh_output("springs"),
+        triangles=PATHS.mesh_output("triangles"),
     params:
         mesh=config["mesh"],
         geometry=config["geometry"],

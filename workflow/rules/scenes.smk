@@ -20,29 +20,26 @@ if TRAJECTORY_SCENES:
         input:
             unpack(mesh_files),
         output:
-            row="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.row.parquet",
-            positions="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.positions.parquet",
-            frames="results/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.frames.parquet",
+            row=PATHS.run_output("row"),
+            positions=PATHS.run_output("positions"),
+            frames=PATHS.run_output("frames"),
         wildcard_constraints:
             scene="|".join(TRAJECTORY_SCENES),
         params:
-            scene=lambda wc: config["scenes"][wc.scene],
-            relax=config["relax"],
-            metrics=config["metrics"],
-            config_hash=lambda wc: C.run_hash(config, wc.scene),
+            job=relax_params,
         # as rule relax, plus writing the path
         threads: 1
         resources:
             mem_mb=lambda wc, attempt: 1000 * attempt,
             runtime=lambda wc, attempt: 5 * attempt,
         log:
-            "results/logs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.log",
+            PATHS.run_log(),
         benchmark:
-            "results/benchmarks/jobs/runs/{scene}/{cut}_{angle}/mesh{mesh}/l0_{lambda0}_lR_{lambdaR}_p_{p}.tsv"
+            PATHS.run_benchmark()
         conda:
             "../envs/umbrella.yaml"
-        script:
-            "../scripts/relax.py"
+        shell:
+            RELAX_CMD + " {output.frames:q}"
 
 
 for _sfig in SCENE_FIGURES:

@@ -17,10 +17,11 @@ from functools import cached_property
 
 import numpy as np
 
-from ..config import fmt, run_stem, runs_of_sweep, sweep_cuts
+from .. import paths
+from ..config import fmt, runs_of_sweep, sweep_cuts
 from ..tables import RUN_KEY
 
-MESH_PARTS = ("points", "springs", "triangles")
+MESH_PARTS = paths.MESH_PARTS
 
 # ============================================================================ selection (DAG time)
 
@@ -77,7 +78,7 @@ def series_keys(sw, mesh="0"):
 def mesh_stem(key):
     """``results/meshes/<cut>_<angle>/mesh<i>``: the prefix :func:`umbrella.meshio.load_mesh`
     reads, of the mesh a run key ``key`` relaxes."""
-    return f"results/meshes/{key['cut']}_{key['angle']}/mesh{key['mesh']}"
+    return paths.mesh_prefix(key)
 
 
 def mesh_files(keys):
@@ -88,7 +89,7 @@ def mesh_files(keys):
 
 def positions_files(keys):
     """Final-positions file of each run key."""
-    return [f"results/runs/{run_stem(k)}.positions.parquet" for k in keys]
+    return [paths.run_file(k, "positions") for k in keys]
 
 
 # ============================================================================ run rows
