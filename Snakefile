@@ -7,14 +7,30 @@
 from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
+from snakemake.logging import logger
 from umbrella import config as C
 
+# Snakemake has read the --configfile files already (keeping the last of duplicate
+# keys) and leaves nested --config values as strings: C.load reads the files again
+# strictly and types the --config values (docs/robustness.md).
+_notes = []
 try:
-    _cfg = C.load(Path(workflow.basedir) / "config" / "config.yaml", config)
+    _cfg = C.load(Path(workflow.basedir) / "config" / "config.yaml", config,
+                  files=workflow.overwrite_configfiles, overrides=workflow.config_settings.config,
+                  notes=_notes)
 except C.ConfigError as err:
     raise WorkflowError(f"invalid config: {err}")
 config.clear()
 config.update(_cfg)
+for _note in _notes:
+    logger.warning(f"config: {_note}")
+# a deleted row or mesh is rebuilt with everything made from it (Snakemake alone
+# would keep runs.parquet and the runs of a deleted mesh)
+_stale, _why = C.stale_outputs(config)
+for _note in _why:
+    logger.warning(_note)
+if _stale:
+    workflow.dag_settings.forcerun = frozenset(workflow.dag_settings.forcerun) | set(_stale)
 
 
 include: "workflow/rules/common.smk"

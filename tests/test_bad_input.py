@@ -475,12 +475,19 @@ def test_package_and_scripts_avoid(pattern, what):
     assert not hits, f"{what} used:\n" + "\n".join(hits)
 
 
+# what the package may use of PyYAML: the safe functions, and (config.load_yaml, which
+# composes a document to find duplicate keys before constructing it) the SafeLoader
+# and the node and error classes
+YAML_SAFE = ("safe_load", "safe_dump", "SafeLoader", "MappingNode", "SequenceNode", "ScalarNode",
+             "YAMLError")
+
+
 def test_yaml_is_read_with_safe_load_only():
     uses = [p for p in PY_FILES + SMK_FILES if "yaml." in _code(p)]
     for p in uses:
         for line in _code(p).splitlines():
             for m in re.finditer(r"yaml\.(\w+)", line):
-                assert m.group(1) in ("safe_load", "safe_dump"), f"{p.name}: yaml.{m.group(1)}"
+                assert m.group(1) in YAML_SAFE, f"{p.name}: yaml.{m.group(1)}"
 
 
 def test_no_shell_rules():

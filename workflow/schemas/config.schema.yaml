@@ -230,6 +230,9 @@ properties:
     description: named sweeps; the run grid is cut x angle x meshes x p x lambda0 x lambdaR
     type: object
     minProperties: 1
+    propertyNames:
+      description: sweep names become file names (results/figures/scenes/SWEEP_KIND.png)
+      pattern: "^[A-Za-z0-9_]+$"
     additionalProperties:
       type: object
       additionalProperties: false

@@ -28,12 +28,125 @@ class ConfigError(ValueError):
     """Invalid configuration; the message names the key and the accepted values."""
 
 
+# Limits of what a config may be (a config of the paper's study has ~400 values).
+MAX_VALUES = 100_000      # values once YAML aliases are expanded (an alias bomb expands to ~10^9)
+MAX_DEPTH = 32            # nesting levels
+NAME_MAX_BYTES = 255      # a file name component (ext4, xfs, apfs, ntfs)
+# the longest file name built from a name: scenes are directories themselves
+# (results/runs/SCENE/...); sweeps become results/figures/scenes/SWEEP_KIND.EXT
+_NAME_SUFFIX = {"scenes": "", "sweeps": "_trajectory.png"}
+
+
+def _duplicate_keys(node, parts=(), seen=None):
+    """Refuse a key given twice in one mapping of a composed YAML document (PyYAML
+    keeps the last one silently).  Each node is visited once, so aliases cost
+    nothing here; merge keys (``<<: *base``) may still be overridden."""
+    import yaml
+
+    seen = set() if seen is None else seen
+    if id(node) in seen:
+        return
+    seen.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        first = {}
+        for key, value in node.value:
+            if key.tag == "tag:yaml.org,2002:merge":
+                continue
+            name = key.value if isinstance(key, yaml.ScalarNode) else str(key.start_mark)
+            if isinstance(key, yaml.ScalarNode):
+                prev = first.setdefault((key.tag, key.value), key)
+                if prev is not key:
+                    raise ConfigError(
+                        f"{_path(list(parts + (name,)))}: key {name!r} is given twice (lines "
+                        f"{prev.start_mark.line + 1} and {key.start_mark.line + 1}); YAML would "
+                        "silently keep only the last; accepted: each key once")
+            _duplicate_keys(value, parts + (name,), seen)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _duplicate_keys(item, parts + (i,), seen)
+
+
 def load_yaml(path):
-    """``yaml.safe_load`` of a file (never a full loader)."""
+    """Safe YAML of a file (never a full loader), refusing duplicate keys and configs
+    with more than MAX_VALUES values or MAX_DEPTH levels once aliases are expanded.
+
+    Raises ConfigError naming the file (and line for duplicate keys)."""
     import yaml
 
     with open(path) as fh:
-        return yaml.safe_load(fh)
+        loader = yaml.SafeLoader(fh)
+        try:
+            node = loader.get_single_node()
+            if node is None:
+                return None
+            _duplicate_keys(node)
+            data = loader.construct_document(node)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {err}") from None
+        except yaml.YAMLError as err:
+            raise ConfigError(f"{path}: not valid YAML: {err}") from None
+        finally:
+            loader.dispose()
+    try:
+        check_size(data)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
+    return data
+
+
+def check_size(data):
+    """Refuse a config that is too big or deep to walk: YAML aliases share one object,
+    so a 600-byte file can stand for 10^9 values, and every walk of the loaded
+    object (validation, hashing) is exponential in the alias depth.  The walk here
+    stops after MAX_VALUES values."""
+    count = 0
+    stack = [(data, ())]
+    while stack:
+        node, parts = stack.pop()
+        count += 1
+        if count > MAX_VALUES:
+            raise ConfigError(f"{_path(list(parts))}: the config has more than {MAX_VALUES} values "
+                              "(YAML aliases counted as often as they are used); accepted: at most "
+                              f"{MAX_VALUES} values (an alias nested in aliases multiplies them)")
+        if len(parts) > MAX_DEPTH:
+            raise ConfigError(f"{_path(list(parts[:MAX_DEPTH]))}...: nested deeper than {MAX_DEPTH} "
+                              f"levels; accepted: at most {MAX_DEPTH}")
+        if isinstance(node, dict):
+            stack.extend((v, parts + (k,)) for k, v in node.items())
+        elif isinstance(node, (list, tuple)):
+            stack.extend((v, parts + (i,)) for i, v in enumerate(node))
+
+
+_FLOAT_RE = None
+
+
+def coerce_cli(value, top=True):
+    """Types of ``--config`` values: Snakemake parses a nested value such as
+    ``export='{ply: true}'`` with YAML's BaseLoader, so every leaf arrives as a
+    string ('true', '1.0e-6').  Each string leaf inside a mapping or list is read
+    again with ``yaml.safe_load`` (and a string like '1e-6' that is a number
+    in YAML 1.2 becomes a float); top-level values are Snakemake's (int, float,
+    bool or string) and stay."""
+    import re
+
+    import yaml
+
+    global _FLOAT_RE
+    if _FLOAT_RE is None:
+        _FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+    if isinstance(value, dict) or hasattr(value, "items"):
+        return {k: coerce_cli(v, top=False) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [coerce_cli(v, top=False) for v in value]
+    if top or not isinstance(value, str):
+        return value
+    try:
+        out = yaml.safe_load(value)
+    except yaml.YAMLError:
+        return value
+    if isinstance(out, str) and _FLOAT_RE.fullmatch(out.strip()):
+        return float(out)
+    return out if isinstance(out, (bool, int, float, str)) or out is None else value
 
 
 def schema():
@@ -88,7 +201,7 @@ def _describe(err):
         return f"unknown key {key!r}; accepted keys here: {', '.join(allowed) or '(none)'}"
     if v == "enum":
         return f"{where}: {err.instance!r} is not accepted; accepted values: {', '.join(map(str, err.validator_value))}"
-    if v == "pattern":  # only names are constrained by patterns (scene names: directories)
+    if v == "pattern":  # only names are constrained by patterns (scene and sweep names: file names)
         return (f"{where}: name {err.instance!r} is not accepted; accepted values: names of "
                 f"letters, digits and _ (pattern {err.validator_value})")
     if v == "oneOf":
@@ -144,6 +257,88 @@ def _check_path_spelling(cfg):
                         "9 decimals")
 
 
+def _short(name):
+    return repr(name) if len(name) <= 40 else f"{name[:30]!r}... ({len(name)} characters)"
+
+
+def _check_names(cfg):
+    """Scene and sweep names become file names: at most NAME_MAX_BYTES bytes per component."""
+    for section, suffix in _NAME_SUFFIX.items():
+        limit = NAME_MAX_BYTES - len(suffix)
+        for name in cfg[section]:
+            if len(name.encode()) > limit:
+                where = (f"results/runs/{{NAME}}/" if section == "scenes"
+                         else f"results/figures/scenes/{{NAME}}{suffix}")
+                raise ConfigError(f"{section}: name {_short(name)} is too long; accepted values: "
+                                  f"names of at most {limit} bytes (it becomes the file name "
+                                  f"{where}, and a file name has at most {NAME_MAX_BYTES} bytes)")
+
+
+SWEPT = ("angle", "p", "lambda0", "lambdaR")
+
+
+def _dedup_sweep_values(cfg, notes):
+    """One run per spelling: a value listed twice in a sweep is one run (the
+    duplicate is dropped, so fits and means count it once); two different values
+    with the same path spelling (0.825 and 0.8250000001) would silently be one
+    run too and are refused, within a sweep and across sweeps."""
+    spelled = {}
+    for name, sw in cfg["sweeps"].items():
+        for key in SWEPT:
+            kept = []
+            for i, v in enumerate(sw[key]):
+                s = fmt(v)
+                other = spelled.setdefault((key, s), (name, i, v))
+                if float(other[2]) != float(v):
+                    raise ConfigError(
+                        f"sweeps.{name}.{key}[{i}]: {v!r} and sweeps.{other[0]}.{key}[{other[1]}] = "
+                        f"{other[2]!r} are both spelled {s} in file names, so they would be one run; "
+                        "accepted values: numbers that differ within 9 decimals (give one of them)")
+                if any(float(k) == float(v) for k in kept):
+                    notes.append(f"sweeps.{name}.{key}: {v!r} is listed twice; it is one run")
+                    continue
+                kept.append(v)
+            sw[key] = kept
+
+
+# the cut each figure section draws (the schema's descriptions): a sweep whose
+# first cut is another would draw nothing or crash its panels
+FIGURE_CUTS = {"contractile": "linear", "extensile": "linear", "spiral": "spiral",
+               "linear15": "linear", "linear45": "linear"}
+
+
+def _check_figures(cfg):
+    """Figure sections name sweeps of the cut they draw; the example run and the
+    marked points are points of the contractile sweep (else they would be runs
+    that appear in no table)."""
+    figs, sweeps = cfg["figures"], cfg["sweeps"]
+    for fig, cut in FIGURE_CUTS.items():
+        name = figs.get(fig)
+        if name and sweep_cuts(sweeps[name])[0] != cut:
+            raise ConfigError(f"figures.{fig}: sweep {name!r} has cut {sweeps[name]['cut']!r}; "
+                              f"accepted values: sweeps whose (first) cut is {cut}")
+    name = figs.get("angles")
+    if name:
+        cuts = sweep_cuts(sweeps[name])
+        if "linear" not in cuts or not set(cuts) <= {"linear", "spiral"}:
+            raise ConfigError(f"figures.angles: sweep {name!r} has cut {sweeps[name]['cut']!r}; "
+                              "accepted values: sweeps with cut linear or [linear, spiral]")
+    name = figs.get("contractile")
+    if not name:
+        return
+    sw = sweeps[name]
+    have = {k: {fmt(v) for v in sw[k]} for k in ("lambda0", "lambdaR", "p")}
+    grid = (f"lambda0 in {sw['lambda0']}, lambdaR in {sw['lambdaR']}, p in {sw['p']} "
+            f"(sweep {name!r}, figures.contractile)")
+    if not all(fmt(v) in have[k] for k, v in zip(("lambda0", "lambdaR", "p"), figs["example"])):
+        raise ConfigError(f"figures.example: {figs['example']} is not a run of sweep {name!r}; "
+                          f"accepted values: [lambda0, lambdaR, p] with {grid}")
+    for i, pt in enumerate(figs["marked"]):
+        if not all(fmt(v) in have[k] for k, v in zip(("lambda0", "lambdaR"), pt)):
+            raise ConfigError(f"figures.marked[{i}]: {pt} is not a point of sweep {name!r}; "
+                              f"accepted values: [lambda0, lambdaR] with {grid}")
+
+
 def _check_outline(geometry):
     """Read and fit the outline CSV now, so a bad file stops the study before any job."""
     import csv
@@ -165,15 +360,19 @@ def _check_outline(geometry):
                           f"for a degree-{geometry['degree']} fit") from None
 
 
-def validate(cfg):
+def validate(cfg, notes=None):
     """Fill defaults and validate a config dict in place; return it.
 
-    Raises ConfigError naming the first offending key.
+    Raises ConfigError naming the first offending key.  A value given twice in
+    one sweep list is dropped (it is one run); ``notes`` (a list) receives one
+    line per such change.
     """
+    notes = [] if notes is None else notes
     import jsonschema
 
     if not isinstance(cfg, dict):
         raise ConfigError("config must be a mapping")
+    check_size(cfg)
     _check_finite(cfg)
     root = schema()
     fill_defaults(cfg, root, root)
@@ -204,6 +403,9 @@ def validate(cfg):
         if not 0 <= a < b <= 1:
             raise ConfigError(f"metrics.{key}: fractions of z_max must lie in [0, 1], got [{a}, {b}]")
     _check_path_spelling(cfg)
+    _check_names(cfg)
+    _dedup_sweep_values(cfg, notes)
+    _check_figures(cfg)
     _check_outline(cfg["geometry"])
     # a scene carries only the settings of the effects it uses, so that a
     # default of an unused effect is not a parameter of its runs (changing
@@ -215,21 +417,31 @@ def validate(cfg):
     return cfg
 
 
-def load(configfile=None, given=None):
+def load(configfile=None, given=None, files=(), overrides=None, notes=None):
     """The study's config: ``given`` (Snakemake's) or the shipped file, validated.
 
     Snakemake merges ``--configfile`` into ``configfile:`` key by key, so the
     Snakefile declares none: when the user gave a config with ``sweeps`` it is
     used alone; otherwise the shipped ``configfile`` is read and the given
     keys (``--config``) are laid over it.
+
+    Snakemake has read the ``--configfile`` ``files`` already, keeping the last of
+    duplicate keys: they are read again here with :func:`load_yaml` (which refuses
+    them).  ``overrides`` are the ``--config`` values; their nested leaves arrive
+    as strings and are typed again (:func:`coerce_cli`) over ``given``.
     """
+    for f in files:
+        load_yaml(f)
+    check_size(given or {})
     given = copy.deepcopy(dict(given or {}))
+    if overrides:
+        _deep_update(given, coerce_cli(dict(overrides)))
     if "sweeps" in given:
         cfg = given
     else:
         cfg = load_yaml(configfile) if configfile else {}
         _deep_update(cfg, given)
-    return validate(cfg)
+    return validate(cfg, notes)
 
 
 def _deep_update(base, extra):
@@ -255,13 +467,14 @@ def sweep_cuts(sw):
 
 def runs_of_sweep(sw):
     """Run keys (dicts of formatted strings) of one sweep."""
-    out = []
+    out = {}
     for cut, angle, i, p, l0, lR in itertools.product(sweep_cuts(sw), sw["angle"], range(sw["meshes"]),
                                                      sw["p"], sw["lambda0"], sw["lambdaR"]):
-        angle_s = "0" if cut == "none" else fmt(angle)
-        out.append(dict(scene=sw["scene"], cut=cut, angle=angle_s, mesh=str(i),
-                        lambda0=fmt(l0), lambdaR=fmt(lR), p=fmt(p)))
-    return out
+        angle_s = "0" if cut == "none" else fmt(angle)   # an uncut mesh has one "angle"
+        r = dict(scene=sw["scene"], cut=cut, angle=angle_s, mesh=str(i),
+                 lambda0=fmt(l0), lambdaR=fmt(lR), p=fmt(p))
+        out.setdefault(tuple(r.values()), r)            # each run once
+    return list(out.values())
 
 
 def all_runs(cfg):
@@ -297,3 +510,65 @@ def run_stem(r):
     """Path stem of a run below results/runs/."""
     return (f"{r['scene']}/{r['cut']}_{r['angle']}/mesh{r['mesh']}/"
             f"l0_{r['lambda0']}_lR_{r['lambdaR']}_p_{r['p']}")
+
+
+def mesh_stem(r):
+    """Path stem of a run's cut mesh below results/meshes/."""
+    return f"{r['cut']}_{r['angle']}/mesh{r['mesh']}"
+
+
+_RUN_PATH_RE = None
+
+
+def parse_run_path(path):
+    """``(root, key)`` of a run file ``ROOT/runs/<run_stem>.<part>.parquet`` (the
+    inverse of :func:`run_stem`; key values are the path's strings), or None when
+    the path does not follow the template."""
+    import re
+
+    global _RUN_PATH_RE
+    if _RUN_PATH_RE is None:
+        n = NUMBER_RE
+        _RUN_PATH_RE = re.compile(
+            rf"(?:(?P<root>.*)/)?runs/(?P<scene>[A-Za-z0-9_]+)/(?P<cut>linear|spiral|none)_"
+            rf"(?P<angle>{n})/mesh(?P<mesh>[0-9]+)/l0_(?P<lambda0>{n})_lR_(?P<lambdaR>{n})_p_"
+            rf"(?P<p>{n})\.[a-z]+\.parquet")
+    m = _RUN_PATH_RE.fullmatch(str(path).replace("\\", "/"))
+    if not m:
+        return None
+    d = m.groupdict()
+    return d.pop("root") or ".", {k: d[k] for k in ("scene", "cut", "angle", "mesh", "lambda0",
+                                                    "lambdaR", "p")}
+
+
+def stale_outputs(cfg, root="results"):
+    """Outputs Snakemake would keep although an input they were made from is gone.
+
+    Snakemake reruns a job only for a missing output that a job it already
+    reruns needs: a deleted row file leaves runs.parquet (and the tables and
+    figures after it) in place, a deleted mesh leaves its runs.  Returns
+    ``(paths, reasons)``: the run rows whose mesh or final positions are
+    missing, and runs.parquet when a row is missing; forcing these
+    (``--forcerun``) rebuilds exactly what is missing and what depends on it.
+    """
+    import os
+
+    root = str(root)
+    paths, reasons = [], []
+    rows_missing = []
+    for r in all_runs(cfg):
+        stem = f"{root}/runs/{run_stem(r)}"
+        row = f"{stem}.row.parquet"
+        if not os.path.exists(row):
+            rows_missing.append(row)
+            continue
+        mesh = [f"{root}/meshes/{mesh_stem(r)}.{part}.parquet" for part in ("points", "springs", "triangles")]
+        gone = [p for p in mesh + [f"{stem}.positions.parquet"] if not os.path.exists(p)]
+        if gone:
+            paths.append(row)
+            reasons.append(f"{gone[0]} is missing: rerunning {row}")
+    table = f"{root}/tables/runs.parquet"
+    if rows_missing and os.path.exists(table):
+        paths.append(table)
+        reasons.append(f"{rows_missing[0]} is missing ({len(rows_missing)} rows in all): rebuilding {table}")
+    return paths, reasons

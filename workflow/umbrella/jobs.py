@@ -8,6 +8,7 @@ pyarrow/pandas but never open3d or matplotlib.
 from __future__ import annotations
 
 import contextlib
+from pathlib import Path
 import time
 import traceback
 
@@ -92,23 +93,64 @@ def relax_job(smk, log):
 
 
 def gather_rows(paths, out_path):
-    """Concatenate one-row run tables (same schema) into one Parquet file."""
+    """Concatenate one-row run tables (same schema) into one Parquet file.
+
+    Each file must hold exactly one row following the table contract
+    (:func:`umbrella.tables.check_row`); a file whose path follows the run
+    template (:func:`umbrella.config.parse_run_path`) must hold the run its path
+    names, computed from the mesh now at that run's mesh path (``mesh_hash``).
+    Nothing is written unless every row passes.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from .meshio import atomic_write_parquet
-    from .tables import arrow_schema
+    from .config import mesh_stem, parse_run_path
+    from .meshio import HASH_KEY, atomic_write_parquet
+    from .tables import RUN_KEY, arrow_schema, check_row, row_key
 
     want = arrow_schema()
-    tables = []
+    tables, seen = [], {}
     for p in paths:
         try:
             t = pq.read_table(p)
         except Exception as err:  # noqa: BLE001 - report which file is bad
             raise ValueError(f"run table {p} is missing or corrupt: {err}") from err
         if t.schema.names != want.names:
-            raise ValueError(f"run table {p} has columns {t.schema.names}, expected {want.names}")
+            raise ValueError(f"run table {p} has columns {t.schema.names}, expected {want.names} "
+                             "(a row of an older version: delete it and rerun its relaxation)")
+        if t.num_rows != 1:
+            raise ValueError(f"run table {p} has {t.num_rows} rows, expected 1")
+        row = t.to_pylist()[0]
+        check_row(row, p)
+        key = row_key(row)
+        parsed = parse_run_path(p)
+        if parsed is not None:
+            root, path_key = parsed
+            if key != tuple(path_key[k] for k in RUN_KEY):
+                raise ValueError(f"run table {p} holds the run {dict(zip(RUN_KEY, key))} but its path "
+                                 f"names {path_key}: the file was copied or moved; delete it and rerun")
+            mesh = Path(root) / "meshes" / f"{mesh_stem(path_key)}.points.parquet"
+            stored = _stored_hash(mesh, HASH_KEY)
+            if stored is not None and row["mesh_hash"] is not None and stored != row["mesh_hash"]:
+                raise ValueError(f"run table {p} was computed from a mesh with hash {row['mesh_hash']}, "
+                                 f"but {mesh} now has hash {stored}: delete the row and rerun it")
+        if key in seen:
+            raise ValueError(f"run tables {seen[key]} and {p} hold the same run {dict(zip(RUN_KEY, key))}")
+        seen[key] = p
         tables.append(t.cast(want))
     table = pa.concat_tables(tables) if tables else want.empty_table()
     atomic_write_parquet(table, out_path)
     return table.num_rows
+
+
+def _stored_hash(points_path, key):
+    """The content hash stored in a mesh points file's metadata (None if absent)."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    if not Path(points_path).is_file():
+        return None
+    meta = pq.read_schema(points_path).metadata or {}
+    raw = meta.get(key.encode())
+    return json.loads(raw) if raw is not None else None

@@ -129,6 +129,63 @@ def read_parquet_checked(path, columns=None) -> tuple[pd.DataFrame, dict]:
     return table.to_pandas(), meta
 
 
+HASH_KEY = "content_hash"   # meta entry: content_hash() of the mesh as written
+
+
+def content_hash(tables: dict, meta: dict) -> str:
+    """SHA-256 (16 hex digits) of a mesh's content: every column of every part (name,
+    kind and values) and every meta entry but the hash itself.  Stored in the
+    points file's meta by :func:`save_mesh` / :func:`save_base` and checked by the
+    loaders, so an edited mesh file (data or meta, e.g. ``R``) is refused, and
+    copied into each run's row (``mesh_hash``) as the provenance of its mesh."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for part in sorted(tables):
+        df = tables[part]
+        for col in df.columns:
+            v = df[col].to_numpy()
+            if v.dtype.kind == "b":
+                data, kind = v.astype(np.uint8).tobytes(), "b"
+            elif v.dtype.kind in "iu":
+                data, kind = v.astype(np.int64).tobytes(), "i"
+            elif v.dtype.kind == "f":
+                data, kind = v.astype(np.float64).tobytes(), "f"
+            else:
+                data, kind = "\0".join(map(str, v)).encode(), "s"
+            h.update(f"{part}.{col}:{kind}:{len(v)}:".encode())
+            h.update(data)
+    rest = {k: v for k, v in (meta or {}).items() if k != HASH_KEY}
+    h.update(json.dumps(rest, sort_keys=True, default=_json_default).encode())
+    return h.hexdigest()[:16]
+
+
+def mesh_hash(mesh: dict) -> str:
+    """The content hash of a cut mesh: the one :func:`load_mesh` checked, else computed
+    (a mesh built in memory carries its base's hash in the meta it copied)."""
+    if "content_hash" in mesh:
+        return mesh["content_hash"]
+    cols = {"points": POINT_COLUMNS, "springs": SPRING_COLUMNS, "triangles": TRIANGLE_COLUMNS}
+    return content_hash({k: mesh[k][c] for k, c in cols.items()}, mesh.get("meta", {}))
+
+
+def _with_hash(tables, meta):
+    return {**(meta or {}), HASH_KEY: content_hash(tables, meta)}
+
+
+def _check_hash(tables, meta, path):
+    """Refuse a mesh whose stored content hash does not match its content; meshes
+    written before hashes were stored get the computed one."""
+    got = content_hash(tables, meta)
+    want = meta.get(HASH_KEY)
+    if want is not None and want != got:
+        raise ValueError(f"{path}: mesh content does not match its recorded hash ({want} stored, "
+                         f"{got} now): the mesh files were changed after they were written; "
+                         "delete them and rerun to rebuild the mesh")
+    meta[HASH_KEY] = got
+    return meta
+
+
 def mesh_paths(prefix, parts=("points", "springs", "triangles")) -> dict:
     """``{part: Path(f"{prefix}.{part}.parquet")}``."""
     return {p: Path(f"{prefix}.{p}.parquet") for p in parts}
@@ -141,14 +198,15 @@ def save_mesh(mesh: dict, prefix) -> None:
     (which carries ``meta``) last, each atomically.
     """
     paths = mesh_paths(prefix)
-    for part, cols in (("springs", SPRING_COLUMNS), ("triangles", TRIANGLE_COLUMNS),
-                       ("points", POINT_COLUMNS)):
-        df = mesh[part]
-        missing = [c for c in cols if c not in df.columns]
+    cols = {"springs": SPRING_COLUMNS, "triangles": TRIANGLE_COLUMNS, "points": POINT_COLUMNS}
+    for part, want in cols.items():
+        missing = [c for c in want if c not in mesh[part].columns]
         if missing:
             raise ValueError(f"mesh {part} lacks columns {missing}")
-        atomic_write_parquet(df[cols], paths[part],
-                             mesh.get("meta", {}) if part == "points" else None)
+    tables = {part: mesh[part][want] for part, want in cols.items()}
+    meta = _with_hash(tables, mesh.get("meta", {}))
+    for part in cols:
+        atomic_write_parquet(tables[part], paths[part], meta if part == "points" else None)
 
 
 def load_mesh(prefix) -> dict:
@@ -157,15 +215,19 @@ def load_mesh(prefix) -> dict:
     points, meta = read_parquet_checked(paths["points"], POINT_COLUMNS)
     springs, _ = read_parquet_checked(paths["springs"], SPRING_COLUMNS)
     triangles, _ = read_parquet_checked(paths["triangles"], TRIANGLE_COLUMNS)
-    return dict(points=points, springs=springs, triangles=triangles, meta=meta)
+    tables = dict(points=points[POINT_COLUMNS], springs=springs[SPRING_COLUMNS],
+                  triangles=triangles[TRIANGLE_COLUMNS])
+    meta = _check_hash(tables, meta, paths["points"])
+    return dict(points=points, springs=springs, triangles=triangles, meta=meta,
+                content_hash=meta[HASH_KEY])
 
 
 def save_base(base: dict, prefix) -> None:
     """Write an uncut base mesh (points, triangles, meta) under ``prefix``."""
     paths = mesh_paths(prefix, ("points", "triangles"))
-    atomic_write_parquet(base["triangles"][TRIANGLE_COLUMNS], paths["triangles"])
-    atomic_write_parquet(base["points"][BASE_POINT_COLUMNS], paths["points"],
-                         base.get("meta", {}))
+    tables = dict(points=base["points"][BASE_POINT_COLUMNS], triangles=base["triangles"][TRIANGLE_COLUMNS])
+    atomic_write_parquet(tables["triangles"], paths["triangles"])
+    atomic_write_parquet(tables["points"], paths["points"], _with_hash(tables, base.get("meta", {})))
 
 
 def load_base(prefix) -> dict:
@@ -173,4 +235,6 @@ def load_base(prefix) -> dict:
     paths = mesh_paths(prefix, ("points", "triangles"))
     points, meta = read_parquet_checked(paths["points"], BASE_POINT_COLUMNS)
     triangles, _ = read_parquet_checked(paths["triangles"], TRIANGLE_COLUMNS)
+    meta = _check_hash(dict(points=points[BASE_POINT_COLUMNS], triangles=triangles[TRIANGLE_COLUMNS]),
+                       meta, paths["points"])
     return dict(points=points, triangles=triangles, meta=meta)

@@ -160,6 +160,39 @@ def rim_stretch(x0, x1, rim, nbins=90):
     return length(x1) / L0 if L0 > 0 else float("nan")
 
 
+def mesh_spacing(mesh) -> float:
+    """Median initial length of the surface springs (outer and inner) of a cut mesh."""
+    pts, sp = mesh["points"], mesh["springs"]
+    x = pts[["x", "y", "z"]].to_numpy(float)
+    on = np.isin(sp["kind"].to_numpy(), SURFACES)
+    i, j = sp["i"].to_numpy()[on], sp["j"].to_numpy()[on]
+    return float(np.median(np.linalg.norm(x[i] - x[j], axis=1)))
+
+
+RESOLUTION_FACTOR = 4.0
+
+
+def angle_bound_deg(spacing, r_tip):
+    """Bound on the discretisation error of a measured cut angle, degrees.
+
+    Each tip mean lies within one spacing h of its cut face (h/r_tip radians at
+    the tips' radius r_tip, each of two sides) and the centre point within h of
+    the axis (moving the vertex of an angle between points at distance r_tip by
+    h changes it by up to 2 h/r_tip): 4 h/r_tip in all.  Measured on the Clytia
+    meshes (400-2000 points per surface, cuts 10-180 deg, linear and spiral),
+    |alpha_initial - alpha0| stayed within 0.4-3.7 h/r_tip.
+    """
+    return float(np.degrees(RESOLUTION_FACTOR * spacing / r_tip))
+
+
+def cut_resolved(alpha0_deg, alpha_initial_deg, spacing, r_tip):
+    """The mesh resolves the cut: the cut is wider than :func:`angle_bound_deg` and its
+    measured initial angle is within that bound of alpha0 (a 5 deg cut at 500 points
+    per surface measured 47.9 deg)."""
+    bound = angle_bound_deg(spacing, r_tip)
+    return bool(alpha0_deg > bound and abs(alpha_initial_deg - alpha0_deg) <= bound)
+
+
 def closure_class(alpha_ratio, proper_band=(-0.1, 0.1)):
     """'proper' if the ratio is within ``proper_band``, 'under' above, 'over' below."""
     if not np.isfinite(alpha_ratio):
@@ -172,13 +205,14 @@ def closure_class(alpha_ratio, proper_band=(-0.1, 0.1)):
 
 
 def compute(points, x_final, cut, alpha0_deg, pitch_deg=45.0, core=0.1, R=None,
-            tip_z=(0.02, 0.2), widest_dz=0.03, proper_band=(-0.1, 0.1), align=True):
+            tip_z=(0.02, 0.2), widest_dz=0.03, proper_band=(-0.1, 0.1), align=True, spacing=None):
     """All metrics of a relaxation, as a flat dict of table columns.
 
     ``points`` is the mesh's points table (x, y, z, surface, cut_edge) in id
     order; ``x_final`` the relaxed positions (n,3).  Ratios are final/initial
     per surface, and their mean over the two surfaces (the paper's averages).
-    Angles in degrees.
+    Angles in degrees.  With the mesh ``spacing`` (:func:`mesh_spacing`) the row
+    also says whether the mesh resolves the cut (``cut_resolved``).
     """
     x0 = points[["x", "y", "z"]].to_numpy(float)
     x1 = np.asarray(x_final, float)
@@ -218,6 +252,13 @@ def compute(points, x_final, cut, alpha0_deg, pitch_deg=45.0, core=0.1, R=None,
         row.update(alpha_initial=nan, alpha_final=nan, alpha_ratio=nan, d3d_ratio=nan,
                    d2d_ratio=nan)
     row["closure_class"] = closure_class(row["alpha_ratio"], proper_band) if cut != "none" else "uncut"
+    if spacing is not None:
+        if cut == "none":
+            row["cut_resolved"] = True
+        else:
+            tips = np.concatenate([np.r_[sets[s]["left"], sets[s]["right"]] for s in SURFACES])
+            r_tip = float(np.mean(np.hypot(x0[tips, 0], x0[tips, 1])))
+            row["cut_resolved"] = cut_resolved(alpha0_deg, row["alpha_initial"], spacing, r_tip)
     # physical meaning of the closure-law constants: c2 = rho (final rim
     # radius), c1 = k R - rho with k the rim material's circumferential stretch
     rim_r0 = float(np.mean([m0[s]["radius_rim"] for s in SURFACES]))

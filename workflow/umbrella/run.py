@@ -12,10 +12,12 @@ import numpy as np
 
 from . import __version__
 from .energy import Model, Springs
+from .meshio import mesh_hash
 from .metrics import compute as compute_metrics
+from .metrics import mesh_spacing
 from .solvers import relax
 from .strain import StrainField, rest_lengths
-from .tables import RUN_COLUMNS
+from .tables import RUN_COLUMNS, settle_row
 
 KINDS = ("outer", "inner", "cross")
 
@@ -103,7 +105,8 @@ def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None)
     alpha0 = float(meta.get("alpha0_deg", key.get("angle", 0.0)))
     common = dict(cut=cut, alpha0_deg=alpha0, pitch_deg=float(meta.get("pitch_deg", 45.0)),
                   core=float(meta.get("core", 0.1)), R=R, widest_dz=metrics_cfg.get("widest_dz", 0.03),
-                  proper_band=tuple(metrics_cfg.get("proper_band", (-0.1, 0.1))))
+                  proper_band=tuple(metrics_cfg.get("proper_band", (-0.1, 0.1))),
+                  spacing=mesh_spacing(mesh))
     try:
         row = compute_metrics(mesh["points"], res.x, tip_z=tuple(metrics_cfg.get("tip_z", (0.02, 0.2))),
                               **common)
@@ -118,9 +121,12 @@ def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None)
         # row says so (closure_class 'undefined') instead of failing the sweep
         row = {k: float("nan") for k, v in RUN_COLUMNS.items() if v[0] == "float64" and k not in key}
         row["closure_class"] = "undefined"
+        row["cut_resolved"] = cut == "none"
         note = f"; metrics undefined: {err}"
     row.update(solver=solver, converged=bool(res.success), message=res.message + note,
                iterations=int(res.nit), max_force=float(res.max_force), energy=float(res.energy),
                energy_initial=float(E0), wall_s=float(res.wall_s),
                n_points=int(len(x0)), n_springs=int(len(mesh["springs"])), version=__version__)
+    row["mesh_hash"] = mesh_hash(mesh)
+    settle_row(row)
     return row, res

@@ -51,7 +51,11 @@ RUN_COLUMNS = {
     "radius_widest_ratio": ("float64", "", "mean radius of the widest band, final/initial, mean of surfaces"),
     "radius_widest_ratio_outer": ("float64", "", "widest radius ratio, exumbrella"),
     "radius_widest_ratio_inner": ("float64", "", "widest radius ratio, subumbrella"),
-    "closure_class": ("string", "", "under | proper | over (alpha_ratio vs metrics.proper_band); uncut"),
+    "closure_class": ("string", "", "under | proper | over (alpha_ratio vs metrics.proper_band); uncut; "
+                      "undefined (no metrics); unconverged (solver did not converge: no class)"),
+    "cut_resolved": ("bool", "", "the mesh resolves the cut: alpha0 and |alpha_initial - alpha0| within "
+                     "the angle bound 4 h/r_tip deg (h median surface spring length, r_tip mean tip "
+                     "radius); true when uncut"),
     "rim_radius_initial": ("float64", "length", "rim radius R before relaxation"),
     "rim_radius_final": ("float64", "length", "rim radius rho after relaxation (c2's meaning)"),
     "rim_stretch": ("float64", "", "circumferential stretch k of the rim material"),
@@ -59,8 +63,39 @@ RUN_COLUMNS = {
     "c2_measured": ("float64", "length", "rho measured from the run (c2's meaning)"),
     "alpha_ratio_wide_tips": ("float64", "", "alpha ratio with the tip interval metrics.tip_z_wide (Supp. S2b)"),
     "config_hash": ("string", "", "hash of every config value the run depends on"),
+    "mesh_hash": ("string", "", "content hash of the cut mesh the run read (meshio.content_hash)"),
     "version": ("string", "", "umbrella package version"),
 }
+
+# closure_class of a row whose solver did not converge: its last state is no
+# equilibrium, so it is not classed (and summaries use converged rows only)
+UNCONVERGED = "unconverged"
+
+
+def settle_row(row: dict) -> dict:
+    """The contract's rule for a finished row: an unconverged run gets no closure class."""
+    if not row.get("converged"):
+        row["closure_class"] = UNCONVERGED
+    return row
+
+
+def row_key(row: dict) -> tuple:
+    """A row's :data:`RUN_KEY` as the strings of its path (umbrella.config.run_stem)."""
+    from .config import fmt
+
+    def num(v):
+        return str(v) if v is None else fmt(v)
+
+    return (str(row["scene"]), str(row["cut"]), "0" if row["cut"] == "none" else num(row["angle"]),
+            str(row["mesh"]), num(row["lambda0"]), num(row["lambdaR"]), num(row["p"]))
+
+
+def check_row(row: dict, where="row"):
+    """Raise ValueError naming ``where`` when a row breaks the contract's rules."""
+    if row.get("converged") is False and row.get("closure_class") != UNCONVERGED:
+        raise ValueError(f"{where}: converged is false but closure_class is "
+                         f"{row.get('closure_class')!r}; accepted: {UNCONVERGED!r} (rerun the relaxation)")
+
 
 # Columns whose values legitimately differ between identical reruns.
 TIMING_COLUMNS = ("wall_s",)
