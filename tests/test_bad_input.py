@@ -483,9 +483,10 @@ YAML_SAFE = ("safe_load", "safe_dump", "SafeLoader", "MappingNode", "SequenceNod
 
 
 def test_yaml_is_read_with_safe_load_only():
-    uses = [p for p in PY_FILES + SMK_FILES if "yaml." in _code(p)]
+    uses = [p for p in PY_FILES + SMK_FILES if "yaml." in _code_no_strings(p)]
+    assert uses
     for p in uses:
-        for line in _code(p).splitlines():
+        for line in _code_no_strings(p).splitlines():
             for m in re.finditer(r"yaml\.(\w+)", line):
                 assert m.group(1) in YAML_SAFE, f"{p.name}: yaml.{m.group(1)}"
 

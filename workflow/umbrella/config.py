@@ -66,32 +66,48 @@ def _duplicate_keys(node, parts=(), seen=None):
             _duplicate_keys(item, parts + (i,), seen)
 
 
+def _json_pairs(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise ConfigError(f"key {k!r} is given twice in one object; JSON readers keep only "
+                              "the last; accepted: each key once")
+        out[k] = v
+    return out
+
+
 def load_yaml(path):
-    """Safe YAML of a file (never a full loader), refusing duplicate keys and configs
-    with more than MAX_VALUES values or MAX_DEPTH levels once aliases are expanded.
-
-    Raises ConfigError naming the file (and line for duplicate keys)."""
-    import yaml
-
-    with open(path) as fh:
-        loader = yaml.SafeLoader(fh)
-        try:
-            node = loader.get_single_node()
-            if node is None:
-                return None
-            _duplicate_keys(node)
-            data = loader.construct_document(node)
-        except ConfigError as err:
-            raise ConfigError(f"{path}: {err}") from None
-        except yaml.YAMLError as err:
-            raise ConfigError(f"{path}: not valid YAML: {err}") from None
-        finally:
-            loader.dispose()
+    """Safe YAML (or JSON) of a file (never a full loader), refusing duplicate keys and
+    configs with more than MAX_VALUES values or MAX_DEPTH levels once aliases are
+    expanded.  Raises ConfigError naming the file (and the lines of a duplicate key)."""
+    text = Path(path).read_text(encoding="utf-8")
     try:
+        data = _parse(text)
         check_size(data)
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
     return data
+
+
+def _parse(text):
+    """JSON first, then YAML, as Snakemake reads a config file."""
+    import yaml
+
+    try:
+        return json.loads(text, object_pairs_hook=_json_pairs)
+    except json.JSONDecodeError:
+        pass
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _duplicate_keys(node)
+        return loader.construct_document(node)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"not valid YAML: {err}") from None
+    finally:
+        loader.dispose()
 
 
 def check_size(data):
