@@ -1,0 +1,323 @@
+"""Files of issue 15: rows checked against their paths, meshes against their content
+hash, unconverged and unresolved runs said so in their rows, deleted intermediates
+rebuilt, and the documented recovery after ``kill -9`` (docs/robustness.md).
+"""
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from umbrella import config as C
+from umbrella import jobs
+from umbrella import meshio as IO
+from umbrella import metrics as MX
+from umbrella.mesh import apply_cut
+from umbrella.run import relax_run
+from umbrella.tables import RUN_COLUMNS, UNCONVERGED, row_table, summarise
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+KEY = dict(scene="baseline", cut="linear", angle=30.0, mesh=0, lambda0=0.8, lambdaR=0.9, p=1.0)
+
+
+# ----------------------------------------------------------------------------- mesh hash
+
+def _save(mesh, tmp_path, name="mesh0"):
+    prefix = tmp_path / name
+    IO.save_mesh(mesh, prefix)
+    return prefix
+
+
+def test_mesh_hash_covers_content(tmp_path, small_linear30):
+    """The stored hash is the hash of what is in the files: the mesh as built (in memory)
+    and as read back hash alike, and a different mesh hashes differently."""
+    loaded = IO.load_mesh(_save(small_linear30, tmp_path))
+    assert IO.mesh_hash(loaded) == IO.mesh_hash(small_linear30) == loaded["meta"][IO.HASH_KEY]
+    edited = {**small_linear30, "meta": {**small_linear30["meta"], "R": 150.0}}
+    assert IO.mesh_hash(edited) != IO.mesh_hash(small_linear30)
+    moved = {**small_linear30, "points": small_linear30["points"].assign(z=small_linear30["points"]["z"] + 1e-9)}
+    assert IO.mesh_hash(moved) != IO.mesh_hash(small_linear30)
+
+
+def _rewrite_points(prefix, edit_df=None, edit_meta=None):
+    """Rewrite the points file with edited data or meta (keeping the stored hash)."""
+    path = IO.mesh_paths(prefix)["points"]
+    df, meta = IO.read_parquet_checked(path)
+    if edit_df:
+        edit_df(df)
+    if edit_meta:
+        edit_meta(meta)
+    IO.atomic_write_parquet(df, path, meta)
+
+
+@pytest.mark.parametrize("what", ["meta_R", "coordinate"])
+def test_edited_mesh_is_refused(tmp_path, small_linear30, what):
+    """R 208 -> 150 in the metadata changed results with the same config_hash; now the
+    loader (every relaxation's first step) refuses the file."""
+    prefix = _save(small_linear30, tmp_path)
+    if what == "meta_R":
+        _rewrite_points(prefix, edit_meta=lambda m: m.update(R=150.0))
+    else:
+        _rewrite_points(prefix, edit_df=lambda d: d.__setitem__("x", d["x"] + np.r_[1e-9, np.zeros(len(d) - 1)]))
+    with pytest.raises(ValueError, match=r"mesh0\.points\.parquet: mesh content does not match its "
+                                         r"recorded hash.*delete them and rerun"):
+        IO.load_mesh(prefix)
+
+
+def test_edited_springs_are_refused(tmp_path, small_linear30):
+    prefix = _save(small_linear30, tmp_path)
+    path = IO.mesh_paths(prefix)["springs"]
+    df = pd.read_parquet(path)
+    IO.atomic_write_parquet(df.iloc[:-1], path)
+    with pytest.raises(ValueError, match="does not match its recorded hash"):
+        IO.load_mesh(prefix)
+
+
+def test_mesh_without_stored_hash_loads(tmp_path, small_linear30):
+    """A mesh written before hashes were stored loads and gets its computed hash."""
+    prefix = _save(small_linear30, tmp_path)
+    _rewrite_points(prefix, edit_meta=lambda m: m.pop(IO.HASH_KEY))
+    assert IO.load_mesh(prefix)["content_hash"] == IO.mesh_hash(small_linear30)
+
+
+def test_base_mesh_hash(tmp_path, small_base):
+    IO.save_base(small_base, tmp_path / "b")
+    assert IO.HASH_KEY in IO.load_base(tmp_path / "b")["meta"]
+    path = IO.mesh_paths(tmp_path / "b", ("points",))["points"]
+    df, meta = IO.read_parquet_checked(path)
+    IO.atomic_write_parquet(df, path, {**meta, "R": 1.0})
+    with pytest.raises(ValueError, match="does not match its recorded hash"):
+        IO.load_base(tmp_path / "b")
+
+
+# ----------------------------------------------------------------------------- rows
+
+@pytest.fixture(scope="module")
+def unconverged(small_linear30):
+    """One Newton iteration: certainly not converged."""
+    return relax_run(small_linear30, {}, KEY, {"solver": "newton", "max_iter": 1},
+                     {"tip_z": [0.02, 0.3]})
+
+
+def test_unconverged_row_has_no_class(unconverged, small_linear30):
+    row, res = unconverged
+    assert not res.success and row["converged"] is False
+    assert row["closure_class"] == UNCONVERGED
+    assert np.isfinite(row["alpha_ratio"])                 # its last state's metrics are kept
+    assert row["mesh_hash"] == IO.mesh_hash(small_linear30)
+
+
+def test_summary_does_not_class_unconverged_points(unconverged):
+    """A point whose every row is unconverged has no statistics (so no class)."""
+    row, _ = unconverged
+    runs = pd.DataFrame([{**row, **KEY, "mesh": m} for m in range(2)])
+    s = summarise(runs)
+    assert len(s) == 1 and s.loc[0, "n"] == 2 and s.loc[0, "n_converged"] == 0
+    assert np.isnan(s.loc[0, "alpha_ratio_mean"])
+
+
+def _key_strings(**over):
+    k = {**KEY, **over}
+    return dict(scene=k["scene"], cut=k["cut"], angle=C.fmt(k["angle"]), mesh=str(k["mesh"]),
+                lambda0=C.fmt(k["lambda0"]), lambdaR=C.fmt(k["lambdaR"]), p=C.fmt(k["p"]))
+
+
+def _row_at(root, row_over=None, path_over=None, **cols):
+    """A contract row for KEY(+row_over) written at the run path of KEY(+path_over)."""
+    key = {**KEY, **(row_over or {})}
+    where = row_over or {} if path_over is None else path_over
+    path = Path(root) / "runs" / f"{C.run_stem(_key_strings(**where))}.row.parquet"
+    row = {k: None for k in RUN_COLUMNS}
+    row.update(key, **{"converged": True, "closure_class": "under", **cols})
+    IO.atomic_write_parquet(row_table(row), path)
+    return path
+
+
+def test_gather_rows_checks_keys_against_paths(tmp_path):
+    """A row copied over another run's path (mesh 1 twice, mesh 0 missing) is refused."""
+    good = [_row_at(tmp_path, {"mesh": i}) for i in range(2)]
+    assert jobs.gather_rows(good, tmp_path / "runs.parquet") == 2
+    shutil.copy(good[1], good[0])
+    with pytest.raises(ValueError, match=r"mesh0/.*row\.parquet holds the run .*'mesh': '1'.* but its "
+                                         r"path names .*'mesh': '0'.*copied or moved"):
+        jobs.gather_rows(good, tmp_path / "runs2.parquet")
+    assert not (tmp_path / "runs2.parquet").exists()
+
+
+@pytest.mark.parametrize("col,value", [("lambda0", 0.85), ("angle", 45.0), ("scene", "other"),
+                                       ("p", 2.0), ("lambdaR", 0.95), ("cut", "spiral")])
+def test_gather_rows_checks_every_key(tmp_path, col, value):
+    p = _row_at(tmp_path, {col: value}, path_over={})
+    with pytest.raises(ValueError, match="but its path names"):
+        jobs.gather_rows([p], tmp_path / "runs.parquet")
+
+
+def test_gather_rows_refuses_the_same_run_twice(tmp_path):
+    a = _row_at(tmp_path)
+    b = tmp_path / "elsewhere" / "b.row.parquet"          # not a run path: not key-checked
+    b.parent.mkdir()
+    shutil.copy(a, b)
+    with pytest.raises(ValueError, match="hold the same run"):
+        jobs.gather_rows([a, b], tmp_path / "runs.parquet")
+
+
+def test_gather_rows_refuses_classed_unconverged_rows(tmp_path):
+    p = _row_at(tmp_path, converged=False)
+    with pytest.raises(ValueError, match=r"converged is false but closure_class is 'under'"):
+        jobs.gather_rows([p], tmp_path / "runs.parquet")
+
+
+def test_gather_rows_checks_the_mesh_hash(tmp_path, small_linear30):
+    """A row made from another mesh than the one now at its mesh path is refused."""
+    IO.save_mesh(small_linear30, tmp_path / "meshes" / "linear_30" / "mesh0")
+    h = IO.mesh_hash(small_linear30)
+    p = _row_at(tmp_path, mesh_hash=h)
+    assert jobs.gather_rows([p], tmp_path / "runs.parquet") == 1
+    p = _row_at(tmp_path, mesh_hash="0123456789abcdef")
+    with pytest.raises(ValueError, match=rf"mesh with hash 0123456789abcdef, but .*mesh0\.points\.parquet "
+                                         rf"now has hash {h}"):
+        jobs.gather_rows([p], tmp_path / "runs.parquet")
+
+
+def test_old_rows_say_what_to_do(tmp_path):
+    path = tmp_path / "old.row.parquet"
+    row = {k: None for k in RUN_COLUMNS if k not in ("mesh_hash", "cut_resolved")}
+    import pyarrow as pa
+
+    pq.write_table(pa.table({k: [v] for k, v in row.items()}), path)
+    with pytest.raises(ValueError, match="older version: delete it and rerun"):
+        jobs.gather_rows([path], tmp_path / "runs.parquet")
+
+
+# ----------------------------------------------------------------------------- cut resolution
+
+def test_angle_bound_is_the_error_budget():
+    """4 h / r_tip radians: two tip means within h of their faces, the centre within h of the axis."""
+    assert MX.angle_bound_deg(10.0, 200.0) == pytest.approx(np.degrees(0.2))
+    assert MX.cut_resolved(30.0, 35.0, 10.0, 200.0)             # bound 11.46 deg
+    assert not MX.cut_resolved(30.0, 42.0, 10.0, 200.0)         # measured too far from alpha0
+    assert not MX.cut_resolved(10.0, 10.0, 10.0, 200.0)         # narrower than the bound
+
+
+def _resolution(mesh, angle):
+    cut = apply_cut(mesh, "linear", angle)
+    row = MX.compute(cut["points"], cut["points"][["x", "y", "z"]].to_numpy(), "linear", angle,
+                     R=cut["meta"]["R"], tip_z=(0.02, 0.3), spacing=MX.mesh_spacing(cut))
+    return row, MX.mesh_spacing(cut)
+
+
+def test_narrow_cut_is_flagged(small_base):
+    """10 deg at 400 points per surface: narrower than the mesh's angle bound (~29 deg)."""
+    row, h = _resolution(small_base, 10.0)
+    assert MX.angle_bound_deg(h, 200.0) > 20
+    assert row["cut_resolved"] is False
+
+
+def test_wide_cut_is_resolved(small_base):
+    row, h = _resolution(small_base, 180.0)
+    assert abs(row["alpha_initial"] - 180.0) <= MX.angle_bound_deg(h, 210.0)
+    assert row["cut_resolved"] is True
+
+
+def test_relax_row_carries_the_flag(unconverged):
+    assert unconverged[0]["cut_resolved"] in (True, False)
+
+
+# ----------------------------------------------------------------------------- the real pipeline
+
+TINY = {
+    "mesh": {"points_per_surface": 400},
+    "metrics": {"tip_z": [0.02, 0.3]},
+    "sweeps": {"s": {"cut": "linear", "angle": [90], "p": [1.0], "lambda0": [0.8, 0.85],
+                     "lambdaR": [0.9]}},
+}
+
+
+def _smk(work, cfgfile, *args, timeout=400):
+    return subprocess.run([SNAKEMAKE, *args, "--cores", "1", "--directory", str(work), "--configfile",
+                           str(cfgfile)], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def _jobs(out):
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\w+)\s+(\d+)$", out, re.M)}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tiny")
+    cfgfile = d / "tiny.yaml"
+    cfgfile.write_text(yaml.safe_dump(TINY))
+    work = d / "work"
+    p = _smk(work, cfgfile)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    return work, cfgfile
+
+
+RUN0 = "results/runs/baseline/linear_90/mesh0/l0_0.8_lR_0.9_p_1"
+
+
+@pytest.mark.parametrize("deleted,rebuilt", [
+    (f"{RUN0}.row.parquet", {"relax": 1, "gather_runs": 1, "summary": 1, "closure_fit": 1}),
+    (f"{RUN0}.positions.parquet", {"relax": 1, "gather_runs": 1}),
+    ("results/meshes/linear_90/mesh0.springs.parquet", {"cut_mesh": 1, "relax": 2, "gather_runs": 1}),
+])
+def test_deleted_intermediate_is_rebuilt(tiny_run, deleted, rebuilt):
+    """Snakemake alone keeps runs.parquet when a row is deleted (and the runs of a
+    deleted mesh); the Snakefile forces what was made from the missing file."""
+    work, cfgfile = tiny_run
+    p = _smk(work, cfgfile, "-n")
+    assert p.returncode == 0 and "Nothing to be done" in p.stdout + p.stderr, (p.stdout + p.stderr)[-2000:]
+    (work / deleted).unlink()
+    p = _smk(work, cfgfile, "-n")
+    out = p.stdout + p.stderr
+    assert p.returncode == 0 and "is missing" in out and deleted in out, out[-3000:]
+    got = _jobs(out)
+    assert {k: got.get(k) for k in rebuilt} == rebuilt, out[-3000:]
+    p = _smk(work, cfgfile)                               # and the real run rebuilds it
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    assert (work / deleted).is_file()
+    runs = pd.read_parquet(work / "results" / "tables" / "runs.parquet")
+    assert sorted(runs["lambda0"]) == [0.8, 0.85] and runs["converged"].all()
+    assert runs["mesh_hash"].nunique() == 1
+
+
+def test_kill_9_then_unlock_and_rerun_incomplete(tmp_path):
+    """The documented recovery: after kill -9 the next run stops at the lock;
+    `snakemake --unlock`, then the run with --rerun-incomplete finishes the study."""
+    cfgfile = tmp_path / "tiny.yaml"
+    cfgfile.write_text(yaml.safe_dump(TINY))
+    work = tmp_path / "work"
+    proc = subprocess.Popen([SNAKEMAKE, "--cores", "1", "--directory", str(work), "--configfile",
+                             str(cfgfile)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        t0 = time.monotonic()
+        while not list((work / "results" / "meshes").rglob("*.points.parquet")) \
+                if (work / "results" / "meshes").exists() else True:
+            assert proc.poll() is None and time.monotonic() - t0 < 300
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    p = _smk(work, cfgfile)
+    assert p.returncode != 0 and "cannot be locked" in p.stdout + p.stderr, (p.stdout + p.stderr)[-2000:]
+    p = _smk(work, cfgfile, "--unlock")
+    assert p.returncode == 0, (p.stdout + p.stderr)[-2000:]
+    p = _smk(work, cfgfile, "--rerun-incomplete")
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    runs = pd.read_parquet(work / "results" / "tables" / "runs.parquet")
+    assert len(runs) == 2 and runs["converged"].all()
