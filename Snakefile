@@ -24,13 +24,6 @@ config.clear()
 config.update(_cfg)
 for _note in _notes:
     logger.warning(f"config: {_note}")
-# a deleted row or mesh is rebuilt with everything made from it (Snakemake alone
-# would keep runs.parquet and the runs of a deleted mesh)
-_stale, _why = C.stale_outputs(config)
-for _note in _why:
-    logger.warning(_note)
-if _stale:
-    workflow.dag_settings.forcerun = frozenset(workflow.dag_settings.forcerun) | set(_stale)
 
 
 include: "workflow/rules/common.smk"
@@ -50,4 +43,6 @@ rule all:
         figure_targets(),
         scene_targets(),
         export_targets(),
+        # evaluated while the DAG is built: rebuild what was made from a deleted file
+        lambda wc: C.force_stale(config, workflow, logger),
     default_target: True

@@ -588,3 +588,15 @@ def stale_outputs(cfg, root="results"):
         paths.append(table)
         reasons.append(f"{rows_missing[0]} is missing ({len(rows_missing)} rows in all): rebuilding {table}")
     return paths, reasons
+
+
+def force_stale(cfg, workflow, log):
+    """Input function body of rule ``all`` (it runs while Snakemake builds the DAG):
+    force the :func:`stale_outputs`, so a deleted row or mesh is rebuilt with
+    everything made from it; returns no files."""
+    stale, why = stale_outputs(cfg)
+    for note in why:
+        log.warning(note)
+    if stale:
+        workflow.dag.forcefiles.update(stale)
+    return []
