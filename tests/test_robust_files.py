@@ -321,3 +321,16 @@ def test_kill_9_then_unlock_and_rerun_incomplete(tmp_path):
     assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
     runs = pd.read_parquet(work / "results" / "tables" / "runs.parquet")
     assert len(runs) == 2 and runs["converged"].all()
+
+
+def test_issue_case_5_deg_at_500_points():
+    """The reported case: at 500 points per surface (the shipped seed, replicate 0) a 5 deg
+    cut measured a larger initial angle than the 30 deg cut; it is flagged, 30 deg is not."""
+    from umbrella.geometry import profiles
+    from umbrella.mesh import build_base_mesh
+
+    base = build_base_mesh(profiles(None), 500, 20251213, 0)
+    narrow, h = _resolution(base, 5.0)
+    wide, _ = _resolution(base, 30.0)
+    assert narrow["alpha_initial"] > wide["alpha_initial"] - 5      # the symptom: no smaller
+    assert narrow["cut_resolved"] is False and wide["cut_resolved"] is True
