@@ -136,13 +136,12 @@ def check_size(data):
 _FLOAT_RE = None
 
 
-def coerce_cli(value, top=True):
+def coerce_cli(value):
     """Types of ``--config`` values: Snakemake parses a nested value such as
     ``export='{ply: true}'`` with YAML's BaseLoader, so every leaf arrives as a
-    string ('true', '1.0e-6').  Each string leaf inside a mapping or list is read
-    again with ``yaml.safe_load`` (and a string like '1e-6' that is a number
-    in YAML 1.2 becomes a float); top-level values are Snakemake's (int, float,
-    bool or string) and stay."""
+    string ('true', '1.0e-6', '400').  Each string is read again with
+    ``yaml.safe_load`` (and one like '1e-6', a number in YAML 1.2 that PyYAML
+    reads as a string, becomes a float); the result is validated as any config."""
     import re
 
     import yaml
@@ -151,10 +150,10 @@ def coerce_cli(value, top=True):
     if _FLOAT_RE is None:
         _FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
     if isinstance(value, dict) or hasattr(value, "items"):
-        return {k: coerce_cli(v, top=False) for k, v in value.items()}
+        return {k: coerce_cli(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [coerce_cli(v, top=False) for v in value]
-    if top or not isinstance(value, str):
+        return [coerce_cli(v) for v in value]
+    if not isinstance(value, str):
         return value
     try:
         out = yaml.safe_load(value)
