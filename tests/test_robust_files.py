@@ -43,7 +43,10 @@ def test_mesh_hash_covers_content(tmp_path, small_linear30):
     """The stored hash is the hash of what is in the files: the mesh as built (in memory)
     and as read back hash alike, and a different mesh hashes differently."""
     loaded = IO.load_mesh(_save(small_linear30, tmp_path))
-    assert IO.mesh_hash(loaded) == IO.mesh_hash(small_linear30) == loaded["meta"][IO.HASH_KEY]
+    assert IO.mesh_hash(loaded) == IO.mesh_hash(small_linear30) == loaded["content_hash"]
+    assert pq.read_schema(IO.mesh_paths(tmp_path / "mesh0")["points"]).metadata[IO.HASH_KEY.encode()] \
+        == f'"{loaded["content_hash"]}"'.encode()
+    assert loaded["meta"] == small_linear30["meta"]
     edited = {**small_linear30, "meta": {**small_linear30["meta"], "R": 150.0}}
     assert IO.mesh_hash(edited) != IO.mesh_hash(small_linear30)
     moved = {**small_linear30, "points": small_linear30["points"].assign(z=small_linear30["points"]["z"] + 1e-9)}
@@ -87,13 +90,17 @@ def test_edited_springs_are_refused(tmp_path, small_linear30):
 def test_mesh_without_stored_hash_loads(tmp_path, small_linear30):
     """A mesh written before hashes were stored loads and gets its computed hash."""
     prefix = _save(small_linear30, tmp_path)
-    _rewrite_points(prefix, edit_meta=lambda m: m.pop(IO.HASH_KEY))
+    path = IO.mesh_paths(prefix)["points"]
+    df, meta = IO.read_parquet_checked(path)
+    IO.atomic_write_parquet(df, path, {k: v for k, v in meta.items() if k != IO.HASH_KEY})
     assert IO.load_mesh(prefix)["content_hash"] == IO.mesh_hash(small_linear30)
 
 
 def test_base_mesh_hash(tmp_path, small_base):
     IO.save_base(small_base, tmp_path / "b")
-    assert IO.HASH_KEY in IO.load_base(tmp_path / "b")["meta"]
+    assert IO.load_base(tmp_path / "b")["content_hash"] == IO.content_hash(
+        {"points": small_base["points"][IO.BASE_POINT_COLUMNS],
+         "triangles": small_base["triangles"][IO.TRIANGLE_COLUMNS]}, small_base["meta"])
     path = IO.mesh_paths(tmp_path / "b", ("points",))["points"]
     df, meta = IO.read_parquet_checked(path)
     IO.atomic_write_parquet(df, path, {**meta, "R": 1.0})

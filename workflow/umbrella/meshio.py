@@ -161,8 +161,7 @@ def content_hash(tables: dict, meta: dict) -> str:
 
 
 def mesh_hash(mesh: dict) -> str:
-    """The content hash of a cut mesh: the one :func:`load_mesh` checked, else computed
-    (a mesh built in memory carries its base's hash in the meta it copied)."""
+    """The content hash of a cut mesh: the one :func:`load_mesh` checked, else computed."""
     if "content_hash" in mesh:
         return mesh["content_hash"]
     cols = {"points": POINT_COLUMNS, "springs": SPRING_COLUMNS, "triangles": TRIANGLE_COLUMNS}
@@ -174,16 +173,17 @@ def _with_hash(tables, meta):
 
 
 def _check_hash(tables, meta, path):
-    """Refuse a mesh whose stored content hash does not match its content; meshes
-    written before hashes were stored get the computed one."""
+    """Refuse a mesh whose stored content hash does not match its content; return
+    ``(meta without the hash, hash)`` (meshes written before hashes were stored get
+    the computed one)."""
     got = content_hash(tables, meta)
     want = meta.get(HASH_KEY)
     if want is not None and want != got:
         raise ValueError(f"{path}: mesh content does not match its recorded hash ({want} stored, "
                          f"{got} now): the mesh files were changed after they were written; "
                          "delete them and rerun to rebuild the mesh")
-    meta[HASH_KEY] = got
-    return meta
+    meta.pop(HASH_KEY, None)       # the loaders return it beside the meta, as written
+    return meta, got
 
 
 def mesh_paths(prefix, parts=("points", "springs", "triangles")) -> dict:
@@ -217,9 +217,8 @@ def load_mesh(prefix) -> dict:
     triangles, _ = read_parquet_checked(paths["triangles"], TRIANGLE_COLUMNS)
     tables = dict(points=points[POINT_COLUMNS], springs=springs[SPRING_COLUMNS],
                   triangles=triangles[TRIANGLE_COLUMNS])
-    meta = _check_hash(tables, meta, paths["points"])
-    return dict(points=points, springs=springs, triangles=triangles, meta=meta,
-                content_hash=meta[HASH_KEY])
+    meta, digest = _check_hash(tables, meta, paths["points"])
+    return dict(points=points, springs=springs, triangles=triangles, meta=meta, content_hash=digest)
 
 
 def save_base(base: dict, prefix) -> None:
@@ -235,6 +234,6 @@ def load_base(prefix) -> dict:
     paths = mesh_paths(prefix, ("points", "triangles"))
     points, meta = read_parquet_checked(paths["points"], BASE_POINT_COLUMNS)
     triangles, _ = read_parquet_checked(paths["triangles"], TRIANGLE_COLUMNS)
-    meta = _check_hash(dict(points=points[BASE_POINT_COLUMNS], triangles=triangles[TRIANGLE_COLUMNS]),
-                       meta, paths["points"])
-    return dict(points=points, triangles=triangles, meta=meta)
+    meta, digest = _check_hash(dict(points=points[BASE_POINT_COLUMNS],
+                                    triangles=triangles[TRIANGLE_COLUMNS]), meta, paths["points"])
+    return dict(points=points, triangles=triangles, meta=meta, content_hash=digest)
