@@ -7,14 +7,23 @@
 from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
+from snakemake.logging import logger
 from umbrella import config as C
 
+# Snakemake has read the --configfile files already (keeping the last of duplicate
+# keys) and leaves nested --config values as strings: C.load reads the files again
+# strictly and types the --config values (docs/robustness.md).
+_notes = []
 try:
-    _cfg = C.load(Path(workflow.basedir) / "config" / "config.yaml", config)
+    _cfg = C.load(Path(workflow.basedir) / "config" / "config.yaml", config,
+                  files=workflow.overwrite_configfiles, overrides=workflow.config_settings.config,
+                  notes=_notes)
 except C.ConfigError as err:
     raise WorkflowError(f"invalid config: {err}")
 config.clear()
 config.update(_cfg)
+for _note in _notes:
+    logger.warning(f"config: {_note}")
 
 # config `workdir` (e.g. config/converged.yaml): the whole results tree is written there
 if config["workdir"]:
@@ -40,4 +49,6 @@ rule all:
         figure_targets(),
         scene_targets(),
         export_targets(),
+        # evaluated while the DAG is built: rebuild what was made from a deleted file
+        lambda wc: C.force_stale(config, workflow, logger),
     default_target: True
