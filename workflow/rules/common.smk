@@ -30,6 +30,8 @@ PYTHON = "python" if DeploymentMethod.CONDA in workflow.deployment_settings.depl
 # (few fields: formatting the command is paid per job, also in a dry run; the row
 # file names the run, its mesh, positions and log follow from umbrella.paths)
 RELAX_CMD = f"{PYTHON} -m umbrella.relax_cli {{params.job:q}} {{output.row:q}}"
+# relax_trajectory: the same command, also writing the relaxation path
+RELAX_TRAJECTORY_CMD = f"{RELAX_CMD} {{output.frames:q}}"
 SYSTEM_TMPDIR = tempfile.gettempdir()
 _RELAX_PARAMS = {}
 

@@ -39,7 +39,7 @@ if TRAJECTORY_SCENES:
         conda:
             "../envs/umbrella.yaml"
         shell:
-            RELAX_CMD + " {output.frames:q}"
+            RELAX_TRAJECTORY_CMD
 
 
 for _sfig in SCENE_FIGURES:
