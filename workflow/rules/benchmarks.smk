@@ -1,6 +1,6 @@
 # What accuracy costs in time (README "What accuracy costs"); not part of `all`:
 #   snakemake --cores 2 benchmarks
-# Study sizes: umbrella.bench.DEFAULTS (one place), overridden by a config `benchmarks:` section.
+# Study sizes: the schema's `benchmarks` defaults (one place), overridden by a config `benchmarks:` section.
 # Every timed job runs on one thread (Snakemake sets the BLAS thread variables
 # to `threads`); two run side by side on 2 cores, except the scaling-only sizes,
 # which reserve both cores and run alone (still on one BLAS thread).

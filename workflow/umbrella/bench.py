@@ -37,53 +37,18 @@ from .meshio import atomic_path, atomic_write_parquet
 
 # ----------------------------------------------------------------------------- configuration
 
-# The `benchmarks` target's settings: this is their one place; a `benchmarks:`
-# section of the study config overrides them key by key (:func:`bench_config`).
-# Times are CPU seconds of one thread; caps bound each slow solver's run.
-DEFAULTS = {
-    "problems": {                     # parameter points of study 1 (the first is the headline)
-        "example": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 0.825, "lambdaR": 0.975},  # Fig. 2b
-        "extensile": {"cut": "linear", "angle": 30.0, "p": 1.0, "lambda0": 1.15, "lambdaR": 1.05},
-        "large_cut": {"cut": "linear", "angle": 180.0, "p": 2.0, "lambda0": 0.875, "lambdaR": 0.95},
-    },
-    "accuracy": {                     # study 1, on the default mesh
-        "points_per_surface": None,   # None: the study's mesh.points_per_surface
-        "replicate": 0,
-        "alpha_tol": 1.0e-4,          # "same accuracy": |alpha ratio - reference| below this
-        "force_tol": 1.0e-6,
-        "repeats": 3,                 # untraced repeats of each Newton variant (min and median)
-        "plain_newton": True,         # variant when the default has path control
-        "path_rtol": 0.1,             # variant when it has not (relax.path_rtol: null)
-        "newton_tols": [1.0e-2, 1.0e-3, 1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7, 1.0e-8, 1.0e-9, 1.0e-10],
-        "overdamped": {"dt": 0.01, "tols": [1.0e-4, 1.0e-5, 1.0e-6, 1.0e-7], "max_steps": 2000000,
-                       "cpu_s": 120.0, "record_every": 2000},
-        "baselines": {
-            "lbfgs": {"force_tol": 1.0e-6, "cpu_s": 60.0, "record_every": 25, "maxcor": 10, "repeats": 2},
-            "fire": {"force_tol": 1.0e-6, "cpu_s": 60.0, "record_every": 50, "repeats": 2},
-            "euler": {"force_tol": 1.0e-6, "cpu_s": 45.0, "record_every": 2000, "safety": 1.9},
-        },
-    },
-    "resolution": {                   # study 2 at one problem
-        "problem": "example",
-        "points_per_surface": [250, 500, 1000, 2000, 4000, 8000, 16000],
-        "meshes": 3,
-        "alpha_tol": 0.01,            # recommended: smallest level within this of the finest
-    },
-    "scaling": {                      # study 3 (replicate 0); sizes not in `resolution` run first
-        "problem": "example",
-        "points_per_surface": [1000, 2000, 4000, 8000, 16000, 32000, 50000],
-        "fit_from": 2000,
-    },
-    # a solve past the CPU cap is reported as such (converged False, cpu_capped True)
-    # (sizes from repeat_below on are solved repeats_large times: a single run of a
-    # minute-long, memory-bound solve is at the mercy of the shared machine's speed)
-    "solve": {"force_tol": 1.0e-6, "repeats": 3, "repeat_below": 4000, "repeats_large": 2,
-              "cpu_cap_s": 1500.0},
-    "overhead": {"repeats": 5, "points_per_surface": 500, "dry_run_jobs": 4000},
-    "cost": {"tsv_dir": "results/benchmarks/jobs", "cores": 2},   # per-job TSVs of a pipeline run, if any
-    "targets": {"speedup_vs_overdamped": 100.0, "default_solve_s": 1.0, "solve_50k_s": 60.0,
-                "study_s": 900.0},
-}
+def _schema_defaults():
+    """The `benchmarks` section's defaults: the schema is their one place
+    (``workflow/schemas/config.schema.yaml``, section ``benchmarks``)."""
+    from .config import fill_defaults, schema
+
+    sch = schema()
+    return fill_defaults({}, sch["properties"]["benchmarks"], sch)
+
+
+#: the `benchmarks` target's settings when a config does not set them (from the schema;
+#: times are CPU seconds of one thread; caps bound each slow solver's run)
+DEFAULTS = _schema_defaults()
 
 
 def bench_config(cfg):
