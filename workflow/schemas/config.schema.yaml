@@ -141,7 +141,7 @@ properties:
         type: number
         exclusiveMinimum: 0
         maximum: 0.5
-        default: 0.1
+        default: 0.03
 
   scenes:
     description: named scenes; `baseline` (the paper's model) always exists
