@@ -522,9 +522,10 @@ def run_hash(cfg, scene):
 
 
 def run_stem(r):
-    """Path stem of a run below results/runs/."""
-    return (f"{r['scene']}/{r['cut']}_{r['angle']}/mesh{r['mesh']}/"
-            f"l0_{r['lambda0']}_lR_{r['lambdaR']}_p_{r['p']}")
+    """Path stem of a run below results/runs/ (:func:`umbrella.paths.run_stem`, the one template)."""
+    from .paths import run_stem as stem
+
+    return stem(r)
 
 
 def mesh_stem(r):
