@@ -45,11 +45,6 @@ import sys
 IDLE_S = 30.0
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
-#: what the worker imports once (everything a relaxation job loads)
-PRELOAD = ("numpy", "scipy.sparse", "scipy.sparse.linalg", "scipy.sparse.csgraph", "scipy.linalg",
-           "scipy.spatial", "pandas", "pyarrow", "pyarrow.parquet", "umbrella.jobs", "umbrella.run",
-           "umbrella.meshio", "umbrella.tables", "umbrella.solvers", "umbrella.cholesky",
-           "umbrella.effects", "umbrella.metrics")
 USAGE = "usage: python -m umbrella.relax_cli PARAMS_JSON RUN_ROW_FILE [FRAMES_FILE]"
 
 
@@ -238,6 +233,21 @@ def _child(req, fds, close):
             os._exit(code)
 
 
+def _preload():
+    """What the worker imports once: everything a relaxation job loads (static imports:
+    no module name comes from outside)."""
+    import numpy  # noqa: F401
+    import pandas  # noqa: F401
+    import pyarrow.parquet  # noqa: F401
+    import scipy.linalg  # noqa: F401
+    import scipy.sparse  # noqa: F401
+    import scipy.sparse.csgraph  # noqa: F401
+    import scipy.sparse.linalg  # noqa: F401
+    import scipy.spatial  # noqa: F401
+
+    from . import cholesky, effects, jobs, meshio, metrics, run, solvers, tables  # noqa: F401
+
+
 def _stop(*_):
     raise SystemExit(0)
 
@@ -246,7 +256,6 @@ def serve(path):
     """The warm worker: import once, fork a child per job, leave after IDLE_S idle seconds."""
     import contextlib
     import fcntl
-    import importlib
     import selectors
     import signal
 
@@ -262,8 +271,7 @@ def serve(path):
     lock.flush()
     for v in THREAD_VARS:  # before numpy loads: the BLAS thread pool is sized once
         os.environ.setdefault(v, "1")
-    for mod in PRELOAD:
-        importlib.import_module(mod)
+    _preload()
     with contextlib.suppress(FileNotFoundError):
         os.unlink(path)
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
