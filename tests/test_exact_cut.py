@@ -258,3 +258,37 @@ def test_zero_crossings_interpolate_the_proper_point():
     assert len(z) == 1 and z["lambda0_proper"].iloc[0] == pytest.approx(0.83, abs=1e-12)
     runs["alpha_ratio"] = 1.0 + l0
     assert np.isnan(RF.zero_crossings(runs)["lambda0_proper"].iloc[0])
+
+
+def test_side_by_side_phase_diagrams_show_each_studys_cell_means():
+    """The refinement_compare figure draws each study's own mesh-mean alpha ratio in each cell
+    (same sweep keys, same colour scale): the numbers printed in the cells are the inputs'."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import pandas as pd
+
+    from umbrella import refinement as RF
+    from umbrella.plots.data import sweep_keys
+    from umbrella.tables import SUMMARY_STATS
+
+    sw = dict(scene="baseline", cut="linear", angle=[30.0], meshes=2, p=[1.0, 2.0],
+              lambda0=[0.8, 0.9], lambdaR=[0.95, 1.0])
+    keys = sweep_keys(sw)
+
+    def runs(shift):
+        rows = [dict(scene="baseline", cut="linear", angle=30.0, mesh=m, lambda0=l0, lambdaR=lr, p=p,
+                     solver="newton", converged=True, alpha_ratio=shift + l0 - lr + 0.1 * p + (0.02 if m else -0.02))
+                for m in (0, 1) for l0 in sw["lambda0"] for lr in sw["lambdaR"] for p in sw["p"]]
+        df = pd.DataFrame(rows)
+        for col in SUMMARY_STATS:  # the summary averages every statistic; only alpha_ratio is drawn
+            df[col] = df.get(col, np.nan)
+        return df
+
+    fig = RF.phase_diagrams_side_by_side(runs(0.0), runs(-0.5), keys, ["1", "2"], labels=("jagged", "exact"))
+    axes = [ax for ax in fig.axes if ax.texts]
+    assert len(axes) == 4
+    for ax, shift, p in zip(axes, (0.0, 0.0, -0.5, -0.5), (1.0, 2.0, 1.0, 2.0)):
+        shown = sorted(float(t.get_text()) for t in ax.texts)
+        want = sorted(round(shift + l0 - lr + 0.1 * p, 2) for l0 in sw["lambda0"] for lr in sw["lambdaR"])
+        np.testing.assert_allclose(shown, want, atol=0.006)

@@ -199,23 +199,24 @@ def phase_diagrams_side_by_side(runs_a, runs_b, keys, ps, band=(-0.1, 0.1), labe
     """Fig. 3d of two studies, one above the other: the mean alpha ratio per
     (lambda0, lambdaR) for each p, from the runs tables ``runs_a`` and
     ``runs_b`` at the same sweep ``keys`` (same colour scale, phase lines at
-    ``band``).  Uses the figure code's own heatmap (:func:`umbrella.plots.draw_heatmap`)."""
-    from . import plots as P
+    ``band``).  Uses the figure code's own heatmap (:func:`umbrella.plots.draw.draw_heatmap`)."""
+    from .plots import draw as D
+    from .plots.data import sweep_summary
 
-    P._theme()
-    fig, axes = P.plt.subplots(2, len(ps), layout="constrained", squeeze=False,
+    D.theme()
+    fig, axes = D.plt.subplots(2, len(ps), layout="constrained", squeeze=False,
                                figsize=(2.3 * len(ps) + 1.2, 6.6))
     for row, (runs, label) in enumerate(zip((runs_a, runs_b), labels)):
-        summ = P.sweep_summary(runs, keys)
+        summ = sweep_summary(runs, keys)
         for ax, p in zip(axes[row], ps):
             sub = summ[np.isclose(summ["p"].astype(float), float(p))]
-            P.draw_heatmap(ax, sub.assign(converged=True), "alpha_ratio_mean", "alpha_ratio",
+            D.draw_heatmap(ax, sub.assign(converged=True), "alpha_ratio_mean", "alpha_ratio",
                            band=band, missing_text="no run")
-            ax.set_title(P.p_title(p), fontsize=8)
+            ax.set_title(D.p_title(p), fontsize=8)
         for ax in axes[row][1:]:
             ax.set_ylabel("")
         axes[row][0].set_ylabel(f"{label}\n" + axes[row][0].get_ylabel(), fontsize=8)
-    P._colorbar(fig, list(axes.ravel()), "alpha_ratio", cax=False, fraction=0.025, pad=0.02)
+    D._colorbar(fig, list(axes.ravel()), "alpha_ratio", cax=False, fraction=0.025, pad=0.02)
     fig.suptitle(title, fontsize=8)
     return fig
 
