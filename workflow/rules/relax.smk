@@ -42,6 +42,10 @@ rule export_ply:
     output:
         initial=f"results/export/{PATHS.RUN}.initial.ply",
         final=f"results/export/{PATHS.RUN}.final.ply",
+    # grouped with the relaxations on SLURM (profiles/slurm): the same plain resources
+    resources:
+        disk_mb=1000,
+        tmpdir=SYSTEM_TMPDIR,
     log:
         PATHS.run_log("export"),
     conda:

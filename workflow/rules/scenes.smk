@@ -32,6 +32,9 @@ if TRAJECTORY_SCENES:
         resources:
             mem_mb=lambda wc, attempt: 1000 * attempt,
             runtime=lambda wc, attempt: 5 * attempt,
+            # as rule relax: members of one SLURM group must agree on string resources
+            disk_mb=1000,
+            tmpdir=SYSTEM_TMPDIR,
         log:
             PATHS.run_log(),
         benchmark:
