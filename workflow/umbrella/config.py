@@ -529,8 +529,10 @@ def run_stem(r):
 
 
 def mesh_stem(r):
-    """Path stem of a run's cut mesh below results/meshes/."""
-    return f"{r['cut']}_{r['angle']}/mesh{r['mesh']}"
+    """Path stem of a run's cut mesh below results/meshes/ (:data:`umbrella.paths.MESH`)."""
+    from .paths import MESH
+
+    return MESH.format(**r)
 
 
 _RUN_PATH_RE = None
@@ -542,13 +544,17 @@ def parse_run_path(path):
     the path does not follow the template."""
     import re
 
+    from .paths import RUN
+
     global _RUN_PATH_RE
     if _RUN_PATH_RE is None:
         n = NUMBER_RE
-        _RUN_PATH_RE = re.compile(
-            rf"(?:(?P<root>.*)/)?runs/(?P<scene>[A-Za-z0-9_]+)/(?P<cut>linear|spiral|none)_"
-            rf"(?P<angle>{n})/mesh(?P<mesh>[0-9]+)/l0_(?P<lambda0>{n})_lR_(?P<lambdaR>{n})_p_"
-            rf"(?P<p>{n})\.[a-z]+\.parquet")
+        fields = dict(scene=r"[A-Za-z0-9_]+", cut="linear|spiral|none", angle=n, mesh="[0-9]+",
+                      lambda0=n, lambdaR=n, p=n)
+        pat = re.escape(RUN)  # the one run template, its wildcards as named groups
+        for name, rx in fields.items():
+            pat = pat.replace(re.escape("{" + name + "}"), f"(?P<{name}>{rx})", 1)
+        _RUN_PATH_RE = re.compile(rf"(?:(?P<root>.*)/)?runs/{pat}\.[a-z]+\.parquet")
     m = _RUN_PATH_RE.fullmatch(str(path).replace("\\", "/"))
     if not m:
         return None
@@ -569,6 +575,8 @@ def stale_outputs(cfg, root="results"):
     """
     import os
 
+    from .paths import MESH_PARTS
+
     root = str(root)
     paths, reasons = [], []
     rows_missing = []
@@ -578,7 +586,7 @@ def stale_outputs(cfg, root="results"):
         if not os.path.exists(row):
             rows_missing.append(row)
             continue
-        mesh = [f"{root}/meshes/{mesh_stem(r)}.{part}.parquet" for part in ("points", "springs", "triangles")]
+        mesh = [f"{root}/meshes/{mesh_stem(r)}.{part}.parquet" for part in MESH_PARTS]
         gone = [p for p in mesh + [f"{stem}.positions.parquet"] if not os.path.exists(p)]
         if gone:
             paths.append(row)
