@@ -212,3 +212,31 @@ def test_machine_speed_reports_flops_and_bandwidth_of_the_timed_kernels(monkeypa
     assert out["dgemm_gflops"] == pytest.approx(2 * 100 ** 3 / 0.25 / 1e9)
     assert out["copy_gbs"] == pytest.approx(2 * 2 ** 20 / 0.25 / 1e9)
     assert out["call_us"] == pytest.approx(1.0)
+
+
+def test_study_wall_is_the_floor_arithmetic_of_its_rows_and_tsvs(tmp_path):
+    """study_wall: floor = sum of the rows' solver wall / cores, other jobs = their TSV
+    wall / cores, ratio = (wall - other) / floor -- checked on hand-made files."""
+    import pandas as pd
+
+    from umbrella.bench_overhead import study_wall
+
+    res = tmp_path / "results"
+    for k, w in enumerate((1.0, 2.0, 3.0)):
+        row = res / "runs" / "baseline" / "linear_30" / f"mesh{k}" / "l0_1_lR_1_p_1.row.parquet"
+        row.parent.mkdir(parents=True)
+        pd.DataFrame(dict(wall_s=[w], converged=[k != 2])).to_parquet(row)
+    tsvs = {"runs/a": 9.0, "meshes/base/mesh0": 4.0, "meshes/linear_30/mesh0": 1.0,
+            "figures/fig2a": 0.5, "tables/runs": 0.5}
+    for job, s in tsvs.items():
+        p = res / "benchmarks" / "jobs" / f"{job}.tsv"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(f"s\th:m:s\tcpu_time\n{s}\t0:00:01\t0.1\n")
+    out = study_wall(tmp_path, wall_s=10.0, cores=2).iloc[0]
+    assert out["n_runs"] == 3 and out["n_converged"] == 2
+    assert out["solver_wall_sum_s"] == 6.0 and out["solve_floor_s"] == 3.0
+    assert out["other_jobs"] == 4 and out["other_jobs_s"] == 3.0
+    assert out["relax_job_wall_sum_s"] == 9.0
+    assert out["bound_s"] == 1.5 * 3.0 + 3.0
+    assert out["ratio"] == (10.0 - 3.0) / 3.0 and not out["target_met"]
+    assert study_wall(tmp_path, wall_s=7.5, cores=2).iloc[0]["target_met"]

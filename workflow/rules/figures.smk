@@ -30,6 +30,9 @@ for _panel in P.PANELS.values():
             **P.panel_params(config, _panel.name),
         log:
             f"results/logs/figures/{_panel.name}.log",
+        # the panel's own time (umbrella.bench_overhead.study_wall)
+        benchmark:
+            f"results/benchmarks/jobs/figures/{_panel.name}.tsv"
         localrule: True
         conda:
             "../envs/umbrella.yaml"

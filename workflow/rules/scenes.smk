@@ -67,6 +67,8 @@ for _sfig in SCENE_FIGURES:
             **SP.figure_params(config, _sfig),
         log:
             f"results/logs/figures/scenes/{_sfig['name']}.log",
+        benchmark:
+            f"results/benchmarks/jobs/figures/scenes/{_sfig['name']}.tsv"
         localrule: True
         conda:
             "../envs/umbrella.yaml"

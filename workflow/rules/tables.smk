@@ -14,6 +14,8 @@ rule gather_runs:
         "results/tables/runs.parquet",
     log:
         "results/logs/tables/runs.log",
+    benchmark:
+        "results/benchmarks/jobs/tables/runs.tsv"
     conda:
         "../envs/umbrella.yaml"
     script:
@@ -27,6 +29,8 @@ rule summary:
         "results/tables/summary.parquet",
     log:
         "results/logs/tables/summary.log",
+    benchmark:
+        "results/benchmarks/jobs/tables/summary.tsv"
     conda:
         "../envs/umbrella.yaml"
     script:
@@ -43,6 +47,8 @@ rule closure_fit:
         runs=lambda wc: sweep_runs(config["figures"]["angles"]) if config["figures"]["angles"] else [],
     log:
         "results/logs/tables/closure_fit.log",
+    benchmark:
+        "results/benchmarks/jobs/tables/closure_fit.tsv"
     conda:
         "../envs/umbrella.yaml"
     script:

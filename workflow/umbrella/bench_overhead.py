@@ -17,8 +17,14 @@
   sweep (:func:`dry_run_cost`).
 * :func:`study_cost` -- projection of the shipped study's wall time (from
   :func:`read_job_tsvs` of a pipeline run where there is one).
+* :func:`study_wall` / :func:`timed_study` -- the *measured* wall time of a
+  whole study against its solve floor (issue 17's target): Σ solver wall
+  time of its runs / cores, plus the other jobs' own time (meshes, tables,
+  figures: their ``benchmark:`` TSVs) / cores.
 
 Outside Snakemake::
+
+    python -m umbrella.bench_overhead study --cores 2 [--configfile F.yaml] --out study_wall.parquet
 
     python -m umbrella.bench_overhead --points results/meshes/linear_30/mesh0.points.parquet \\
         --repeats 7 --dry-run-jobs 4000 --out results/benchmarks/overhead_command.parquet
@@ -351,9 +357,82 @@ def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_
     return df
 
 
+def study_wall(workdir, wall_s, cores=2):
+    """One-row table: a finished study's measured wall time against its solve floor.
+
+    ``workdir`` holds the study's ``results/`` (the run rows
+    ``results/runs/**.row.parquet`` and the ``benchmark:`` TSVs under
+    ``results/benchmarks/jobs``); ``wall_s``
+    is the measured wall time of the ``snakemake`` command that made it.
+
+    * ``solve_floor_s`` = Σ solver wall time of the runs (``wall_s`` column) / ``cores``;
+    * ``other_jobs_s`` = Σ wall time of every other job with a TSV (base and
+      cut meshes, gathers, tables, figures) / ``cores``;
+    * ``bound_s`` = 1.5 x ``solve_floor_s`` + ``other_jobs_s`` (the target);
+    * ``ratio`` = (``wall_s`` - ``other_jobs_s``) / ``solve_floor_s``: at most
+      1.5 when the target is met (1 would be solves back to back on every core).
+    """
+    res = Path(workdir) / paths.RESULTS
+    # every relaxation of the study, the trajectory scenes' included (not only runs.parquet's)
+    rows = sorted((res / "runs").rglob("*.row.parquet"))
+    if not rows:
+        raise ValueError(f"no run rows under {res / 'runs'}")
+    runs = pd.concat([pd.read_parquet(r, columns=["wall_s", "converged"]) for r in rows], ignore_index=True)
+    tsv = read_job_tsvs(res / "benchmarks" / "jobs")
+    relax = tsv["job"].str.startswith("runs/") if len(tsv) else pd.Series(dtype=bool)
+    other = tsv.loc[~relax] if len(tsv) else tsv
+    solve_sum = float(runs["wall_s"].sum())
+    floor = solve_sum / cores
+    other_s = float(other["s"].sum()) / cores if len(other) else 0.0
+    kinds = other["job"].str.split("/").str[0].value_counts().to_dict() if len(other) else {}
+    return pd.DataFrame([dict(
+        wall_s=float(wall_s), cores=int(cores), n_runs=len(runs), n_converged=int(runs["converged"].sum()),
+        solver_wall_sum_s=solve_sum, solve_floor_s=floor,
+        relax_job_wall_sum_s=float(tsv.loc[relax, "s"].sum()) if len(tsv) else math.nan,
+        other_jobs=int(len(other)), other_jobs_by_kind=json.dumps(kinds, sort_keys=True),
+        other_jobs_s=other_s, bound_s=1.5 * floor + other_s,
+        ratio=(float(wall_s) - other_s) / floor if floor > 0 else math.nan,
+        target_met=bool(float(wall_s) <= 1.5 * floor + other_s))])
+
+
+def timed_study(snakefile, cores=2, configfile=None, workdir=None, extra=()):
+    """Run ``snakemake --cores CORES`` from empty in ``workdir`` (a temporary directory by
+    default), time it and return :func:`study_wall` of it with the 1-minute load before
+    and after and the command."""
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        work = Path(workdir) if workdir else Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        work.mkdir(parents=True, exist_ok=True)
+        if any(work.iterdir()):
+            raise ValueError(f"{work} is not empty: the study must start from empty")
+        cmd = [sys.executable, "-m", "snakemake", "-s", str(snakefile), "--cores", str(int(cores)),
+               "--directory", str(work), "--quiet", "rules"]
+        if configfile:
+            cmd += ["--configfile", str(Path(configfile).resolve())]
+        cmd += list(extra)
+        load0 = os.getloadavg()[0]
+        w0 = time.perf_counter()
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - w0
+        if p.returncode:
+            raise RuntimeError(f"study failed ({' '.join(cmd)}): {(p.stdout + p.stderr)[-3000:]}")
+        # a config's `workdir` key (config/converged.yaml) puts results/ one level down
+        found = sorted(work.glob(f"**/{paths.RESULTS}/tables/runs.parquet"))
+        if not found:
+            raise RuntimeError(f"study finished but wrote no {paths.RESULTS}/tables/runs.parquet under {work}")
+        out = study_wall(found[0].parents[2], wall, cores)
+        out["load_1min_before"], out["load_1min_after"] = load0, os.getloadavg()[0]
+        out["command"] = " ".join(cmd)
+        return out
+
+
 def main(argv=None):
     import argparse
 
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["study"]:
+        return _main_study(argv[1:])
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", required=True, help="a cut mesh's .points.parquet (its springs/triangles beside it)")
     ap.add_argument("--repeats", type=int, default=5)
@@ -373,6 +452,26 @@ def main(argv=None):
         print(dry.drop(columns=["command"]).to_string(index=False))
         if a.out:
             atomic_write_parquet(dry, str(a.out).replace(".parquet", "") + "_dry_run.parquet")
+    return 0
+
+
+def _main_study(argv):
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m umbrella.bench_overhead study",
+                                 description="time a whole study from empty against its solve floor")
+    ap.add_argument("--cores", type=int, default=2)
+    ap.add_argument("--configfile", help="the study's config (default: the shipped paper study)")
+    ap.add_argument("--workdir", help="where to run it (default: a temporary directory)")
+    ap.add_argument("--snakefile", default=str(Path(__file__).resolve().parents[2] / "Snakefile"))
+    ap.add_argument("--out", help="Parquet file for the one-row table")
+    a = ap.parse_args(argv)
+    out = timed_study(a.snakefile, a.cores, a.configfile, a.workdir)
+    print(out.drop(columns=["command"]).T.to_string(header=False))
+    if a.out:
+        from .meshio import atomic_write_parquet
+
+        atomic_write_parquet(out, a.out)
     return 0
 
 
