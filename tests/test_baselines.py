@@ -226,7 +226,8 @@ def test_study_wall_is_the_floor_arithmetic_of_its_rows_and_tsvs(tmp_path):
         row = res / "runs" / "baseline" / "linear_30" / f"mesh{k}" / "l0_1_lR_1_p_1.row.parquet"
         row.parent.mkdir(parents=True)
         pd.DataFrame(dict(wall_s=[w], converged=[k != 2])).to_parquet(row)
-    tsvs = {"runs/a": 9.0, "meshes/base/mesh0": 4.0, "meshes/linear_30/mesh0": 1.0,
+    tsvs = {"runs/baseline/linear_30/mesh0/l0_1_lR_1_p_1": 1.25, "runs/baseline/linear_30/mesh1/l0_1_lR_1_p_1": 2.5,
+            "runs/baseline/linear_30/mesh2/l0_1_lR_1_p_1": 5.25, "meshes/base/mesh0": 4.0, "meshes/linear_30/mesh0": 1.0,
             "figures/fig2a": 0.5, "tables/runs": 0.5}
     for job, s in tsvs.items():
         p = res / "benchmarks" / "jobs" / f"{job}.tsv"
@@ -237,6 +238,25 @@ def test_study_wall_is_the_floor_arithmetic_of_its_rows_and_tsvs(tmp_path):
     assert out["solver_wall_sum_s"] == 6.0 and out["solve_floor_s"] == 3.0
     assert out["other_jobs"] == 4 and out["other_jobs_s"] == 3.0
     assert out["relax_job_wall_sum_s"] == 9.0
+    assert out["outside_solver_wall_median_s"] == 0.5  # 0.25, 0.5, 2.25
     assert out["bound_s"] == 1.5 * 3.0 + 3.0
     assert out["ratio"] == (10.0 - 3.0) / 3.0 and not out["target_met"]
     assert study_wall(tmp_path, wall_s=7.5, cores=2).iloc[0]["target_met"]
+
+
+def test_issue17_target_lines_compare_the_measured_numbers_with_the_targets():
+    import pandas as pd
+
+    from umbrella.bench import _issue17_targets
+
+    ov = pd.DataFrame(dict(what=["python -c pass", "snakemake -n (4048 relaxations)"], wall_min_s=[0.1, 9.5]))
+    wall = pd.Series(dict(outside_solver_wall_median_s=0.31, outside_solver_wall_p90_s=0.5, n_runs=418,
+                          wall_s=300.0, solve_floor_s=150.0, cores=2, other_jobs_s=60.0, ratio=1.6))
+    targets = dict(job_overhead_s=0.3, dry_run_s=10.0, study_floor_ratio=1.5)
+    job, dry, study = _issue17_targets(ov, wall, targets)
+    assert job.endswith("NOT MET") and "0.31 s" in job
+    assert dry.startswith("- snakemake -n (4048 relaxations)") and dry.endswith("-> MET")
+    assert study.endswith("NOT MET") and "ratio 1.60" in study
+    wall["ratio"] = 1.5
+    assert _issue17_targets(ov.iloc[:1], wall, targets)[2].endswith("-> MET")
+    assert _issue17_targets(ov.iloc[:1], wall, targets)[1].endswith("NOT MET")  # no dry run measured

@@ -52,6 +52,7 @@ rule benchmarks:
         overhead="results/benchmarks/overhead.parquet",
         imports="results/benchmarks/overhead_imports.parquet",
         cost="results/benchmarks/study_cost.parquet",
+        study_wall="results/benchmarks/study_wall.parquet",
         refinement=REFINEMENT_TARGETS,  # workflow/rules/refinement.smk
         figures=[
             "results/benchmarks/accuracy.png",
@@ -298,3 +299,20 @@ rule bench_study_cost:
         "../envs/umbrella.yaml"
     script:
         "../scripts/bench_gather.py"
+
+
+# study 5: the shipped study itself, run from empty in a temporary directory and
+# timed against its solve floor (umbrella.bench_overhead.study_wall).  It
+# reserves every core, so nothing else of `benchmarks` runs beside it.
+rule bench_study_wall:
+    output:
+        table="results/benchmarks/study_wall.parquet",
+    params:
+        cores=BENCH["cost"]["cores"],
+    threads: BENCH["cost"]["cores"]
+    log:
+        "results/logs/benchmarks/study_wall.log",
+    conda:
+        "../envs/umbrella.yaml"
+    shell:
+        f"{PYTHON} -m umbrella.bench_overhead study --cores {{params.cores}} --out {{output.table:q}} > {{log:q}} 2>&1"

@@ -484,6 +484,12 @@ properties:
           default_solve_s: {type: number, default: 1.0}
           solve_50k_s: {type: number, default: 30.0}
           study_s: {type: number, default: 900.0}
+          job_overhead_s: {type: number, default: 0.3, description: 'median wall time of a relaxation job outside
+              its solver (warm worker)'}
+          dry_run_s: {type: number, default: 10.0, description: 'wall time of snakemake -n of the overhead dry-run
+              sweep (overhead.dry_run_jobs relaxations)'}
+          study_floor_ratio: {type: number, default: 1.5, description: '(measured study wall - other jobs'' own
+              time) / solve floor, from bench_study_wall'}
         additionalProperties: false
       problems:
         type: object

@@ -352,6 +352,7 @@ def summary_markdown(inp, targets):
     ov = pd.read_parquet(inp.overhead)
     imp = pd.read_parquet(inp.imports)
     cost = pd.read_parquet(inp.cost)
+    wall = pd.read_parquet(inp.study_wall).iloc[0]
     L = ["# Benchmark summary (what accuracy costs)", "",
          "Times are CPU seconds of one thread (robust on a shared machine); wall times beside them. "
          "Default-solver times are the min of repeated solves; traced runs exclude the tracing.", ""]
@@ -382,6 +383,10 @@ def summary_markdown(inp, targets):
     L += [md_table(sc[[c for c in scc if c in sc.columns]]), "", md_table(fits), ""]
     L += ["## 4. Whole-study cost", "", md_table(ov.drop(columns=["command"], errors="ignore")), "",
           md_table(imp.head(10)), "", md_table(cost), ""]
+    L += ["## 5. The shipped study, measured", "",
+          f"`{wall['command']}` from empty (rule bench_study_wall; "
+          f"1-minute load {wall['load_1min_before']:.2f} before, {wall['load_1min_after']:.2f} after):", "",
+          md_table(pd.DataFrame([wall.drop(labels=["command"])])), ""]
     # targets
     L += ["## Targets", ""]
     prob0 = sp["problem"].iloc[0]
@@ -430,5 +435,27 @@ def summary_markdown(inp, targets):
           f"idle cores from CPU times ({total['source'].iloc[0] if len(total) else ''}; "
           f"{'; '.join(cost.loc[cost['kind'] != 'total', 'source'].astype(str))}); "
           f"as observed (wall, shared machine): {_fmt_s(float(total['observed_wall_s'].iloc[0]) if len(total) else math.nan)}"
-          f" -> {'MET' if t_study <= targets['study_s'] else 'NOT MET'}", ""]
+          f" -> {'MET' if t_study <= targets['study_s'] else 'NOT MET'}"
+          f"; measured: {_fmt_s(float(wall['wall_s']))} wall (section 5) -> "
+          f"{'MET' if wall['wall_s'] <= targets['study_s'] else 'NOT MET'}"]
+    L += _issue17_targets(ov, wall, targets) + [""]
     return "\n".join(L)
+
+
+def _issue17_targets(ov, wall, targets):
+    """Target lines for what a job costs outside its solve, the large dry run and the study's ratio."""
+    med = float(wall["outside_solver_wall_median_s"])
+    dry = ov[ov["what"].str.match(r"snakemake -n \(\d+ relaxations\)")]
+    dry_s = float(dry["wall_min_s"].iloc[0]) if len(dry) else math.nan
+    dry_what = dry["what"].iloc[0] if len(dry) else "snakemake -n of a large sweep (not measured)"
+    return [
+        f"- relaxation job, median wall outside its solver <= {targets['job_overhead_s']:g} s: "
+        f"{_fmt_s(med)} (p90 {_fmt_s(float(wall['outside_solver_wall_p90_s']))}) over the "
+        f"{int(wall['n_runs'])} runs of section 5 -> {'MET' if med <= targets['job_overhead_s'] else 'NOT MET'}",
+        f"- {dry_what} <= {targets['dry_run_s']:g} s: {_fmt_s(dry_s)} wall -> "
+        f"{'MET' if dry_s <= targets['dry_run_s'] else 'NOT MET'}",
+        f"- shipped study <= {targets['study_floor_ratio']:g} x its solve floor + the other jobs' own time: "
+        f"{_fmt_s(float(wall['wall_s']))} wall, floor {_fmt_s(float(wall['solve_floor_s']))} "
+        f"(Σ solver wall / {int(wall['cores'])} cores), other jobs {_fmt_s(float(wall['other_jobs_s']))}, "
+        f"ratio {float(wall['ratio']):.2f} -> {'MET' if wall['ratio'] <= targets['study_floor_ratio'] else 'NOT MET'}",
+    ]

@@ -370,7 +370,9 @@ def study_wall(workdir, wall_s, cores=2):
       cut meshes, gathers, tables, figures) / ``cores``;
     * ``bound_s`` = 1.5 x ``solve_floor_s`` + ``other_jobs_s`` (the target);
     * ``ratio`` = (``wall_s`` - ``other_jobs_s``) / ``solve_floor_s``: at most
-      1.5 when the target is met (1 would be solves back to back on every core).
+      1.5 when the target is met (1 would be solves back to back on every core);
+    * ``outside_solver_wall_median_s`` (and p90): a relaxation job's wall time
+      (its TSV) minus its solver's (its row), over the runs with both.
     """
     res = Path(workdir) / paths.RESULTS
     # every relaxation of the study, the trajectory scenes' included (not only runs.parquet's)
@@ -378,6 +380,7 @@ def study_wall(workdir, wall_s, cores=2):
     if not rows:
         raise ValueError(f"no run rows under {res / 'runs'}")
     runs = pd.concat([pd.read_parquet(r, columns=["wall_s", "converged"]) for r in rows], ignore_index=True)
+    runs["job"] = ["runs/" + str(r.relative_to(res / "runs"))[: -len(".row.parquet")] for r in rows]
     tsv = read_job_tsvs(res / "benchmarks" / "jobs")
     relax = tsv["job"].str.startswith("runs/") if len(tsv) else pd.Series(dtype=bool)
     other = tsv.loc[~relax] if len(tsv) else tsv
@@ -385,10 +388,16 @@ def study_wall(workdir, wall_s, cores=2):
     floor = solve_sum / cores
     other_s = float(other["s"].sum()) / cores if len(other) else 0.0
     kinds = other["job"].str.split("/").str[0].value_counts().to_dict() if len(other) else {}
+    # per relaxation job: its wall time (TSV) outside its solver (the row's wall_s)
+    outside = (tsv.loc[relax, ["job", "s"]].merge(runs, on="job")
+               if len(tsv) else pd.DataFrame(columns=["s", "wall_s"]))
+    outside = (outside["s"] - outside["wall_s"]).to_numpy(float)
     return pd.DataFrame([dict(
         wall_s=float(wall_s), cores=int(cores), n_runs=len(runs), n_converged=int(runs["converged"].sum()),
         solver_wall_sum_s=solve_sum, solve_floor_s=floor,
         relax_job_wall_sum_s=float(tsv.loc[relax, "s"].sum()) if len(tsv) else math.nan,
+        outside_solver_wall_median_s=float(np.median(outside)) if len(outside) else math.nan,
+        outside_solver_wall_p90_s=float(np.percentile(outside, 90)) if len(outside) else math.nan,
         other_jobs=int(len(other)), other_jobs_by_kind=json.dumps(kinds, sort_keys=True),
         other_jobs_s=other_s, bound_s=1.5 * floor + other_s,
         ratio=(float(wall_s) - other_s) / floor if floor > 0 else math.nan,
