@@ -175,7 +175,8 @@ def test_only_atomic_writers():
     allowed = {("jobs.py", 'open(path, "w")'),     # job logs are streamed on purpose
                # the warm worker's lock (its pid) and stderr, beside its socket in /tmp
                ("relax_cli.py", 'open(path + ".lock", "a+")'), ("relax_cli.py", 'open(path + ".log", "ab")'),
-               ("bench_overhead.py", "cfgfile.write_text(")}   # a config in a TemporaryDirectory
+               ("bench_overhead.py", "cfgfile.write_text("),   # a config in a TemporaryDirectory
+               ("bench_overhead.py", "floor_snakefile.write_text(")}   # a Snakefile in one
     hits = []
     for p in _writer_files():
         if p.name == "meshio.py" or p.name in FIGURE_AND_BENCH_WRITERS:

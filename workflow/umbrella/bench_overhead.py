@@ -211,6 +211,58 @@ def dry_run_cost(n_jobs, snakefile, repeats=1):
     return pd.DataFrame(rows)
 
 
+# Snakemake's own per-job cost, without any of this workflow's code: N jobs of one
+# rule with no inputs and one output ("trivial"), and N jobs shaped like rule relax
+# (3 mesh inputs from a producer rule, 2 outputs, log, benchmark, plain resources,
+# a plain params string, a 2-field shell command; "relax-shaped")
+_FLOOR_SNAKEFILES = {
+    "trivial": """
+rule all:
+    input: expand("out/{{i}}.txt", i=range({n}))
+rule one:
+    output: "out/{{i}}.txt"
+    shell: "touch {{output}}"
+""",
+    "relax-shaped": """
+rule all:
+    input: expand("runs/m{{m}}/r{{i}}.row", m=range(2), i=range({n} // 2))
+rule mesh:
+    output: p="meshes/m{{m}}.points", s="meshes/m{{m}}.springs", t="meshes/m{{m}}.tri"
+    shell: "touch {{output}}"
+rule relax:
+    input: p="meshes/m{{m}}.points", s="meshes/m{{m}}.springs", t="meshes/m{{m}}.tri"
+    output: row="runs/m{{m}}/r{{i}}.row", pos="runs/m{{m}}/r{{i}}.pos"
+    log: "logs/m{{m}}/r{{i}}.log"
+    benchmark: "bench/m{{m}}/r{{i}}.tsv"
+    threads: 1
+    resources: mem_mb=1000, runtime=2, disk_mb=1000, tmpdir="/tmp"
+    params: job='{{"scene": {{}}}}'
+    shell: "python -m x {{params.job:q}} {{output.row:q}}"
+""",
+}
+
+
+def dry_run_floor(n_jobs):
+    """``snakemake -n`` of ``n_jobs`` jobs that run none of this workflow's code (see
+    ``_FLOOR_SNAKEFILES``): what Snakemake itself costs per job here.  One row per shape."""
+    rows = []
+    for shape, text in _FLOOR_SNAKEFILES.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            floor_snakefile = Path(tmp) / "Snakefile"
+            floor_snakefile.write_text(text.format(n=int(n_jobs)))
+            cmd = [sys.executable, "-m", "snakemake", "-s", str(floor_snakefile), "-n", "--quiet", "rules", "--nolock",
+                   "--cores", "1", "--directory", tmp]
+            c0, w0 = _children_cpu(), time.perf_counter()
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            wall, cpu = time.perf_counter() - w0, _children_cpu() - c0
+            if p.returncode:
+                raise RuntimeError(f"floor dry run failed: {(p.stdout + p.stderr)[-2000:]}")
+            m = re.search(r"^(?:one|relax)\s+(\d+)", p.stdout, re.M)  # the job stats line
+            rows.append(dict(shape=shape, jobs=int(n_jobs), planned=int(m.group(1)) if m else -1, wall_s=wall,
+                             cpu_s=cpu, load_1min=os.getloadavg()[0]))
+    return pd.DataFrame(rows)
+
+
 def summarise(calls):
     """Median per mode of the command table (what the targets speak of)."""
     cols = ["wall_s", "solve_wall_s", "outside_solver_wall_s", "cpu_s", "solver_cpu_s", "outside_solver_cpu_s",
@@ -277,6 +329,10 @@ def overhead_study(mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repea
             rows.append(dict(what=f"snakemake -n ({int(d['relax_jobs'])} relaxations)", command=d["command"],
                              wall_min_s=d["wall_s"], wall_median_s=d["wall_s"], cpu_min_s=d["cpu_s"],
                              cpu_median_s=d["cpu_s"], repeats=1))
+            for f in dry_run_floor(int(d["relax_jobs"])).itertuples():
+                rows.append(dict(what=f"snakemake -n ({f.jobs} {f.shape} jobs, no workflow code)",
+                                 command="umbrella.bench_overhead.dry_run_floor", wall_min_s=f.wall_s,
+                                 wall_median_s=f.wall_s, cpu_min_s=f.cpu_s, cpu_median_s=f.cpu_s, repeats=1))
     imp = importtime(RELAX_IMPORTS, env)
     imports = pd.DataFrame(sorted(imp.items(), key=lambda kv: -kv[1]), columns=["package", "import_us"])
     imports["import_s"] = imports["import_us"] / 1e6
