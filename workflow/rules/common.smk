@@ -13,6 +13,10 @@ from umbrella import paths as PATHS
 RUNS = C.all_runs(config)
 MESHES = C.all_meshes(config)
 N_REPLICATES = C.max_replicates(config)
+# a run's cut mesh, as input templates of the run's own wildcards (cut, angle, mesh):
+# plain patterns, not an input function, which Snakemake would call (and inspect)
+# for every job
+MESH_INPUT = {part: PATHS.mesh_output(part) for part in PATHS.MESH_PARTS}
 
 
 wildcard_constraints:
@@ -54,10 +58,6 @@ def run_files(kind, runs=None):
 
 def sweep_runs(name):
     return C.runs_of_sweep(config["sweeps"][name])
-
-
-def mesh_files(wc):
-    return PATHS.mesh_files(dict(cut=wc.cut, angle=wc.angle, mesh=wc.mesh))
 
 
 def export_targets():

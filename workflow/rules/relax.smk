@@ -7,7 +7,7 @@
 
 rule relax:
     input:
-        unpack(mesh_files),
+        **MESH_INPUT,
     output:
         row=PATHS.run_output("row"),
         positions=PATHS.run_output("positions"),
@@ -37,7 +37,7 @@ rule relax:
 
 rule export_ply:
     input:
-        unpack(mesh_files),
+        **MESH_INPUT,
         positions=PATHS.run_output("positions"),
     output:
         initial=f"results/export/{PATHS.RUN}.initial.ply",
