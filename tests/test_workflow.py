@@ -248,6 +248,30 @@ def test_run_paths_round_trip():
             paths.parse_run_file(bad)
 
 
+def test_relax_resources_double_on_retry():
+    """Rule relax's memory and runtime (umbrella.rulefuncs.per_attempt) as Snakemake
+    evaluates a resource function: the base value on attempt 1, twice it on the first
+    retry; the stored signature is the function's own."""
+    import inspect
+
+    from snakemake.resources import Resource
+
+    from umbrella.rulefuncs import fixed_signature, per_attempt
+
+    for base in (1000, 2):
+        f = per_attempt(base)
+        assert list(inspect.signature(f).parameters) == ["wildcards", "attempt"]
+        for attempt in (1, 2, 3):
+            r = Resource("mem_mb", f).evaluate({}, input=[], attempt=attempt, threads=1, rulename="relax")
+            assert r.value == base * attempt
+
+    def g(wildcards, input, attempt=1):
+        return attempt
+
+    assert fixed_signature(g).__signature__ == inspect.signature(g, follow_wrapped=False)
+    assert list(inspect.signature(g).parameters) == ["wildcards", "input", "attempt"]
+
+
 def _command_setup(root, mesh, relax=None):
     from umbrella import paths
 

@@ -9,6 +9,7 @@ import tempfile
 
 from snakemake.settings.types import DeploymentMethod
 from umbrella import paths as PATHS
+from umbrella.rulefuncs import fixed_signature, per_attempt
 
 RUNS = C.all_runs(config)
 MESHES = C.all_meshes(config)
@@ -40,6 +41,7 @@ SYSTEM_TMPDIR = tempfile.gettempdir()
 _RELAX_PARAMS = {}
 
 
+@fixed_signature  # called for every relaxation job (umbrella.rulefuncs)
 def relax_params(wc):
     """The relaxation job's parameters as one JSON argument (computed once per scene)."""
     if wc.scene not in _RELAX_PARAMS:

@@ -18,8 +18,8 @@ rule relax:
     # (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
     threads: 1
     resources:
-        mem_mb=lambda wc, attempt: 1000 * attempt,
-        runtime=lambda wc, attempt: 2 * attempt,
+        mem_mb=per_attempt(1000),
+        runtime=per_attempt(2),
         # Snakemake's defaults, as plain values: its default disk and tmpdir are
         # expressions (input.size_mb, system_tmpdir) evaluated per job, 40 % of a
         # 4,000-job dry run
