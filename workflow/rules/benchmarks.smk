@@ -5,7 +5,7 @@
 # to `threads`); two run side by side on 2 cores, except the scaling-only sizes,
 # which reserve both cores and run alone (still on one BLAS thread).
 
-from umbrella import bench as BM
+from umbrella import bench_settings as BM  # not umbrella.bench: no numpy/pandas/scipy at parse time
 
 BENCH = BM.bench_config(config)
 BENCH_PROBLEMS = BENCH["problems"]

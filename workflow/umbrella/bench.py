@@ -13,15 +13,16 @@ adapters do that):
 
 Shared pieces: :mod:`umbrella.bench_problems` (meshes, models, solver
 options as the pipeline builds them), :mod:`umbrella.bench_timing` (CPU
-clock, phase timer, machine speed).  This module holds the settings
-(:data:`DEFAULTS`, :func:`bench_config`), :func:`gather` (one study's job
+clock, phase timer, machine speed).  The settings (:data:`DEFAULTS`,
+:func:`bench_config`) live in :mod:`umbrella.bench_settings`, which the
+Snakefile reads without this module's numpy, pandas and scipy imports; they
+are re-exported here.  This module holds :func:`gather` (one study's job
 outputs -> its tables and figure) and the report (:func:`md_table`, the
 figures, :func:`summary_markdown`).
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from pathlib import Path
 
@@ -31,44 +32,8 @@ import pandas as pd
 from .bench_accuracy import same_error_speedup, speedups
 from .bench_overhead import read_job_tsvs, study_cost
 from .bench_solve import resolution_table, scaling_table
-from .config import _deep_update
+from .bench_settings import DEFAULTS, angle_str, bench_config  # noqa: F401 (re-exported)
 from .meshio import atomic_path, atomic_write_parquet
-
-
-# ----------------------------------------------------------------------------- configuration
-
-def _schema_defaults():
-    """The `benchmarks` section's defaults: the schema is their one place
-    (``workflow/schemas/config.schema.yaml``, section ``benchmarks``)."""
-    from .config import fill_defaults, schema
-
-    sch = schema()
-    return fill_defaults({}, sch["properties"]["benchmarks"], sch)
-
-
-#: the `benchmarks` target's settings when a config does not set them (from the schema;
-#: times are CPU seconds of one thread; caps bound each slow solver's run)
-DEFAULTS = _schema_defaults()
-
-
-def bench_config(cfg):
-    """``config['benchmarks']`` laid over :data:`DEFAULTS` (a study config may omit it)."""
-    b = copy.deepcopy(DEFAULTS)
-    _deep_update(b, (cfg or {}).get("benchmarks") or {})
-    if b["accuracy"]["points_per_surface"] is None:
-        b["accuracy"]["points_per_surface"] = int((cfg or {}).get("mesh", {}).get("points_per_surface", 2000))
-    for study in ("resolution", "scaling"):
-        if b[study]["problem"] not in b["problems"]:
-            raise ValueError(f"benchmarks.{study}.problem: unknown problem {b[study]['problem']!r}; "
-                             f"accepted: {', '.join(b['problems'])}")
-    return b
-
-
-def angle_str(a):
-    """Path spelling of a cut angle (as :func:`umbrella.config.fmt`)."""
-    from .config import fmt
-
-    return fmt(a)
 
 
 # ----------------------------------------------------------------------------- text
