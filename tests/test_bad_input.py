@@ -477,9 +477,10 @@ def test_package_and_scripts_avoid(pattern, what):
 
 # what the package may use of PyYAML: the safe functions, and (config.load_yaml, which
 # composes a document to find duplicate keys before constructing it) the SafeLoader
+# (CSafeLoader: the same safe constructor over libyaml's parser, for the schema)
 # and the node and error classes
-YAML_SAFE = ("safe_load", "safe_dump", "SafeLoader", "MappingNode", "SequenceNode", "ScalarNode",
-             "YAMLError")
+YAML_SAFE = ("safe_load", "safe_dump", "SafeLoader", "CSafeLoader", "MappingNode", "SequenceNode",
+             "ScalarNode", "YAMLError")
 
 
 def test_yaml_is_read_with_safe_load_only():

@@ -76,20 +76,22 @@ def _json_pairs(pairs):
     return out
 
 
-def load_yaml(path):
+def load_yaml(path, fast=False):
     """Safe YAML (or JSON) of a file (never a full loader), refusing duplicate keys and
     configs with more than MAX_VALUES values or MAX_DEPTH levels once aliases are
-    expanded.  Raises ConfigError naming the file (and the lines of a duplicate key)."""
+    expanded.  Raises ConfigError naming the file (and the lines of a duplicate key).
+    ``fast``: compose with libyaml's safe loader where PyYAML has it (10x faster;
+    for the workflow's own schema, not for user configs)."""
     text = Path(path).read_text(encoding="utf-8")
     try:
-        data = _parse(text)
+        data = _parse(text, fast)
         check_size(data)
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
     return data
 
 
-def _parse(text):
+def _parse(text, fast=False):
     """JSON first, then YAML, as Snakemake reads a config file."""
     import yaml
 
@@ -97,7 +99,7 @@ def _parse(text):
         return json.loads(text, object_pairs_hook=_json_pairs)
     except json.JSONDecodeError:
         pass
-    loader = yaml.SafeLoader(text)
+    loader = (getattr(yaml, "CSafeLoader", yaml.SafeLoader) if fast else yaml.SafeLoader)(text)
     try:
         node = loader.get_single_node()
         if node is None:
@@ -164,8 +166,16 @@ def coerce_cli(value):
     return out if isinstance(out, (bool, int, float, str)) or out is None else value
 
 
+_SCHEMA = None
+
+
 def schema():
-    return load_yaml(SCHEMA_PATH)
+    """The config schema, parsed once per process (validate() and the benchmark
+    settings each ask for it while the Snakefile is read); a copy each call."""
+    global _SCHEMA
+    if _SCHEMA is None:
+        _SCHEMA = load_yaml(SCHEMA_PATH, fast=True)
+    return copy.deepcopy(_SCHEMA)
 
 
 def _resolve(node, root):
