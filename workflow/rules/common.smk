@@ -9,10 +9,15 @@ import tempfile
 
 from snakemake.settings.types import DeploymentMethod
 from umbrella import paths as PATHS
+from umbrella.rulefuncs import fixed_signature, per_attempt
 
 RUNS = C.all_runs(config)
 MESHES = C.all_meshes(config)
 N_REPLICATES = C.max_replicates(config)
+# a run's cut mesh, as input templates of the run's own wildcards (cut, angle, mesh):
+# plain patterns, not an input function, which Snakemake would call (and inspect)
+# for every job
+MESH_INPUT = {part: PATHS.mesh_output(part) for part in PATHS.MESH_PARTS}
 
 
 wildcard_constraints:
@@ -36,6 +41,7 @@ SYSTEM_TMPDIR = tempfile.gettempdir()
 _RELAX_PARAMS = {}
 
 
+@fixed_signature  # called for every relaxation job (umbrella.rulefuncs)
 def relax_params(wc):
     """The relaxation job's parameters as one JSON argument (computed once per scene)."""
     if wc.scene not in _RELAX_PARAMS:
@@ -54,10 +60,6 @@ def run_files(kind, runs=None):
 
 def sweep_runs(name):
     return C.runs_of_sweep(config["sweeps"][name])
-
-
-def mesh_files(wc):
-    return PATHS.mesh_files(dict(cut=wc.cut, angle=wc.angle, mesh=wc.mesh))
 
 
 def export_targets():
