@@ -314,5 +314,5 @@ rule bench_study_wall:
         "results/logs/benchmarks/study_wall.log",
     conda:
         "../envs/umbrella.yaml"
-    shell:
-        f"{PYTHON} -m umbrella.bench_overhead study --cores {{params.cores}} --out {{output.table:q}} > {{log:q}} 2>&1"
+    script:
+        "../scripts/bench_study_wall.py"
