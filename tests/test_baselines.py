@@ -35,13 +35,19 @@ def _same_equilibrium(model, res, ref, e_tol=1e-7, l_tol=1e-4):
     assert np.max(np.abs(_lengths(model, res.x) - _lengths(model, ref.x))) <= l_tol
 
 
-@pytest.mark.parametrize("solver", ["lbfgs", "fire"])
-def test_baseline_reaches_newton_equilibrium(tiny, solver):
+# L-BFGS-B tests its line search on energy values, so it stalls where the energy's
+# round-off hides a decrease: on this tiny problem that is near max|F| 1e-7, where the
+# CPU's BLAS kernels decide the side (it passed 1e-7 on earlier machines and stopped at
+# 1.36e-7 on an AMD EPYC, with scipy's "relative reduction of f <= factr*epsmch" and a
+# result saying not converged).
+# So it is asked for the pipeline's default force_tol; FIRE (force-driven) for 1e-7.
+@pytest.mark.parametrize("solver, force_tol", [("lbfgs", 1e-6), ("fire", 1e-7)])
+def test_baseline_reaches_newton_equilibrium(tiny, solver, force_tol):
     _, model, x0, ref = tiny
-    res = B.relax_baseline(model, x0, solver, force_tol=1e-7, wall_limit=60)
+    res = B.relax_baseline(model, x0, solver, force_tol=force_tol, wall_limit=60)
     assert res.success, res.message
     assert res.solver == solver
-    assert res.max_force <= 1e-7
+    assert res.max_force <= force_tol
     _same_equilibrium(model, res, ref)
 
 
