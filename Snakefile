@@ -50,5 +50,5 @@ rule all:
         scene_targets(),
         export_targets(),
         # evaluated while the DAG is built: rebuild what was made from a deleted file
-        lambda wc: C.force_stale(config, workflow, logger),
+        lambda wc: C.force_stale(config, workflow, logger, RUNS),
     default_target: True

@@ -12,7 +12,7 @@ from umbrella import paths as PATHS
 from umbrella.rulefuncs import fixed_signature, per_attempt
 
 RUNS = C.all_runs(config)
-MESHES = C.all_meshes(config)
+MESHES = C.all_meshes(config, RUNS)
 N_REPLICATES = C.max_replicates(config)
 # a run's cut mesh, as input templates of the run's own wildcards (cut, angle, mesh):
 # plain patterns, not an input function, which Snakemake would call (and inspect)
@@ -80,4 +80,5 @@ def scene_targets():
     """Scene figures under results/figures/scenes/ (umbrella.scene_plots; see scenes.smk)."""
     from umbrella import scene_plots as SP
 
-    return [path for fig in SP.scene_figures(config) for path in SP.figure_outputs(fig)]
+    # SCENE_FIGURES: scenes.smk's list (rule all asks after every include)
+    return [path for fig in SCENE_FIGURES for path in SP.figure_outputs(fig)]

@@ -493,12 +493,16 @@ def sweep_cuts(sw):
 def runs_of_sweep(sw):
     """Run keys (dicts of formatted strings) of one sweep."""
     out = {}
-    for cut, angle, i, p, l0, lR in itertools.product(sweep_cuts(sw), sw["angle"], range(sw["meshes"]),
-                                                     sw["p"], sw["lambda0"], sw["lambdaR"]):
+    lists = (sweep_cuts(sw), sw["angle"], range(sw["meshes"]), sw["p"], sw["lambda0"], sw["lambdaR"])
+    if not all(lists):
+        return []
+    # each value spelt once (a 4,000-run sweep has ~50 values)
+    ps, l0s, lRs = ([fmt(v) for v in sw[k]] for k in ("p", "lambda0", "lambdaR"))
+    for cut, angle in itertools.product(lists[0], lists[1]):
         angle_s = "0" if cut == "none" else fmt(angle)   # an uncut mesh has one "angle"
-        r = dict(scene=sw["scene"], cut=cut, angle=angle_s, mesh=str(i),
-                 lambda0=fmt(l0), lambdaR=fmt(lR), p=fmt(p))
-        out.setdefault(tuple(r.values()), r)            # each run once
+        for i, p, l0, lR in itertools.product(range(sw["meshes"]), ps, l0s, lRs):
+            r = dict(scene=sw["scene"], cut=cut, angle=angle_s, mesh=str(i), lambda0=l0, lambdaR=lR, p=p)
+            out.setdefault(tuple(r.values()), r)        # each run once
     return list(out.values())
 
 
@@ -514,9 +518,10 @@ def all_runs(cfg):
     return out
 
 
-def all_meshes(cfg):
-    """Unique (cut, angle, mesh index) of all sweeps."""
-    return sorted({(r["cut"], r["angle"], r["mesh"]) for r in all_runs(cfg)},
+def all_meshes(cfg, runs=None):
+    """Unique (cut, angle, mesh index) of all sweeps (of ``runs``: :func:`all_runs`, given or not)."""
+    runs = all_runs(cfg) if runs is None else runs
+    return sorted({(r["cut"], r["angle"], r["mesh"]) for r in runs},
                   key=lambda t: (t[0], float(t[1]), int(t[2])))
 
 
@@ -573,7 +578,7 @@ def parse_run_path(path):
                                                     "lambdaR", "p")}
 
 
-def stale_outputs(cfg, root="results"):
+def stale_outputs(cfg, root="results", runs=None):
     """Outputs Snakemake would keep although an input they were made from is gone.
 
     Snakemake reruns a job only for a missing output that a job it already
@@ -590,7 +595,7 @@ def stale_outputs(cfg, root="results"):
     root = str(root)
     paths, reasons = [], []
     rows_missing = []
-    for r in all_runs(cfg):
+    for r in all_runs(cfg) if runs is None else runs:
         stem = f"{root}/runs/{run_stem(r)}"
         row = f"{stem}.row.parquet"
         if not os.path.exists(row):
@@ -608,11 +613,11 @@ def stale_outputs(cfg, root="results"):
     return paths, reasons
 
 
-def force_stale(cfg, workflow, log):
+def force_stale(cfg, workflow, log, runs=None):
     """Input function body of rule ``all`` (it runs while Snakemake builds the DAG):
     force the :func:`stale_outputs`, so a deleted row or mesh is rebuilt with
     everything made from it; returns no files."""
-    stale, why = stale_outputs(cfg)
+    stale, why = stale_outputs(cfg, runs=runs)
     for note in why:
         log.warning(note)
     if stale:
