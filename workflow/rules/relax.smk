@@ -18,6 +18,7 @@ rule relax:
     # (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
     threads: 1
     resources:
+        # base * attempt (umbrella.rulefuncs: its signature computed once, not per job)
         mem_mb=per_attempt(1000),
         runtime=per_attempt(2),
         # Snakemake's defaults, as plain values: its default disk and tmpdir are
