@@ -309,6 +309,7 @@ rule bench_study_wall:
         table="results/benchmarks/study_wall.parquet",
     params:
         cores=BENCH["cost"]["cores"],
+        target_ratio=BENCH["targets"]["study_floor_ratio"],
     threads: BENCH["cost"]["cores"]
     log:
         "results/logs/benchmarks/study_wall.log",

@@ -9,6 +9,7 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
     from umbrella.meshio import atomic_write_parquet
 
     smk = snakemake  # noqa: F821
-    table = timed_study(Path(smk.scriptdir).resolve().parents[1] / "Snakefile", cores=int(smk.params.cores))
+    table = timed_study(Path(smk.scriptdir).resolve().parents[1] / "Snakefile", cores=int(smk.params.cores),
+                        target_ratio=float(smk.params.target_ratio))
     log("\n" + md_table(table.drop(columns=["command"]).T.reset_index()))
     atomic_write_parquet(table, smk.output.table)

@@ -252,11 +252,10 @@ def dry_run_floor(n_jobs):
             floor_snakefile.write_text(text.format(n=int(n_jobs)))
             cmd = [sys.executable, "-m", "snakemake", "-s", str(floor_snakefile), "-n", "--quiet", "rules", "--nolock",
                    "--cores", "1", "--directory", tmp]
-            c0, w0 = _children_cpu(), time.perf_counter()
-            p = subprocess.run(cmd, capture_output=True, text=True)
-            wall, cpu = time.perf_counter() - w0, _children_cpu() - c0
-            if p.returncode:
-                raise RuntimeError(f"floor dry run failed: {(p.stdout + p.stderr)[-2000:]}")
+            try:
+                p, wall, cpu = _run_timed(cmd, capture=True)
+            except subprocess.CalledProcessError as err:
+                raise RuntimeError(f"floor dry run failed: {(err.stdout + err.stderr)[-2000:]}") from None
             m = re.search(r"^(?:one|relax)\s+(\d+)", p.stdout, re.M)  # the job stats line
             rows.append(dict(shape=shape, jobs=int(n_jobs), planned=int(m.group(1)) if m else -1, wall_s=wall,
                              cpu_s=cpu, load_1min=os.getloadavg()[0]))
@@ -413,7 +412,7 @@ def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_
     return df
 
 
-def study_wall(workdir, wall_s, cores=2):
+def study_wall(workdir, wall_s, cores=2, target_ratio=1.5):
     """One-row table: a finished study's measured wall time against its solve floor.
 
     ``workdir`` holds the study's ``results/`` (the run rows
@@ -424,9 +423,10 @@ def study_wall(workdir, wall_s, cores=2):
     * ``solve_floor_s`` = Σ solver wall time of the runs (``wall_s`` column) / ``cores``;
     * ``other_jobs_s`` = Σ wall time of every other job with a TSV (base and
       cut meshes, gathers, tables, figures) / ``cores``;
-    * ``bound_s`` = 1.5 x ``solve_floor_s`` + ``other_jobs_s`` (the target);
+    * ``bound_s`` = ``target_ratio`` x ``solve_floor_s`` + ``other_jobs_s`` (the target;
+      ``benchmarks.targets.study_floor_ratio``, 1.5);
     * ``ratio`` = (``wall_s`` - ``other_jobs_s``) / ``solve_floor_s``: at most
-      1.5 when the target is met (1 would be solves back to back on every core);
+      ``target_ratio`` when the target is met (1 would be solves back to back on every core);
     * ``outside_solver_wall_median_s`` (and p90): a relaxation job's wall time
       (its TSV) minus its solver's (its row), over the runs with both.
     """
@@ -455,12 +455,12 @@ def study_wall(workdir, wall_s, cores=2):
         outside_solver_wall_median_s=float(np.median(outside)) if len(outside) else math.nan,
         outside_solver_wall_p90_s=float(np.percentile(outside, 90)) if len(outside) else math.nan,
         other_jobs=int(len(other)), other_jobs_by_kind=json.dumps(kinds, sort_keys=True),
-        other_jobs_s=other_s, bound_s=1.5 * floor + other_s,
+        other_jobs_s=other_s, bound_s=target_ratio * floor + other_s,
         ratio=(float(wall_s) - other_s) / floor if floor > 0 else math.nan,
-        target_met=bool(float(wall_s) <= 1.5 * floor + other_s))])
+        target_met=bool(float(wall_s) <= target_ratio * floor + other_s))])
 
 
-def timed_study(snakefile, cores=2, configfile=None, workdir=None, extra=()):
+def timed_study(snakefile, cores=2, configfile=None, workdir=None, extra=(), target_ratio=1.5):
     """Run ``snakemake --cores CORES`` from empty in ``workdir`` (a temporary directory by
     default), time it and return :func:`study_wall` of it with the 1-minute load before
     and after and the command."""
@@ -486,7 +486,7 @@ def timed_study(snakefile, cores=2, configfile=None, workdir=None, extra=()):
         found = sorted(work.glob(f"**/{paths.RESULTS}/tables/runs.parquet"))
         if not found:
             raise RuntimeError(f"study finished but wrote no {paths.RESULTS}/tables/runs.parquet under {work}")
-        out = study_wall(found[0].parents[2], wall, cores)
+        out = study_wall(found[0].parents[2], wall, cores, target_ratio)
         out["load_1min_before"], out["load_1min_after"] = load0, os.getloadavg()[0]
         out["command"] = " ".join(cmd)
         return out
