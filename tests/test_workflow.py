@@ -346,10 +346,40 @@ def test_relax_command_same_outputs_in_process_and_warm(tmp_path, small_linear30
         _stop_worker(env)
     assert "(in-process)" in results["cold"][2] and "(in-process)" in results["first"][2]
     assert "(forked by the warm worker)" in results["forked"][2]
+    # the worker read the mesh and built its pattern and analysis before it forked the job
+    assert "mesh structure: 3 parts kept by the warm worker, 0 built here" in results["forked"][2]
     for mode in ("first", "forked"):
         pd.testing.assert_frame_equal(results[mode][0], results["cold"][0], check_exact=True)
         np.testing.assert_array_equal(results[mode][1].to_numpy(), results["cold"][1].to_numpy())
     assert results["cold"][0]["converged"].all()
+
+
+def test_warm_worker_reads_a_rewritten_mesh_again(tmp_path, small_linear30):
+    """The worker keeps a mesh by its files' identity: after the mesh is written again (other
+    points, same path) the next job through the worker computes from the new mesh, exactly as
+    a fresh in-process job on it does."""
+    moved = dict(small_linear30, points=small_linear30["points"].assign(z=small_linear30["points"]["z"] * 1.05))
+    env = _worker_env(tmp_path, True)
+    root = tmp_path / "w"
+    cmd = _command_setup(root, small_linear30)
+    try:
+        subprocess.run(cmd, cwd=root, env=env, capture_output=True, timeout=300)  # starts the worker
+        _wait_for_worker(env)
+        assert subprocess.run(cmd, cwd=root, env=env, capture_output=True, timeout=300).returncode == 0
+        _command_setup(root, moved)  # same paths, new files
+        p = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stdout + p.stderr
+        warm = _job_outputs(root)
+    finally:
+        _stop_worker(env)
+    assert "(forked by the warm worker)" in warm[2]
+    cold_root = tmp_path / "cold"
+    p = subprocess.run(_command_setup(cold_root, moved), cwd=cold_root, env=_worker_env(tmp_path, False),
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    cold = _job_outputs(cold_root)
+    pd.testing.assert_frame_equal(warm[0], cold[0], check_exact=True)
+    np.testing.assert_array_equal(warm[1].to_numpy(), cold[1].to_numpy())
 
 
 def test_relax_command_failure_status_and_cancel(tmp_path, small_linear30):

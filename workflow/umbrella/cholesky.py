@@ -68,6 +68,18 @@ def _stable_argsort(keys):
     return np.argsort(keys, kind="stable")
 
 
+def analysis_for(G, **options):
+    """``CholeskyAnalysis(G, **options)``, kept per graph in a warm worker
+    (:mod:`umbrella.structure_cache`; built anew wherever that is off)."""
+    from . import structure_cache
+
+    G = sp.csr_matrix(G, dtype=bool)
+    return structure_cache.get_or_build(
+        lambda: ("cholesky_analysis", G.shape, tuple(sorted(options.items())),
+                 structure_cache.array_key(G.indptr, G.indices)),
+        lambda: CholeskyAnalysis(G, **options))
+
+
 def node_graph(A, block=3):
     """Point adjacency (CSR, boolean) of a matrix with ``block`` x ``block`` point blocks."""
     A = sp.csr_matrix(A)

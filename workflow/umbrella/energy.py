@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from . import structure_cache
+
 # Springs shorter than this (relative to their rest length, or absolutely
 # when the rest length is 0) have no defined direction: their force and the
 # transverse part of their Hessian are set to 0 instead of dividing by ~0.
@@ -115,7 +117,10 @@ class Springs:
     def pattern(self) -> HessianPattern:
         p = self.__dict__.get("_pattern")
         if p is None:
-            p = HessianPattern.build(self.i, self.j, self.n)
+            # the same springs in every run of a mesh: one pattern per warm worker
+            p = structure_cache.get_or_build(
+                lambda: ("hessian_pattern", self.n, structure_cache.array_key(self.i, self.j)),
+                lambda: HessianPattern.build(self.i, self.j, self.n))
             object.__setattr__(self, "_pattern", p)
         return p
 

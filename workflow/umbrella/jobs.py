@@ -51,12 +51,12 @@ def relax_job(smk, log):
     """Relax the run named by the wildcards; write its row and final positions."""
     import pandas as pd
 
-    from .meshio import atomic_write_parquet, load_mesh
+    from .meshio import atomic_write_parquet, load_mesh_kept
     from .run import relax_run
     from .tables import row_table
 
     wc = smk.wildcards
-    mesh = load_mesh(mesh_prefix(smk.input.points))
+    mesh = load_mesh_kept(mesh_prefix(smk.input.points))  # the warm worker's copy, when it has one
     key = dict(scene=wc.scene, cut=wc.cut, angle=float(wc.angle), mesh=int(wc.mesh),
                lambda0=float(wc.lambda0), lambdaR=float(wc.lambdaR), p=float(wc.p))
     if mesh["meta"].get("cut") not in (None, wc.cut):

@@ -195,7 +195,7 @@ class ShiftedFactoriser:
             if pd:
                 self.last = raw
             return solve, pd
-        from .cholesky import CholeskyAnalysis, node_graph
+        from .cholesky import analysis_for, node_graph
 
         try:
             if self.analysis is None:
@@ -205,7 +205,7 @@ class ShiftedFactoriser:
         except ValueError:  # first call, or a pattern outside the analysed one
             graph = node_graph(A)
             with timer.phase("analysis"):
-                self.analysis = CholeskyAnalysis(graph)
+                self.analysis = analysis_for(graph)
             self.n_analyses += 1
             with timer.phase("factorisation"):
                 F = self.analysis.factor(A)

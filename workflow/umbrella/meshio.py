@@ -221,6 +221,25 @@ def load_mesh(prefix) -> dict:
     return dict(points=points, springs=springs, triangles=triangles, meta=meta, content_hash=digest)
 
 
+def load_mesh_kept(prefix) -> dict:
+    """:func:`load_mesh`, kept in a warm worker (:mod:`umbrella.structure_cache`) under the
+    real path and (device, inode, size, mtime) of each of its three files: a mesh
+    written again (atomically, so a new inode) is read again.  The caller must not
+    change the mesh it gets."""
+    from . import structure_cache
+
+    if not structure_cache.enabled():
+        return load_mesh(prefix)
+    paths = mesh_paths(prefix)
+    try:
+        key = ("mesh", os.path.realpath(paths["points"]),
+               tuple((st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+                     for st in (os.stat(p) for p in paths.values())))
+    except OSError:  # a missing file: load_mesh says which, as it always does
+        return load_mesh(prefix)
+    return structure_cache.get_or_build(lambda: key, lambda: load_mesh(prefix))
+
+
 def save_base(base: dict, prefix) -> None:
     """Write an uncut base mesh (points, triangles, meta) under ``prefix``."""
     paths = mesh_paths(prefix, ("points", "triangles"))

@@ -25,6 +25,10 @@ itself imports only the standard library (~30 ms).
 * The command dies (Snakemake cancels the job, Ctrl-C): the worker sees the
   socket close and SIGKILLs the child; outputs are written atomically, so
   nothing half-written is left.
+* Before forking a job, the worker reads the job's mesh and builds its Hessian
+  pattern and Cholesky analysis, once per mesh (:mod:`umbrella.structure_cache`,
+  keyed by the mesh files' identity and the arrays' content); the child inherits
+  them, which saves a 2,000-point job ~0.1 s of its ~0.7 s.
 * In-process always when ``UMBRELLA_WARM=0`` or inside a SLURM job (the
   allocation ends when its job does, so a worker there would die under the
   next job).
@@ -92,13 +96,19 @@ def run_job(argv, warm=False):
 
     t0 = time.process_time()
     smk = job_spec(argv)
+    from . import structure_cache
     from .jobs import open_log
 
+    kept0 = structure_cache.stats()
     with open_log(smk.log[0]) as log:
         log(f"job process {os.getpid()} ({'forked by the warm worker' if warm else 'in-process'})")
         from .jobs import relax_job
 
         relax_job(smk, log)
+        if structure_cache.enabled():
+            kept = structure_cache.stats()
+            log(f"mesh structure: {kept['hits'] - kept0['hits']} parts kept by the warm worker, "
+                f"{kept['builds'] - kept0['builds']} built here")
         ru = resource.getrusage(resource.RUSAGE_SELF)
         log(f"job process: {time.process_time() - t0:.3f} s CPU in the job, "
             f"{ru.ru_utime + ru.ru_stime:.3f} s CPU in the process, max RSS {ru.ru_maxrss / 1024:.0f} MB")
@@ -245,7 +255,26 @@ def _preload():
     import scipy.sparse.linalg  # noqa: F401
     import scipy.spatial  # noqa: F401
 
-    from . import cholesky, effects, jobs, meshio, metrics, run, solvers, tables  # noqa: F401
+    from . import cholesky, effects, jobs, meshio, metrics, run, solvers, structure_cache, tables  # noqa: F401
+
+
+def _prime(req):
+    """Before a job is forked: read its mesh and build what its runs compute from the mesh
+    alone, once per mesh (:func:`umbrella.run.prime_structure`); the forked job inherits them.
+    Any problem is left to the job, which reports it in its own log."""
+    try:
+        smk = job_spec(req["argv"])
+    except SystemExit:  # a malformed command line: the job says so
+        return
+    try:
+        from .jobs import mesh_prefix
+        from .meshio import load_mesh_kept
+        from .run import prime_structure
+
+        prime_structure(load_mesh_kept(os.path.join(req["cwd"], mesh_prefix(smk.input.points))),
+                        smk.params.scene)
+    except Exception:  # noqa: BLE001 - the job meets the same error and reports it
+        pass
 
 
 def _stop(*_):
@@ -272,6 +301,9 @@ def serve(path):
     for v in THREAD_VARS:  # before numpy loads: the BLAS thread pool is sized once
         os.environ.setdefault(v, "1")
     _preload()
+    from . import structure_cache
+
+    structure_cache.enable()  # meshes, Hessian patterns, Cholesky analyses: once per mesh
     with contextlib.suppress(FileNotFoundError):
         os.unlink(path)
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -301,6 +333,7 @@ def serve(path):
                     except (OSError, ValueError, ConnectionError):
                         conn.close()
                         continue
+                    _prime(req)
                     pid = os.fork()
                     if pid == 0:
                         _child(req, fds, [listener.fileno(), conn.fileno(), lock.fileno(),

@@ -8,6 +8,7 @@ only from the scene's active terms: springs always; a contact term only for
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -75,6 +76,33 @@ def build_model(mesh, scene, field, R):
         if "pin" in effects:
             pinned = fx.pin_mask(mesh, R, **scene.get("pin", {}))
     return Model(terms=terms, n=len(mesh["points"]), pinned=pinned)
+
+
+def prime_structure(mesh, scene):
+    """Build what every run of ``mesh`` in ``scene`` computes from the mesh alone -- the
+    Hessian pattern of its terms and the Cholesky analysis of its free-DOF matrix, with
+    the analysis' assembly map -- so that :mod:`umbrella.structure_cache` holds them
+    (the warm worker calls this before it forks a job; a no-op while the cache is off).
+
+    The strain only sets rest lengths, not the pattern, so any strain will do; a
+    run whose pattern turns out different (contact pairs that moved) builds its own.
+    """
+    from . import structure_cache
+    from .cholesky import analysis_for, node_graph
+    from .linalg import free_index, shifted_free
+
+    if not structure_cache.enabled() or len(mesh["points"]) > structure_cache.MAX_POINTS:
+        return
+
+    def build():
+        model = build_model(mesh, scene, strain_field(scene, 1.0, 1.0, 1.0), widest_radius(mesh))
+        x0 = positions(mesh)
+        A = shifted_free(model.hessian(x0), 1.0, free_index(len(x0), model.pinned))
+        return analysis_for(node_graph(A)).covers(A)
+
+    # once per (mesh, scene): the scene's effects, pins and contact settings shape the pattern
+    structure_cache.get_or_build(
+        lambda: ("primed", mesh_hash(mesh), json.dumps(scene, sort_keys=True, default=str)), build)
 
 
 def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None):

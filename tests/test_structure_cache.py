@@ -1,0 +1,93 @@
+"""The warm worker's per-mesh cache (umbrella.structure_cache): what it keeps gives the same
+answers, bit for bit, as building it anew, and a mesh written again is read again."""
+
+import numpy as np
+import pytest
+
+from umbrella import meshio, run, structure_cache
+
+
+@pytest.fixture
+def cache_on():
+    structure_cache.enable()
+    yield
+    structure_cache.enable(False)
+
+
+def test_off_builds_every_time_and_keeps_nothing():
+    calls = []
+    for _ in range(3):
+        structure_cache.get_or_build(lambda: pytest.fail("no key is computed while off"),
+                                     lambda: calls.append(1))
+    assert len(calls) == 3 and structure_cache.stats()["entries"] == 0
+
+
+def test_on_builds_once_per_key_and_drops_the_least_recently_used(cache_on, monkeypatch):
+    monkeypatch.setattr(structure_cache, "MAX_ENTRIES", 2)
+    built = []
+
+    def get(k):
+        return structure_cache.get_or_build(lambda: k, lambda: built.append(k) or k * 10)
+
+    assert [get("a"), get("a"), get("b"), get("a")] == ["a" * 10, "a" * 10, "b" * 10, "a" * 10]
+    assert built == ["a", "b"]
+    get("c")           # evicts b (a was used last)
+    get("a")
+    get("b")           # built again
+    assert built == ["a", "b", "c", "b"]
+
+
+def test_array_key_names_content_not_identity():
+    a = np.arange(10, dtype=np.int64)
+    assert structure_cache.array_key(a) == structure_cache.array_key(a.copy())
+    assert structure_cache.array_key(a) != structure_cache.array_key(a[::-1].copy())
+    assert structure_cache.array_key(a) != structure_cache.array_key(a.astype(np.int32))
+    assert structure_cache.array_key(a[:5], a[5:]) != structure_cache.array_key(a[:4], a[4:])
+
+
+def _relax(mesh, lam0):
+    key = dict(scene="baseline", cut="linear", angle=30.0, mesh=0, lambda0=lam0, lambdaR=0.975, p=1.0)
+    return run.relax_run(mesh, {}, key, {"solver": "newton", "force_tol": 1e-6}, {"tip_z": [0.02, 0.3]})
+
+
+def test_kept_structure_gives_bit_identical_relaxations(small_linear30):
+    """Two runs of one mesh with the pattern and Cholesky analysis kept (primed first, as the
+    worker does) end exactly where runs that build everything themselves end."""
+    fresh = {lam: _relax(small_linear30, lam) for lam in (0.8, 0.85)}
+    structure_cache.enable()
+    try:
+        before = structure_cache.stats()
+        run.prime_structure(small_linear30, {})
+        primed = structure_cache.stats()
+        assert primed["builds"] - before["builds"] == 3  # the Hessian pattern, the analysis, the "primed" mark
+        kept = {lam: _relax(small_linear30, lam) for lam in (0.8, 0.85)}
+        after = structure_cache.stats()
+    finally:
+        structure_cache.enable(False)
+    assert after["builds"] == primed["builds"], "a run built a part the worker had kept"
+    assert after["hits"] - primed["hits"] == 4  # pattern and analysis, for each run
+    for lam in fresh:
+        (row0, res0), (row1, res1) = fresh[lam], kept[lam]
+        assert res0.success and res1.success
+        np.testing.assert_array_equal(res1.x, res0.x)
+        assert row1["energy"] == row0["energy"] and row1["alpha_ratio"] == row0["alpha_ratio"]
+
+
+def test_a_rewritten_mesh_is_read_again(tmp_path, cache_on, small_linear30):
+    prefix = tmp_path / "m"
+    meshio.save_mesh(small_linear30, prefix)
+    first = meshio.load_mesh_kept(prefix)
+    assert meshio.load_mesh_kept(prefix) is first  # kept
+    moved = dict(small_linear30, points=small_linear30["points"].assign(z=small_linear30["points"]["z"] + 0.01))
+    meshio.save_mesh(moved, prefix)
+    again = meshio.load_mesh_kept(prefix)
+    assert again is not first and again["content_hash"] != first["content_hash"]
+    np.testing.assert_allclose(again["points"]["z"], first["points"]["z"] + 0.01)
+
+
+def test_a_missing_mesh_file_is_reported_as_without_the_cache(tmp_path, cache_on, small_linear30):
+    prefix = tmp_path / "m"
+    meshio.save_mesh(small_linear30, prefix)
+    meshio.mesh_paths(prefix)["springs"].unlink()
+    with pytest.raises(ValueError, match="springs.parquet: file not found"):
+        meshio.load_mesh_kept(prefix)

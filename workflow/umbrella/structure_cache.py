@@ -1,0 +1,89 @@
+"""What a relaxation computes from its mesh alone, kept across the jobs of a warm worker.
+
+A mesh has ~20 relaxations in a study (one per λ0, λR, p).  Each of them
+reads the same mesh files, builds the same Hessian pattern from the same
+springs and runs the same symbolic Cholesky analysis (METIS ordering,
+elimination tree, fronts) on the same graph: ~0.1 s of a 2,000-point job's
+~0.7 s.  The warm worker (:mod:`umbrella.relax_cli`) turns this cache on,
+builds those three things once per mesh *before* it forks a job
+(:func:`umbrella.run.prime_structure`), and every forked job finds them in
+its inherited memory.
+
+The cache is off everywhere else (a job run in-process, the tests, the
+benchmarks, which time the analysis): :func:`get_or_build` then just calls
+``build``.  Keys name the content, never an object's identity:
+
+* a mesh: its files' real path and (device, inode, size, mtime) each, so a
+  rewritten mesh (the writers replace files atomically: a new inode) is read
+  again;
+* a pattern or analysis: a BLAKE2 digest of the index arrays it is built from.
+
+What is kept is never changed by its users (frozen patterns, an analysis
+whose only mutable part is its assembly-map memo, a mesh read-only by the
+job), and a forked job's changes stay in its own copy of the memory.
+Meshes above :data:`MAX_POINTS` points are not primed: their solve dwarfs
+what the cache would save and their structures are large.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+import hashlib
+
+MAX_ENTRIES = 48  # ~16 meshes x (mesh, pattern, analysis); a 2,000-point mesh's are ~5 MB
+MAX_POINTS = 20_000
+
+_store: OrderedDict = OrderedDict()
+_state = {"on": False, "hits": 0, "builds": 0}
+
+
+def enable(on=True):
+    """Turn the cache on (the warm worker) or off (and empty it)."""
+    _state["on"] = bool(on)
+    if not on:
+        _store.clear()
+
+
+def enabled():
+    return _state["on"]
+
+
+def stats():
+    """``dict(entries, hits, builds)`` since the process started."""
+    return dict(entries=len(_store), hits=_state["hits"], builds=_state["builds"])
+
+
+def array_key(*arrays):
+    """A content key of numpy arrays: their dtypes, shapes and a digest of their bytes."""
+    import numpy as np
+
+    h = hashlib.blake2b(digest_size=16)
+    meta = []
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        meta.append((a.dtype.str, a.shape))
+        h.update(memoryview(a).cast("B"))
+    return tuple(meta), h.hexdigest()
+
+
+def get_or_build(key_of, build):
+    """``build()``'s value, kept under the key ``key_of()`` while the cache is on (the least
+    recently used go first).  Off, neither the key (a digest costs ~10 ms at 50,000 points)
+    nor anything else is computed beyond ``build()``."""
+    if not _state["on"]:
+        return build()
+    key = key_of()
+    try:
+        value = _store[key]
+    except KeyError:
+        pass
+    else:
+        _store.move_to_end(key)
+        _state["hits"] += 1
+        return value
+    value = build()
+    _state["builds"] += 1
+    _store[key] = value
+    while len(_store) > MAX_ENTRIES:
+        _store.popitem(last=False)
+    return value
