@@ -317,6 +317,15 @@ def _wait_for_worker(env, timeout=120):
         time.sleep(0.1)
 
 
+def _start_worker(env, root, mesh):
+    """A first job of ``mesh`` in ``root`` (in-process; it starts the warm worker), and the
+    worker up: ``(root, the job's command)``."""
+    cmd = _command_setup(root, mesh)
+    subprocess.run(cmd, cwd=root, env=env, capture_output=True, timeout=300)
+    _wait_for_worker(env)
+    return root, cmd
+
+
 def _job_outputs(root):
     from umbrella import paths
 
@@ -360,11 +369,8 @@ def test_warm_worker_reads_a_rewritten_mesh_again(tmp_path, small_linear30):
     a fresh in-process job on it does."""
     moved = dict(small_linear30, points=small_linear30["points"].assign(z=small_linear30["points"]["z"] * 1.05))
     env = _worker_env(tmp_path, True)
-    root = tmp_path / "w"
-    cmd = _command_setup(root, small_linear30)
     try:
-        subprocess.run(cmd, cwd=root, env=env, capture_output=True, timeout=300)  # starts the worker
-        _wait_for_worker(env)
+        root, cmd = _start_worker(env, tmp_path / "w", small_linear30)
         assert subprocess.run(cmd, cwd=root, env=env, capture_output=True, timeout=300).returncode == 0
         _command_setup(root, moved)  # same paths, new files
         p = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=300)
@@ -389,11 +395,8 @@ def test_relax_command_failure_status_and_cancel(tmp_path, small_linear30):
     from umbrella import paths
 
     env = _worker_env(tmp_path, True)
-    root = tmp_path / "w"
-    cmd = _command_setup(root, small_linear30)
     try:
-        subprocess.run(cmd, cwd=root, env=env, capture_output=True, timeout=300)  # starts the worker
-        _wait_for_worker(env)
+        root, cmd = _start_worker(env, tmp_path / "w", small_linear30)
         bad = cmd[:-1] + [paths.run_file(dict(RUN_KEY, mesh="7"), "row")]  # no such mesh
         (root / paths.run_log_file(dict(RUN_KEY, mesh="7"))).parent.mkdir(parents=True, exist_ok=True)
         p = subprocess.run(bad, cwd=root, env=env, capture_output=True, text=True, timeout=300)
