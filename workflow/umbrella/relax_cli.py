@@ -273,8 +273,10 @@ def _prime(req):
 
         prime_structure(load_mesh_kept(os.path.join(req["cwd"], mesh_prefix(smk.input.points))),
                         smk.params.scene)
-    except Exception:  # noqa: BLE001 - the job meets the same error and reports it
-        pass
+    except Exception as err:  # noqa: BLE001 - the job meets the same error and reports it
+        # (the worker's stderr is SOCK.log: a priming bug shows there, not as a slower job only)
+        print(f"umbrella.relax_cli worker: priming {req['argv'][1:2]} failed: {type(err).__name__}: {err}",
+              file=sys.stderr, flush=True)
 
 
 def _stop(*_):
