@@ -225,7 +225,7 @@ def test_study_wall_is_the_floor_arithmetic_of_its_rows_and_tsvs(tmp_path):
     wall / cores, ratio = (wall - other) / floor -- checked on hand-made files."""
     import pandas as pd
 
-    from umbrella.bench_overhead import study_wall
+    from umbrella.bench_overhead import study_wall, study_wall_markdown
 
     res = tmp_path / "results"
     for k, w in enumerate((1.0, 2.0, 3.0)):
@@ -248,6 +248,10 @@ def test_study_wall_is_the_floor_arithmetic_of_its_rows_and_tsvs(tmp_path):
     assert out["bound_s"] == 1.5 * 3.0 + 3.0
     assert out["ratio"] == (10.0 - 3.0) / 3.0 and not out["target_met"]
     assert study_wall(tmp_path, wall_s=7.5, cores=2).iloc[0]["target_met"]
+    # what rule bench_study_wall logs: one line per quantity
+    md = study_wall_markdown(study_wall(tmp_path, wall_s=10.0, cores=2).assign(command="snakemake"))
+    assert "| quantity | value |" in md and "| ratio | 2.33 |" in md and "| n_runs | 3 |" in md
+    assert "snakemake" not in md
 
 
 def test_issue17_target_lines_compare_the_measured_numbers_with_the_targets():

@@ -4,12 +4,11 @@ from pathlib import Path
 from umbrella.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.bench import md_table
-    from umbrella.bench_overhead import timed_study
+    from umbrella.bench_overhead import study_wall_markdown, timed_study
     from umbrella.meshio import atomic_write_parquet
 
     smk = snakemake  # noqa: F821
     table = timed_study(Path(smk.scriptdir).resolve().parents[1] / "Snakefile", cores=int(smk.params.cores),
                         target_ratio=float(smk.params.target_ratio))
-    log("\n" + md_table(table.drop(columns=["command"]).T.reset_index()))
+    log("\n" + study_wall_markdown(table))
     atomic_write_parquet(table, smk.output.table)

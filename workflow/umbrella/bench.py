@@ -39,15 +39,16 @@ from .meshio import atomic_path, atomic_write_parquet
 # ----------------------------------------------------------------------------- text
 
 def md_table(df, cols=None, floatfmt="{:.3g}"):
-    """A small Markdown table (no tabulate dependency)."""
-    cols = list(cols or df.columns)
+    """A small Markdown table (no tabulate dependency); column names may be any labels
+    (a transposed table's are its old row numbers)."""
+    cols = list(df.columns if cols is None else cols)
 
     def f(v):
         if isinstance(v, (float, np.floating)):
             return "" if not np.isfinite(v) else floatfmt.format(v)
         return str(v)
 
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     lines += ["| " + " | ".join(f(r[c]) for c in cols) + " |" for _, r in df.iterrows()]
     return "\n".join(lines)
 

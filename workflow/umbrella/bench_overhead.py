@@ -460,6 +460,15 @@ def study_wall(workdir, wall_s, cores=2, target_ratio=1.5):
         target_met=bool(float(wall_s) <= target_ratio * floor + other_s))])
 
 
+def study_wall_markdown(table):
+    """:func:`study_wall`'s one-row table as a two-column Markdown table (quantity, value)."""
+    from .bench import md_table
+
+    t = table.drop(columns=[c for c in ("command",) if c in table]).T.reset_index()
+    t.columns = ["quantity", "value"]
+    return md_table(t)
+
+
 def timed_study(snakefile, cores=2, configfile=None, workdir=None, extra=(), target_ratio=1.5):
     """Run ``snakemake --cores CORES`` from empty in ``workdir`` (a temporary directory by
     default), time it and return :func:`study_wall` of it with the 1-minute load before
