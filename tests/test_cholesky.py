@@ -385,6 +385,22 @@ def test_each_ordering_solves_exactly(ordering, n, block, density, seed):
     np.testing.assert_allclose(an.factor(A).solve(b), x_ref, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
 
 
+@pytest.mark.parametrize("ordering", ["mmd", "metis"])
+def test_a_graph_with_self_loops_is_analysed_as_without_them(ordering):
+    """A point graph that keeps its diagonal (a matrix's pattern taken as the graph) orders and
+    solves exactly as the graph without it.  (Given to pymetis as they are, self-loops corrupted
+    its memory and aborted the process.)"""
+    A = _random_block_spd(60, 3, 2, 0.05)
+    G = node_graph(A, 3)
+    looped = (G + sp.identity(G.shape[0], dtype=bool, format="csr")).tocsr()
+    assert looped.diagonal().all()
+    an, an_looped = (CholeskyAnalysis(g, ordering=ordering) for g in (G, looped))
+    np.testing.assert_array_equal(an_looped.perm, an.perm)
+    b = np.random.default_rng(0).normal(size=A.shape[0])
+    np.testing.assert_allclose(an_looped.factor(A).solve(b), np.linalg.solve(A.toarray(), b), rtol=1e-9,
+                               atol=1e-9)
+
+
 def test_metis_fill_is_what_its_elimination_tree_says(small_linear30):
     """The factor's stored entries under METIS's order are at least the exact fill of that order
     (the filled graph's edges, counted by a dense symbolic elimination) and the amalgamated

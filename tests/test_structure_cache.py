@@ -23,18 +23,42 @@ def test_off_builds_every_time_and_keeps_nothing():
 
 
 def test_on_builds_once_per_key_and_drops_the_least_recently_used(cache_on, monkeypatch):
-    monkeypatch.setattr(structure_cache, "MAX_ENTRIES", 2)
+    monkeypatch.setattr(structure_cache, "MAX_BYTES", 2 * 800)  # two of the 800-byte values
     built = []
 
     def get(k):
-        return structure_cache.get_or_build(lambda: k, lambda: built.append(k) or k * 10)
+        return structure_cache.get_or_build(lambda: k, lambda: built.append(k) or (k, np.zeros(100)))[0]
 
-    assert [get("a"), get("a"), get("b"), get("a")] == ["a" * 10, "a" * 10, "b" * 10, "a" * 10]
-    assert built == ["a", "b"]
+    assert [get("a"), get("a"), get("b"), get("a")] == ["a", "a", "b", "a"]
+    assert built == ["a", "b"] and structure_cache.stats()["bytes"] == 1600
     get("c")           # evicts b (a was used last)
     get("a")
     get("b")           # built again
     assert built == ["a", "b", "c", "b"]
+    assert structure_cache.stats()["entries"] == 2 and structure_cache.stats()["bytes"] == 1600
+
+
+def test_nbytes_counts_the_arrays_a_structure_holds(small_linear30):
+    """The bytes a kept mesh and analysis hold: exactly their arrays' and tables' (shared once)."""
+    from umbrella.cholesky import CholeskyAnalysis
+
+    a = np.zeros(1000)
+    assert structure_cache.nbytes(dict(x=a, y=[a, a[10:]], z=(1, "s"))) == 8000
+    assert structure_cache.nbytes(small_linear30) >= sum(
+        int(small_linear30[k].memory_usage(index=True).sum()) for k in ("points", "springs", "triangles"))
+    import scipy.sparse as sp
+
+    G = sp.random(50, 50, density=0.1, random_state=0, format="csr")
+    an = CholeskyAnalysis((G + G.T + sp.identity(50)).tocsr())
+    assert structure_cache.nbytes(an) >= an.perm.nbytes + an.owner.nbytes
+
+
+def test_frozen_finds_what_is_kept_and_keeps_nothing_new(cache_on):
+    structure_cache.get_or_build(lambda: "kept", lambda: 1)
+    structure_cache.freeze()
+    assert structure_cache.get_or_build(lambda: "kept", lambda: pytest.fail("was kept")) == 1
+    assert structure_cache.get_or_build(lambda: "new", lambda: 2) == 2
+    assert structure_cache.stats()["entries"] == 1
 
 
 def test_array_key_names_content_not_identity():

@@ -140,6 +140,10 @@ def metis_order(G):
     import pymetis
 
     G = sp.csr_matrix(G)
+    if G.diagonal().any():  # self-loops corrupt pymetis' memory (the process aborts): drop them
+        C = G.tocoo()
+        off = C.row != C.col
+        G = sp.csr_matrix((C.data[off], (C.row[off], C.col[off])), shape=G.shape)
     G.sort_indices()
     perm, _iperm = pymetis.nested_dissection(pymetis.CSRAdjacency(G.indptr.astype(np.int64),
                                                                   G.indices.astype(np.int64)))

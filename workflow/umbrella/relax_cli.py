@@ -227,6 +227,9 @@ def _child(req, fds, close):
         os.environ.clear()
         os.environ.update(req["env"])
         sys.argv = [__file__, *req["argv"]]
+        from . import structure_cache
+
+        structure_cache.freeze()  # the worker's copy is found; this one job adds nothing to it
         code = run_job(req["argv"], warm=True)
     except SystemExit as err:
         if not isinstance(err.code, int):

@@ -22,7 +22,11 @@ What is kept is never changed by its users (frozen patterns, an analysis
 whose only mutable part is its assembly-map memo, a mesh read-only by the
 job), and a forked job's changes stay in its own copy of the memory.
 Meshes above :data:`MAX_POINTS` points are not primed: their solve dwarfs
-what the cache would save and their structures are large.
+what the cache would save and their structures are large.  What is kept is
+bounded by :data:`MAX_BYTES` (the arrays it holds, counted by
+:func:`nbytes`); the least recently used go first.  A 2,000-point/surface
+mesh keeps 17 MB (1 MB mesh tables, 11 MB Hessian pattern, 5 MB analysis
+with its assembly map).
 """
 
 from __future__ import annotations
@@ -30,18 +34,26 @@ from __future__ import annotations
 from collections import OrderedDict
 import hashlib
 
-MAX_ENTRIES = 48  # ~16 meshes x (mesh, pattern, analysis); a 2,000-point mesh's are ~5 MB
+MAX_BYTES = 1 << 30  # ~60 meshes of the paper's size
 MAX_POINTS = 20_000
 
-_store: OrderedDict = OrderedDict()
-_state = {"on": False, "hits": 0, "builds": 0}
+_store: OrderedDict = OrderedDict()  # key -> value
+_state = {"on": False, "frozen": False, "hits": 0, "builds": 0, "bytes": 0}
 
 
 def enable(on=True):
     """Turn the cache on (the warm worker) or off (and empty it)."""
     _state["on"] = bool(on)
+    _state["frozen"] = False
     if not on:
         _store.clear()
+        _state["bytes"] = 0
+
+
+def freeze():
+    """Find what is kept, keep nothing new: a forked job runs one relaxation and exits, so
+    what it builds (a contact scene's own pattern) would only cost it the bookkeeping."""
+    _state["frozen"] = True
 
 
 def enabled():
@@ -49,8 +61,33 @@ def enabled():
 
 
 def stats():
-    """``dict(entries, hits, builds)`` since the process started."""
-    return dict(entries=len(_store), hits=_state["hits"], builds=_state["builds"])
+    """``dict(entries, bytes, hits, builds)``: what is kept now; hits and builds since the
+    process started."""
+    return dict(entries=len(_store), bytes=_state["bytes"], hits=_state["hits"], builds=_state["builds"])
+
+
+def nbytes(obj, _depth=0, _seen=None):
+    """The bytes of the numpy arrays (and pandas tables) ``obj`` holds, through its
+    attributes, dicts, lists and tuples (a few levels deep; shared arrays counted once)."""
+    import numpy as np
+
+    seen = set() if _seen is None else _seen
+    if id(obj) in seen or _depth > 6:
+        return 0
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes if obj.base is None else nbytes(obj.base, _depth + 1, seen)
+    if hasattr(obj, "memory_usage") and hasattr(obj, "columns"):  # a pandas DataFrame
+        return int(obj.memory_usage(index=True, deep=False).sum())
+    if isinstance(obj, dict):
+        items = obj.values()
+    elif isinstance(obj, (list, tuple)):
+        items = obj
+    elif hasattr(obj, "__dict__"):
+        items = vars(obj).values()
+    else:
+        return 0
+    return sum(nbytes(v, _depth + 1, seen) for v in items)
 
 
 def array_key(*arrays):
@@ -83,7 +120,14 @@ def get_or_build(key_of, build):
         return value
     value = build()
     _state["builds"] += 1
+    if _state["frozen"]:
+        return value
     _store[key] = value
-    while len(_store) > MAX_ENTRIES:
-        _store.popitem(last=False)
+    # sizes measured anew on each build (once per mesh and kind: ~1 ms each), since what is
+    # kept can grow after it was built (an analysis memoises its assembly map)
+    sizes = {k: nbytes(v) for k, v in _store.items()}
+    total = sum(sizes.values())
+    while total > MAX_BYTES and len(_store) > 1:
+        total -= sizes[_store.popitem(last=False)[0]]
+    _state["bytes"] = total
     return value
