@@ -464,7 +464,7 @@ def study_wall_markdown(table):
     """:func:`study_wall`'s one-row table as a two-column Markdown table (quantity, value)."""
     from .bench import md_table
 
-    t = table.drop(columns=[c for c in ("command",) if c in table]).T.reset_index()
+    t = table.drop(columns="command", errors="ignore").T.reset_index()
     t.columns = ["quantity", "value"]
     return md_table(t)
 
