@@ -249,22 +249,12 @@ def test_run_paths_round_trip():
             paths.parse_run_file(bad)
 
 
-def test_relax_resources_double_on_retry():
-    """Rule relax's memory and runtime (umbrella.rulefuncs.per_attempt) as Snakemake
-    evaluates a resource function: the base value on attempt 1, twice it on the first
-    retry; the stored signature is the function's own."""
+def test_fixed_signature_is_the_functions_own():
+    """What Snakemake asks of a params function (inspect.signature) is answered from the
+    stored signature, which is the function's own."""
     import inspect
 
-    from snakemake.resources import Resource
-
-    from umbrella.rulefuncs import fixed_signature, per_attempt
-
-    for base in (1000, 2):
-        f = per_attempt(base)
-        assert list(inspect.signature(f).parameters) == ["wildcards", "attempt"]
-        for attempt in (1, 2, 3):
-            r = Resource("mem_mb", f).evaluate({}, input=[], attempt=attempt, threads=1, rulename="relax")
-            assert r.value == base * attempt
+    from umbrella.rulefuncs import fixed_signature
 
     def g(wildcards, input, attempt=1):
         return attempt

@@ -19,7 +19,17 @@ scheduler: greedy
 rerun-incomplete: true     # resuming: run the same command again
 show-failed-logs: true
 latency-wait: 60           # shared file system lag
-retries: 1                 # a retry asks for twice the memory and runtime
+retries: 1                 # a retry asks for twice the memory and runtime:
+# the relaxation rules declare their first attempt's (umbrella.rulefuncs.JOB_RESOURCES,
+# as plain values: fast to plan); here they grow with the attempt
+# (tests/cluster/test_profiles.py checks these against that table)
+set-resources:
+  relax:
+    mem_mb: "1000 * attempt"
+    runtime: "2 * attempt"
+  relax_trajectory:
+    mem_mb: "1000 * attempt"
+    runtime: "5 * attempt"
 default-resources:
   slurm_account: "your_account"      # EDIT: sbatch -A
   slurm_partition: "your_partition"  # EDIT: sbatch -p

@@ -23,9 +23,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-# workflow/rules/{relax,scenes}.smk at attempt 1
-RULE_RUNTIME_MIN = {"relax": 2, "relax_trajectory": 5}
-RULE_MEM_MB = {"relax": 1000, "relax_trajectory": 1000}
+from umbrella.rulefuncs import JOB_RESOURCES
+
+# what rules relax and relax_trajectory ask for at attempt 1
+RULE_RUNTIME_MIN = {rule: r["runtime"] for rule, r in JOB_RESOURCES.items()}
+RULE_MEM_MB = {rule: r["mem_mb"] for rule, r in JOB_RESOURCES.items()}
 
 
 def scontrol_jobs():

@@ -58,3 +58,41 @@ def test_group_width_matches_how_the_plugin_runs_a_group():
 
     runs_one_at_a_time = "--jobs 1" in inspect.getsource(Executor.additional_general_args)
     assert runs_one_at_a_time == (_profile("slurm")["cores"] == 1)
+
+
+def test_a_retry_doubles_the_relaxations_resources():
+    """profiles/slurm's set-resources (as Snakemake parses and evaluates them) ask for
+    umbrella.rulefuncs.JOB_RESOURCES x attempt, for every rule and resource there."""
+    from umbrella.rulefuncs import JOB_RESOURCES
+
+    _, args = parse_args(["--profile", str(ROOT / "profiles" / "slurm"), "-n"])
+    got = args.set_resources
+    assert set(got) == set(JOB_RESOURCES)
+    for rule, base in JOB_RESOURCES.items():
+        assert set(got[rule]) == set(base), rule
+        for name, value in base.items():
+            for attempt in (1, 2, 3):
+                r = got[rule][name].evaluate({}, input=[], attempt=attempt, threads=1, rulename=rule,
+                                             async_run=None)
+                assert r.value == value * attempt, (rule, name, attempt)
+
+
+def test_the_rules_declare_their_first_attempts_resources(tmp_path):
+    """A dry run (default profile) plans every relaxation with JOB_RESOURCES as plain
+    values: the table is what the rules use, not a copy of it."""
+    import re
+    import subprocess
+    import sys
+
+    from umbrella.rulefuncs import JOB_RESOURCES
+
+    p = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--configfile", "config/test.yaml",
+                        "--directory", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    seen = {}
+    for rule, res in re.findall(r"^rule (\w+):\n(?:    .*\n)*?    resources: (.*)$", p.stdout, re.M):
+        if rule in JOB_RESOURCES:
+            vals = dict(kv.split("=", 1) for kv in res.split(", "))
+            seen.setdefault(rule, set()).add(tuple(vals[k] for k in JOB_RESOURCES[rule]))
+    # config/test.yaml has both kinds of relaxation (its trajectory scene: relax_trajectory)
+    assert seen == {rule: {tuple(str(v) for v in base.values())} for rule, base in JOB_RESOURCES.items()}

@@ -18,9 +18,9 @@ rule relax:
     # (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
     threads: 1
     resources:
-        # base * attempt (umbrella.rulefuncs: its signature computed once, not per job)
-        mem_mb=per_attempt(1000),
-        runtime=per_attempt(2),
+        # plain values (umbrella.rulefuncs.JOB_RESOURCES); a retry doubles them
+        # through profiles/slurm's set-resources
+        **JOB_RESOURCES["relax"],
         # Snakemake's defaults, as plain values: its default disk and tmpdir are
         # expressions (input.size_mb, system_tmpdir) evaluated per job, 40 % of a
         # 4,000-job dry run

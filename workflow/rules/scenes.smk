@@ -30,8 +30,7 @@ if TRAJECTORY_SCENES:
         # as rule relax, plus writing the path
         threads: 1
         resources:
-            mem_mb=per_attempt(1000),
-            runtime=per_attempt(5),
+            **JOB_RESOURCES["relax_trajectory"],
             # as rule relax: members of one SLURM group must agree on string resources
             disk_mb=1000,
             tmpdir=SYSTEM_TMPDIR,

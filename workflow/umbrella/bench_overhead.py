@@ -213,7 +213,7 @@ def dry_run_cost(n_jobs, snakefile, repeats=1):
 
 # Snakemake's own per-job cost, without any of this workflow's code: N jobs of one
 # rule with no inputs and one output ("trivial"), and N jobs shaped like rule relax
-# (3 mesh inputs from a producer rule, 2 outputs, log, benchmark, plain resources,
+# (1 mesh input from a producer rule, 2 outputs, log, benchmark, plain resources,
 # a plain params string, a 2-field shell command; "relax-shaped")
 _FLOOR_SNAKEFILES = {
     "trivial": """
@@ -230,7 +230,7 @@ rule mesh:
     output: p="meshes/m{{m}}.points", s="meshes/m{{m}}.springs", t="meshes/m{{m}}.tri"
     shell: "touch {{output}}"
 rule relax:
-    input: p="meshes/m{{m}}.points", s="meshes/m{{m}}.springs", t="meshes/m{{m}}.tri"
+    input: p="meshes/m{{m}}.points"
     output: row="runs/m{{m}}/r{{i}}.row", pos="runs/m{{m}}/r{{i}}.pos"
     log: "logs/m{{m}}/r{{i}}.log"
     benchmark: "bench/m{{m}}/r{{i}}.tsv"

@@ -1,4 +1,4 @@
-"""Callables the rules hand to Snakemake, which calls them once per job.
+"""What the rules hand to Snakemake per job: callables, and the jobs' resources.
 
 For every job, Snakemake asks ``inspect.signature`` which arguments a params
 or resources function takes (it passes only those), and it does so again on
@@ -20,11 +20,13 @@ def fixed_signature(func):
     return func
 
 
-def per_attempt(base):
-    """A resource of ``base`` on a job's first attempt and ``base * attempt`` on
-    its retries (twice ``base`` on the first retry): Snakemake passes ``attempt``."""
-
-    def value(wildcards, attempt):
-        return base * attempt
-
-    return fixed_signature(value)
+# Memory (MB) and runtime (minutes) of one relaxation job at its first attempt: the
+# one place for these numbers.  The rules declare them as plain values (a function
+# of ``attempt`` would cost Snakemake ~8 % of a large dry run in resource
+# evaluation); where jobs are retried (profiles/slurm, ``retries: 1``) its
+# ``set-resources`` ask for ``base * attempt``, and tests/cluster/test_profiles.py
+# checks those against this table.
+JOB_RESOURCES = {
+    "relax": dict(mem_mb=1000, runtime=2),
+    "relax_trajectory": dict(mem_mb=1000, runtime=5),
+}
