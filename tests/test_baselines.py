@@ -260,15 +260,19 @@ def test_issue17_target_lines_compare_the_measured_numbers_with_the_targets():
     from umbrella.bench import _issue17_targets
 
     ov = pd.DataFrame(dict(what=["python -c pass", "snakemake -n (4048 relaxations)",
-                                 "snakemake -n (4048 trivial jobs, no workflow code)"], wall_min_s=[0.1, 9.5, 8.25]))
+                                 "snakemake -n (4048 trivial jobs, no workflow code)"], wall_min_s=[0.1, 9.2, 8.0],
+                           wall_median_s=[0.1, 9.5, 8.25], repeats=[5, 3, 3]))
     wall = pd.Series(dict(outside_solver_wall_median_s=0.31, outside_solver_wall_p90_s=0.5, n_runs=418,
                           wall_s=300.0, solve_floor_s=150.0, cores=2, other_jobs_s=60.0, ratio=1.6))
     targets = dict(job_overhead_s=0.3, dry_run_s=10.0, study_floor_ratio=1.5)
     job, dry, study = _issue17_targets(ov, wall, targets)
     assert job.endswith("NOT MET") and "0.31 s" in job
     assert dry.startswith("- snakemake -n (4048 relaxations)") and dry.endswith("-> MET")
-    assert "4048 trivial jobs 8.25 s" in dry
+    assert "4048 trivial jobs 8.25 s" in dry and "(median of 3 calls, min 9.2 s)" in dry
     assert study.endswith("NOT MET") and "ratio 1.60" in study
+    # the median decides, not the fastest call
+    slow = ov.assign(wall_median_s=[0.1, 10.4, 8.25])
+    assert _issue17_targets(slow, wall, targets)[1].endswith("NOT MET")
     wall["ratio"] = 1.5
     assert _issue17_targets(ov.iloc[:1], wall, targets)[2].endswith("-> MET")
     assert _issue17_targets(ov.iloc[:1], wall, targets)[1].endswith("NOT MET")  # no dry run measured
@@ -278,7 +282,7 @@ def test_dry_run_floor_plans_exactly_the_jobs_it_names():
     """The Snakemake-only reference dry runs (trivial and relax-shaped) plan n jobs of their rule."""
     from umbrella.bench_overhead import dry_run_floor
 
-    out = dry_run_floor(6)
-    assert list(out["shape"]) == ["trivial", "relax-shaped"]
-    assert list(out["planned"]) == [6, 6]
+    out = dry_run_floor(6, repeats=2)
+    assert list(out["shape"]) == ["trivial", "relax-shaped"] * 2  # the shapes take turns
+    assert list(out["planned"]) == [6] * 4
     assert (out["wall_s"] > 0).all()

@@ -14,14 +14,11 @@ from umbrella.rulefuncs import JOB_RESOURCES, fixed_signature
 RUNS = C.all_runs(config)
 MESHES = C.all_meshes(config, RUNS)
 N_REPLICATES = C.max_replicates(config)
-# a run's cut mesh, as an input template of the run's own wildcards (cut, angle, mesh):
-# a plain pattern, not an input function, which Snakemake would call (and inspect)
-# for every job.  The points file stands for the whole mesh: rule cut_mesh writes
-# it last, and it carries the content hash of all three parts, which every reader
-# checks (umbrella.meshio.load_mesh), so a springs or triangles file that does not
-# belong to it is an error.  One declared file instead of three: ~7 % of a
-# 4,000-relaxation dry run (docs/performance.md).
-MESH_INPUT = {"points": PATHS.mesh_output("points")}
+# a run's cut mesh, as input templates of the run's own wildcards (cut, angle, mesh):
+# plain patterns, not an input function, which Snakemake would call (and inspect)
+# for every job.  All three parts, though one declared file would plan ~7 % faster
+# (docs/performance.md): a storage plugin stages only declared inputs.
+MESH_INPUT = {part: PATHS.mesh_output(part) for part in PATHS.MESH_PARTS}
 
 
 wildcard_constraints:

@@ -468,6 +468,8 @@ properties:
           points_per_surface: {type: integer, default: 500}
           dry_run_jobs: {type: integer, minimum: 0, default: 4000, description: 'also time the dry run of a sweep
               of this many relaxations (0: no)'}
+          dry_run_repeats: {type: integer, minimum: 1, default: 3, description: 'calls of that dry run (and of
+              Snakemake alone on as many jobs); the target is checked on their median'}
         additionalProperties: false
       cost:
         type: object

@@ -15,7 +15,8 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
         table, imports, calls = overhead_study(Path(smk.input.points).resolve(), tmp, smk.params.relax,
                                                smk.params.metrics, repeats=int(smk.params.overhead["repeats"]),
                                                snakefile=Path(smk.scriptdir).resolve().parents[1] / "Snakefile",
-                                               dry_run_jobs=int(smk.params.overhead["dry_run_jobs"]))
+                                               dry_run_jobs=int(smk.params.overhead["dry_run_jobs"]),
+                                               dry_run_repeats=int(smk.params.overhead["dry_run_repeats"]))
     log("\n" + md_table(table.drop(columns=["command"])))
     log("\n" + md_table(imports.head(12)))
     atomic_write_parquet(table, smk.output.table)

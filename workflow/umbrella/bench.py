@@ -412,17 +412,19 @@ def _issue17_targets(ov, wall, targets):
     """Target lines for what a job costs outside its solve, the large dry run and the study's ratio."""
     med = float(wall["outside_solver_wall_median_s"])
     dry = ov[ov["what"].str.match(r"snakemake -n \(\d+ relaxations\)")]
-    dry_s = float(dry["wall_min_s"].iloc[0]) if len(dry) else math.nan
+    dry_s = float(dry["wall_median_s"].iloc[0]) if len(dry) else math.nan
     dry_what = dry["what"].iloc[0] if len(dry) else "snakemake -n of a large sweep (not measured)"
+    calls = (f" (median of {int(dry['repeats'].iloc[0])} calls, min {_fmt_s(float(dry['wall_min_s'].iloc[0]))})"
+             if len(dry) and int(dry["repeats"].iloc[0]) > 1 else "")
     floor = ov[ov["what"].str.contains("no workflow code", regex=False)]
-    floor_note = ("; Snakemake's own time for as many jobs without this workflow's code: "
+    floor_note = ("; Snakemake's own time for as many jobs without this workflow's code (median): "
                   + ", ".join(f"{w.split('(')[1].split(',')[0]} {_fmt_s(float(t))}"
-                              for w, t in zip(floor["what"], floor["wall_min_s"]))) if len(floor) else ""
+                              for w, t in zip(floor["what"], floor["wall_median_s"]))) if len(floor) else ""
     return [
         f"- relaxation job, median wall outside its solver <= {targets['job_overhead_s']:g} s: "
         f"{_fmt_s(med)} (p90 {_fmt_s(float(wall['outside_solver_wall_p90_s']))}) over the "
         f"{int(wall['n_runs'])} runs of section 5 -> {'MET' if med <= targets['job_overhead_s'] else 'NOT MET'}",
-        f"- {dry_what} <= {targets['dry_run_s']:g} s: {_fmt_s(dry_s)} wall{floor_note} -> "
+        f"- {dry_what} <= {targets['dry_run_s']:g} s: {_fmt_s(dry_s)} wall{calls}{floor_note} -> "
         f"{'MET' if dry_s <= targets['dry_run_s'] else 'NOT MET'}",
         f"- shipped study <= {targets['study_floor_ratio']:g} x its solve floor + the other jobs' own time: "
         f"{_fmt_s(float(wall['wall_s']))} wall, floor {_fmt_s(float(wall['solve_floor_s']))} "

@@ -213,7 +213,7 @@ def dry_run_cost(n_jobs, snakefile, repeats=1):
 
 # Snakemake's own per-job cost, without any of this workflow's code: N jobs of one
 # rule with no inputs and one output ("trivial"), and N jobs shaped like rule relax
-# (1 mesh input from a producer rule, 2 outputs, log, benchmark, plain resources,
+# (3 mesh inputs from a producer rule, 2 outputs, log, benchmark, plain resources,
 # a plain params string, a 2-field shell command; "relax-shaped")
 _FLOOR_SNAKEFILES = {
     "trivial": """
@@ -230,7 +230,7 @@ rule mesh:
     output: p="meshes/m{{m}}.points", s="meshes/m{{m}}.springs", t="meshes/m{{m}}.tri"
     shell: "touch {{output}}"
 rule relax:
-    input: p="meshes/m{{m}}.points"
+    input: p="meshes/m{{m}}.points", s="meshes/m{{m}}.springs", t="meshes/m{{m}}.tri"
     output: row="runs/m{{m}}/r{{i}}.row", pos="runs/m{{m}}/r{{i}}.pos"
     log: "logs/m{{m}}/r{{i}}.log"
     benchmark: "bench/m{{m}}/r{{i}}.tsv"
@@ -242,11 +242,12 @@ rule relax:
 }
 
 
-def dry_run_floor(n_jobs):
+def dry_run_floor(n_jobs, repeats=1):
     """``snakemake -n`` of ``n_jobs`` jobs that run none of this workflow's code (see
-    ``_FLOOR_SNAKEFILES``): what Snakemake itself costs per job here.  One row per shape."""
+    ``_FLOOR_SNAKEFILES``): what Snakemake itself costs per job here.  One row per shape
+    and call (the shapes take turns, ``repeats`` rounds)."""
     rows = []
-    for shape, text in _FLOOR_SNAKEFILES.items():
+    for shape, text in [kv for _ in range(int(repeats)) for kv in _FLOOR_SNAKEFILES.items()]:
         with tempfile.TemporaryDirectory() as tmp:
             floor_snakefile = Path(tmp) / "Snakefile"
             floor_snakefile.write_text(text.format(n=int(n_jobs)))
@@ -269,8 +270,15 @@ def summarise(calls):
     return calls.groupby("mode", sort=False)[cols].median().reset_index()
 
 
+def _min_median(calls):
+    """The overhead table's time columns of repeated calls (``wall_s``, ``cpu_s`` per row)."""
+    return dict(wall_min_s=float(calls["wall_s"].min()), wall_median_s=float(calls["wall_s"].median()),
+                cpu_min_s=float(calls["cpu_s"].min()), cpu_median_s=float(calls["cpu_s"].median()),
+                repeats=len(calls))
+
+
 def overhead_study(mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repeats=5,
-                   snakefile=None, dry_run_jobs=0):
+                   snakefile=None, dry_run_jobs=0, dry_run_repeats=3):
     """Per-job cost outside the solve; returns ``(table, imports, calls)``.
 
     ``table`` has one row per measured command (wall and CPU time, min and
@@ -279,7 +287,9 @@ def overhead_study(mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repea
     modules they load), the relaxation command in each mode (its
     ``cpu_min_s`` is the CPU time *outside the solver*; ``solve_s`` the
     solver's CPU time), and with ``snakefile`` the dry runs of the shipped
-    study and of a ``dry_run_jobs``-relaxation sweep.  ``imports`` is the
+    study and of a ``dry_run_jobs``-relaxation sweep (min and median of
+    ``dry_run_repeats`` calls, as for Snakemake alone on as many jobs: one call
+    moves by ~10 % with the machine's state).  ``imports`` is the
     import time per top-level package of the relaxation job (``-X
     importtime``); ``calls`` the per-call table of :func:`command_overhead`.
     """
@@ -324,14 +334,13 @@ def overhead_study(mesh_points, out_dir, relax_cfg=None, metrics_cfg=None, repea
             except subprocess.CalledProcessError:
                 pass
         if dry_run_jobs:
-            d = dry_run_cost(dry_run_jobs, snakefile).iloc[0]
-            rows.append(dict(what=f"snakemake -n ({int(d['relax_jobs'])} relaxations)", command=d["command"],
-                             wall_min_s=d["wall_s"], wall_median_s=d["wall_s"], cpu_min_s=d["cpu_s"],
-                             cpu_median_s=d["cpu_s"], repeats=1))
-            for f in dry_run_floor(int(d["relax_jobs"])).itertuples():
-                rows.append(dict(what=f"snakemake -n ({f.jobs} {f.shape} jobs, no workflow code)",
-                                 command="umbrella.bench_overhead.dry_run_floor", wall_min_s=f.wall_s,
-                                 wall_median_s=f.wall_s, cpu_min_s=f.cpu_s, cpu_median_s=f.cpu_s, repeats=1))
+            d = dry_run_cost(dry_run_jobs, snakefile, repeats=dry_run_repeats)
+            rows.append(dict(what=f"snakemake -n ({int(d['relax_jobs'].iloc[0])} relaxations)",
+                             command=d["command"].iloc[0], **_min_median(d)))
+            floor = dry_run_floor(int(d["relax_jobs"].iloc[0]), repeats=dry_run_repeats)
+            for shape, f in floor.groupby("shape", sort=False):
+                rows.append(dict(what=f"snakemake -n ({int(f['jobs'].iloc[0])} {shape} jobs, no workflow code)",
+                                 command="umbrella.bench_overhead.dry_run_floor", **_min_median(f)))
     imp = importtime(RELAX_IMPORTS, env)
     imports = pd.DataFrame(sorted(imp.items(), key=lambda kv: -kv[1]), columns=["package", "import_us"])
     imports["import_s"] = imports["import_us"] / 1e6

@@ -587,8 +587,6 @@ def stale_outputs(cfg, root="results", runs=None):
     ``(paths, reasons)``: the run rows whose mesh or final positions are
     missing, and runs.parquet when a row is missing; forcing these
     (``--forcerun``) rebuilds exactly what is missing and what depends on it.
-    A mesh with a part missing is forced through its points file, the one part
-    the relaxations declare (workflow/rules/common.smk, ``MESH_INPUT``).
     """
     import os
 
@@ -608,9 +606,6 @@ def stale_outputs(cfg, root="results", runs=None):
         if gone:
             paths.append(row)
             reasons.append(f"{gone[0]} is missing: rerunning {row}")
-            points = f"{root}/meshes/{mesh_stem(r)}.points.parquet"
-            if gone[0] in mesh and points not in paths:
-                paths.append(points)
     table = f"{root}/tables/runs.parquet"
     if rows_missing and os.path.exists(table):
         paths.append(table)
