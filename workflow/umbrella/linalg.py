@@ -81,20 +81,23 @@ def on_free_dofs(solve_free, free, n):
     return solve
 
 
-def shifted_free(H, shift, free=None):
+def shifted_free(H, shift, free=None, overwrite=False):
     """``H + shift I`` restricted to the free DOFs (``free``: boolean over 3n, or None), as CSR.
 
     The shift goes in place on a copy when every diagonal entry is stored
-    (the Hessian patterns store them), else through a sparse sum.  Every
-    linear solve of a step (Jacobi PCG, PCG with an earlier factor, a
-    factorisation) works on this one matrix.
+    (the Hessian patterns store them), else through a sparse sum;
+    ``overwrite=True`` (a Hessian assembled for this step alone) adds it to
+    ``H``'s own values instead of a copy of them (at 50,000 points/surface
+    the copy was 0.03 s of every step).  Every linear solve of a step
+    (Jacobi PCG, PCG with an earlier factor, a factorisation) works on this
+    one matrix.
     """
     H = sp.csr_matrix(H)
     N = H.shape[0]
     slots = _diagonal_slots(H)
     if slots is not None:
         # new values on the same (shared, read-only) index arrays
-        A = sp.csr_matrix((H.data.copy(), H.indices, H.indptr), shape=H.shape)
+        A = sp.csr_matrix((H.data if overwrite else H.data.copy(), H.indices, H.indptr), shape=H.shape)
         A.data[slots] += shift
     else:
         A = (H + shift * sp.identity(N, format="csr")).tocsr()

@@ -1,8 +1,9 @@
 """Relaxation to mechanical equilibrium: the paper's flow and a fast solver.
 
 Both solvers take a :class:`umbrella.energy.Model` (anything with
-``energy``, ``gradient``, ``hessian``, ``energy_change``) and return a
-:class:`RelaxResult`, modelled on ``scipy.optimize.OptimizeResult``.
+``energy``, ``gradient``, ``hessian``, ``energy_change``; ``hessian`` returns
+a matrix of its own on every call, which the Newton solver shifts in place)
+and return a :class:`RelaxResult`, modelled on ``scipy.optimize.OptimizeResult``.
 
 ``overdamped``
     The paper's scheme (TopoSPAM): explicit Euler on the gradient flow,
@@ -295,10 +296,6 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     with timer.phase("assembly"):
         H = model.hessian(s.x, projected=only_projected)
     shift = max(1.0 / s.h, o.rigid_shift * diagonal_scale(H))
-    A = shifted_free(H, shift, free)
-    rtol = _forcing_term(s, o)
-    d = solve = None
-    how = ""
     # Early flow steps (small h): H + I/h is well conditioned (Gershgorin
     # bound on cond <= cg_cond), so Jacobi-preconditioned CG solves it to
     # the forcing term in a few matrix products and no factorisation is
@@ -306,6 +303,11 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     # below half the last bound it cannot.)
     if can_cg:
         s.gersh = gershgorin(H)
+    A = shifted_free(H, shift, free, overwrite=True)  # H is this step's own: shifted in place
+    rtol = _forcing_term(s, o)
+    d = solve = None
+    how = ""
+    if can_cg:
         if 1.0 + s.h * s.gersh <= o.cg_cond:
             st: dict = {}
             # (to 1e-7 when following the flow under error control: its
@@ -348,7 +350,7 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     else:
         with timer.phase("assembly"):
             Hp = model.hessian(s.x, projected=True)
-        P = shifted_free(Hp, shift, free)
+        P = shifted_free(Hp, shift, free, overwrite=True)
     solve, _ = factorise(P, free, n)
     s.n_projected += 1
     s.n_lu += 1
