@@ -10,6 +10,11 @@
       of the longest member), its memory the largest member's (the plugin runs
       members one at a time); prints how much of RunTime x CPUs the members'
       own wall time (benchmark files) filled.
+  python tests/cluster/check_cluster.py retry RULE FIRST SECOND
+      a group job FIRST of one RULE job, cancelled while pending (as if the
+      cluster had killed it), and its resubmission SECOND (retries: 1): FIRST
+      asked for RULE's memory and runtime (JOB_RESOURCES), SECOND for twice
+      both (profiles/slurm's set-resources) and COMPLETED with 0:0.
   python tests/cluster/check_cluster.py runs LOCAL_DIR CLUSTER_DIR
       results/tables/runs.parquet of both runs are equal in every column but
       umbrella.tables.TIMING_COLUMNS, row for row (matched on RUN_KEY).
@@ -117,6 +122,28 @@ def check_jobs(account, partition, profile_yaml):
     return not failures
 
 
+def check_retry(rule, first, second):
+    jobs = {j["JobId"]: j for j in scontrol_jobs()}
+    base = JOB_RESOURCES[rule]
+    want = {first: ("CANCELLED", 1), second: ("COMPLETED", 2)}
+    failures = []
+    for jid, (state, attempt) in want.items():
+        j = jobs.get(jid)
+        if j is None:
+            failures.append(f"job {jid}: not known to SLURM")
+            continue
+        got = (j.get("JobState"), j.get("MinMemoryNode"), minutes(j.get("TimeLimit", "0:0:0")))
+        expect = (state, f"{base['mem_mb'] * attempt}M", base["runtime"] * attempt)
+        print(f"  attempt {attempt}: job {jid} {got[0]}, memory {got[1]}, time limit {got[2]} min")
+        if got != expect:
+            failures.append(f"job {jid}: (state, memory, minutes) {got}, expected {expect}")
+        if state == "COMPLETED" and j.get("ExitCode") != "0:0":
+            failures.append(f"job {jid}: exit code {j.get('ExitCode')}")
+    for f in failures:
+        print("FAIL", f)
+    return not failures
+
+
 def check_runs(local_dir, cluster_dir):
     import pandas as pd
     from umbrella.tables import RUN_COLUMNS, RUN_KEY, TIMING_COLUMNS
@@ -142,5 +169,5 @@ def check_runs(local_dir, cluster_dir):
 
 if __name__ == "__main__":
     what, *rest = sys.argv[1:]
-    ok = {"jobs": check_jobs, "runs": check_runs}[what](*rest)
+    ok = {"jobs": check_jobs, "runs": check_runs, "retry": check_retry}[what](*rest)
     sys.exit(0 if ok else 1)

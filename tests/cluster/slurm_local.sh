@@ -9,7 +9,9 @@
 #   3. results/tables/runs.parquet equals a local `--cores 2` run of the same
 #      config in every column but timing (tests/cluster/compare_runs.py);
 #   4. a second invocation after deleting one run's outputs resubmits only that
-#      run (the docs' "resuming" step).
+#      run (the docs' "resuming" step);
+#   5. a relaxation job the cluster cancels is resubmitted with twice its memory
+#      and time limit (retries: 1 and the profile's set-resources).
 # Needs root (munged runs as user munge, slurmd as root); installs slurm-wlm and
 # munge from Debian when missing.  Daemons, state and logs live in one temp dir
 # (SLURM_CONF points there, own ports, own munge socket); the daemons it started
@@ -163,6 +165,38 @@ check() {
     else FAILED=$((FAILED + 1)); log "FAILED: $what"; fi
 }
 
+# the id of a pending job of ours other than $1, waiting up to 2 min for one
+pending_job() {
+    local i j
+    for i in $(seq 240); do
+        j=$(squeue -h -t PD -o %i | grep -v -x -- "${1:-none}" | head -1 || true)
+        if [ -n "$j" ]; then echo "$j"; return 0; fi
+        sleep 0.5
+    done
+    return 1
+}
+
+# step 5: with the partition DOWN, a relaxation's job waits; cancel it (as a
+# cluster that killed it would end it), then let snakemake's retry run; writes
+# "FIRST SECOND" job ids to $SLURM_DIR/retry.jobs
+cancelled_once() {
+    local prof=$1 cfg=$2 dir=$3 target=$4 pid first second rc=0
+    scontrol update PartitionName="$PARTITION" State=DOWN
+    snakemake --profile "$prof" --configfile "$cfg" --directory "$dir" --slurm-status-command squeue \
+        --slurm-keep-successful-logs "$target" >"$SLURM_DIR/log/retry.log" 2>&1 &
+    pid=$!
+    if first=$(pending_job); then
+        scancel "$first"
+        second=$(pending_job "$first") || rc=1
+    else
+        rc=1
+    fi
+    scontrol update PartitionName="$PARTITION" State=UP
+    wait "$pid" || rc=1
+    if [ "$rc" -ne 0 ]; then tail -40 "$SLURM_DIR/log/retry.log" >&2; return 1; fi
+    echo "$first $second" >"$SLURM_DIR/retry.jobs"
+}
+
 # run a snakemake invocation, output to log/NAME.log; prints its wall seconds
 timed() {
     local name=$1; shift
@@ -237,6 +271,14 @@ main() {
         python tests/cluster/check_cluster.py jobs "$ACCOUNT" "$PARTITION" "$prof/config.yaml"
     check "runs.parquet: SLURM == local in every column but timing" \
         python tests/cluster/check_cluster.py runs "$local_dir" "$cluster_dir"
+
+    # step 5 (after the checks of every job: this one ends CANCELLED on purpose)
+    row=$(find "$cluster_dir/results/runs/baseline" -name '*.row.parquet' | sort | tail -1)  # rule relax
+    rm -f "$row" "${row%.row.parquet}.positions.parquet"
+    check "a cancelled relaxation job is resubmitted (retries: 1) and its retry completes" \
+        cancelled_once "$prof" "$cfg" "$cluster_dir" "${row#"$cluster_dir"/}"
+    check "the retry asked for twice the memory and time limit" \
+        python tests/cluster/check_cluster.py retry relax $(cat "$d/retry.jobs" 2>/dev/null || echo none none)
 
     cat "$d/times" >&2
     log "tiny study wall time: local --cores 2 $(cat "$d/local.seconds") s, SLURM $(cat "$d/slurm.seconds") s"
