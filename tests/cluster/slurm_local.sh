@@ -155,7 +155,7 @@ EOF
         tail -20 "$d/log/slurmctld.log" "$d/log/slurmd.log" >&2 || true
         return 1
     fi
-    log "SLURM up: $(sinfo -h -N -o '%N %c CPUs %m MB %T' | head -1) (SLURM_CONF=$SLURM_CONF)"
+    log "SLURM up: $(sinfo -h -N -o '%N %c CPUs %m MB %T' | sed -n 1p) (SLURM_CONF=$SLURM_CONF)"
 }
 
 # one check: its command's exit status counts it passed or failed
@@ -169,7 +169,7 @@ check() {
 pending_job() {
     local i j
     for i in $(seq 240); do
-        j=$(squeue -h -t PD -o %i | grep -v -x -- "${1:-none}" | head -1 || true)
+        j=$(squeue -h -t PD -o %i | grep -v -x -- "${1:-none}" | sed -n 1p || true)
         if [ -n "$j" ]; then echo "$j"; return 0; fi
         sleep 0.5
     done
@@ -258,7 +258,7 @@ main() {
     # SLURM job, nothing else resubmitted
     local before after row
     before=$(scontrol show job -o | grep -c '^JobId=' || true)
-    row=$(find "$cluster_dir/results/runs" -name '*.row.parquet' | sort | head -1)
+    row=$(find "$cluster_dir/results/runs" -name '*.row.parquet' | sort | sed -n 1p)  # (head would end sort early: SIGPIPE under pipefail)
     rm -f "$row" "${row%.row.parquet}.positions.parquet" "$cluster_dir/results/tables/runs.parquet"
     check "resumed SLURM run (same command, exit 0)" \
         timed resume snakemake --profile "$prof" --configfile "$cfg" --directory "$cluster_dir" \
