@@ -28,11 +28,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from umbrella.rulefuncs import JOB_RESOURCES
-
-# what rules relax and relax_trajectory ask for at attempt 1
-RULE_RUNTIME_MIN = {rule: r["runtime"] for rule, r in JOB_RESOURCES.items()}
-RULE_MEM_MB = {rule: r["mem_mb"] for rule, r in JOB_RESOURCES.items()}
+from umbrella.rulefuncs import JOB_RESOURCES  # what the relaxation rules ask for at attempt 1
 
 
 def scontrol_jobs():
@@ -97,14 +93,14 @@ def check_jobs(account, partition, profile_yaml):
             failures.append(f"group job {jid}: no members in its log {log}")
             continue
         ncpu = int(j["NumCPUs"])
-        runtimes = sorted((RULE_RUNTIME_MIN[r] for r, _ in members), reverse=True)
+        runtimes = sorted((JOB_RESOURCES[r]["runtime"] for r, _ in members), reverse=True)
         want_limit = sum(runtimes[::cores])      # layers `cores` wide, longest first
         missing = [str(tsv) for _, tsv in members if not tsv.is_file()]
         if missing:
             failures.append(f"group job {jid}: no benchmark file for {len(missing)} members, e.g. {missing[0]}")
             continue
         busy = sum(float(tsv.read_text().splitlines()[1].split("\t")[0]) for _, tsv in members)
-        want_mem = max(RULE_MEM_MB[r] for r, _ in members)   # one member at a time
+        want_mem = max(JOB_RESOURCES[r]["mem_mb"] for r, _ in members)   # one member at a time
         print(f"  group job {jid}: {len(members)} members, {ncpu} CPUs, TimeLimit {j['TimeLimit']} "
               f"(members packed {cores} wide: {want_limit} min), mem {j['MinMemoryNode']}, "
               f"RunTime {j['RunTime']}; the members' own wall time is {busy:.0f} s "

@@ -307,16 +307,15 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     rtol = _forcing_term(s, o)
     d = solve = None
     how = ""
-    if can_cg:
-        if 1.0 + s.h * s.gersh <= o.cg_cond:
-            st: dict = {}
-            # (to 1e-7 when following the flow under error control: its
-            # local error estimates need accurate solves)
-            solve = cg_solver(A, free, n, rtol=rtol if o.path_tol is None else 1e-7, stats=st, timer=timer)
-            d = solve(-s.g)
-            s.n_cg += d is not None
-            if d is not None:
-                how = f"Jacobi PCG, {st['it']} iterations"
+    if can_cg and 1.0 + s.h * s.gersh <= o.cg_cond:
+        st: dict = {}
+        # (to 1e-7 when following the flow under error control: its
+        # local error estimates need accurate solves)
+        solve = cg_solver(A, free, n, rtol=rtol if o.path_tol is None else 1e-7, stats=st, timer=timer)
+        d = solve(-s.g)
+        s.n_cg += d is not None
+        if d is not None:
+            how = f"Jacobi PCG, {st['it']} iterations"
     reused = False
     if d is None and can_reuse:
         st = {}
