@@ -1,5 +1,7 @@
 """The sparse Cholesky: exact against dense linear algebra, definiteness against eigenvalues,
 and the Newton solver gives the same iterates with it as with SuperLU."""
+import contextlib
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -8,6 +10,23 @@ from umbrella.cholesky import CholeskyAnalysis, node_graph
 from umbrella.energy import Model
 from umbrella.linalg import ShiftedFactoriser
 from umbrella.solvers import relax_newton
+
+
+@contextlib.contextmanager
+def analysis_defaults(**values):
+    """``CholeskyAnalysis``'s keyword defaults set to ``values`` inside the block (the solvers
+    build their analyses with the defaults)."""
+    import inspect
+
+    init = CholeskyAnalysis.__init__
+    orig = init.__defaults__
+    names = list(inspect.signature(init).parameters)[-len(orig):]
+    init.__defaults__ = tuple(values.pop(k) if k in values else v for k, v in zip(names, orig))
+    assert not values, f"not a keyword of CholeskyAnalysis: {sorted(values)}"
+    try:
+        yield
+    finally:
+        init.__defaults__ = orig
 
 
 def _spring_hessian(mesh, shift=0.0, seed=0):
@@ -46,14 +65,16 @@ def test_solve_matches_dense_on_random_spd(n, block, density, seed):
     np.testing.assert_allclose(F.solve(b), x_ref, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
 
 
-def test_single_precision_solve_is_a_float32_accurate_preconditioner():
+@pytest.mark.parametrize("kernels", [False, True])
+def test_single_precision_solve_is_a_float32_accurate_preconditioner(kernels):
     """``solve(single=True)`` uses a float32 copy of the factor: on a well-conditioned SPD matrix
     it agrees with the dense solution to float32 accuracy (cond * eps32), returns float64, and
-    PCG preconditioned by it reaches the double-precision solution to its tolerance."""
+    PCG preconditioned by it reaches the double-precision solution to its tolerance -- with
+    the BLAS loop and with the compiled solve (umbrella.kernels)."""
     from umbrella.linalg import pcg
 
     A = _random_block_spd(120, 3, 5, 0.02)
-    F = CholeskyAnalysis(node_graph(A)).factor(A)
+    F = CholeskyAnalysis(node_graph(A), kernels=kernels).factor(A)
     b = np.random.default_rng(5).normal(size=A.shape[0])
     dense = A.toarray()
     x_ref = np.linalg.solve(dense, b)
@@ -436,15 +457,38 @@ def test_newton_reaches_the_same_minimum_with_either_ordering(small_linear30):
     x0 = positions(small_linear30)
     runs = {}
     for ordering in ("mmd", "metis"):
-        orig = CholeskyAnalysis.__init__.__defaults__
-        CholeskyAnalysis.__init__.__defaults__ = orig[:-1] + (ordering,)
-        try:
+        with analysis_defaults(ordering=ordering):
             runs[ordering] = relax_newton(model, x0, force_tol=1e-9)
-        finally:
-            CholeskyAnalysis.__init__.__defaults__ = orig
     a, b = runs["mmd"], runs["metis"]
     assert a.success and b.success
     assert abs(a.energy - b.energy) <= 1e-12 * abs(a.energy)
     # the free umbrella's minimum is unique up to a rigid motion (zero modes): compare shapes
     springs = model.terms[0]
     np.testing.assert_allclose(springs.lengths(a.x), springs.lengths(b.x), rtol=1e-7)
+
+
+def test_a_freed_factors_arrays_are_reused_and_a_live_ones_never():
+    """The next factorisation takes a freed factor's flat arrays (their pages are mapped
+    already); two live factors never share one, and each still solves exactly."""
+    import gc
+
+    A = _random_block_spd(120, 3, 5, 0.02)
+    an = CholeskyAnalysis(node_graph(A))
+    b = np.random.default_rng(5).normal(size=A.shape[0])
+    x_ref = np.linalg.solve(A.toarray(), b)
+    F1 = an.factor(A)
+    F2 = an.factor(2.0 * A)  # F1 alive: new arrays
+    assert not np.shares_memory(F1._flat[0], F2._flat[0])
+    first = F1._flat[0]
+    del F1
+    gc.collect()
+    F3 = an.factor(A)  # takes F1's
+    assert np.shares_memory(F3._flat[0], first) and not np.shares_memory(F3._flat[0], F2._flat[0])
+    np.testing.assert_allclose(F3.solve(b), x_ref, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
+    np.testing.assert_allclose(F2.solve(b), x_ref / 2, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
+    # a matrix that is not positive definite gives its arrays back
+    del first
+    bad = A.copy()
+    bad.data[:] = -bad.data
+    assert an.factor(bad) is None
+    assert an._pool.get(np.dtype(float)), "the failed factorisation's arrays were not given back"

@@ -44,6 +44,27 @@ from scipy.sparse.linalg import splu as _splu
 
 __all__ = ["CholeskyAnalysis", "Factor", "node_graph"]
 
+# From this many unknowns on, the fronts' extend-add and the single-precision
+# solves run as compiled loops (umbrella.kernels, numba); below, numba's import
+# (~0.4 s) would cost more than its loops save (docs/performance.md, *Compiled
+# loops*).
+KERNELS_MIN_UNKNOWNS = 100_000
+# default (leaf, relax) of CholeskyAnalysis without / with the compiled loops
+AMALGAMATION = {False: (32, 16), True: (8, 4)}
+
+
+def _kernels(n_unknowns, use):
+    """:mod:`umbrella.kernels` when ``use`` is True, or "auto" and ``n_unknowns`` is large; else None."""
+    if use == "auto":
+        use = n_unknowns >= KERNELS_MIN_UNKNOWNS
+    elif not isinstance(use, bool):
+        raise ValueError(f"kernels must be True, False or 'auto', got {use!r}")
+    if not use:
+        return None
+    from . import kernels
+
+    return kernels
+
 
 def _postorder(parent):
     """A postorder of the forest ``parent`` (-1: root); children keep their relative order.
@@ -151,13 +172,35 @@ def metis_order(G):
 
 
 class Factor:
-    """A Cholesky factor ``P A P^T = L L^T`` stored front by front; ``solve(b)`` solves ``A x = b``."""
+    """A Cholesky factor ``P A P^T = L L^T`` stored front by front; ``solve(b)`` solves ``A x = b``.
 
-    def __init__(self, analysis, L11, L21):
+    Its arrays go back to the analysis for the next factorisation when it is
+    freed: views of them are valid only while the factor lives.
+    """
+
+    def __init__(self, analysis, flat11, flat21):
         self._an = analysis
-        self._L11 = L11
-        self._L21 = L21
+        # every front's blocks, column-major, at the analysis' offsets (views: _L11, _L21);
+        # given back to the analysis' pool when this factor is freed
+        self._flat = (flat11, flat21)
+        self._L11, self._L21 = self._blocks(flat11, flat21)
         self._single = None  # float32 copy of the factor, made by the first single-precision solve
+        self._single_blocks = None
+
+    def __del__(self):
+        an = getattr(self, "_an", None)
+        if an is not None:
+            an._give_back(self._flat)
+            if self._single is not None:
+                an._give_back(self._single)
+
+    def _blocks(self, flat11, flat21):
+        """Every front's diagonal and off-diagonal block, as column-major views of the flat arrays."""
+        an = self._an
+        o11, o21 = an._o11, an._o21
+        return ([flat11[o11[f]:o11[f + 1]].reshape((k, k), order="F") for f, k in enumerate(an._ns)],
+                [flat21[o21[f]:o21[f + 1]].reshape((m, k), order="F")
+                 for f, (k, m) in enumerate(zip(an._ns, an._nb))])
 
     def solve(self, b, single=False):
         """``x`` with ``A x = b`` (forward then backward substitution, front by front).
@@ -171,11 +214,23 @@ class Factor:
         """
         fronts = self._an.fronts
         perm = self._an.perm
+        kern = self._an.kernels
+        if single and self._single is None:
+            self._single = self._an._take(np.float32)
+            for a, src in zip(self._single, self._flat):
+                a[...] = src
+        if kern is not None:
+            # all fronts in one compiled call
+            flat11, flat21 = self._single if single else self._flat
+            y = np.asarray(b, dtype=np.float32 if single else np.float64)[perm]
+            kern.solve_packed(y, *self._an.packed_index(), flat11, flat21)
+            x = np.empty(len(y))
+            x[perm] = y
+            return x
         if single:
-            if self._single is None:
-                self._single = ([np.asfortranarray(a, dtype=np.float32) for a in self._L11],
-                                [np.asfortranarray(a, dtype=np.float32) for a in self._L21])
-            (L11, L21), trsv, dt = self._single, _strsv, np.float32
+            if self._single_blocks is None:
+                self._single_blocks = self._blocks(*self._single)
+            (L11, L21), trsv, dt = self._single_blocks, _strsv, np.float32
         else:
             L11, L21, trsv, dt = self._L11, self._L21, _trsv, np.float64
         y = np.asarray(b, dtype=dt)[perm]  # elimination order (a copy)
@@ -209,18 +264,30 @@ class CholeskyAnalysis:
     per point (matrices are ``block*n`` square, point-major); ``leaf``:
     subtrees of the elimination tree with at most this many points become
     one dense front; ``relax``: a supernode is merged into its parent while
-    the two have at most this many points together.  The defaults were
-    chosen by timing on the umbrella meshes (2,000-16,000 points/surface).
+    the two have at most this many points together.  The defaults
+    (``AMALGAMATION``) were chosen by timing on the umbrella meshes: (32, 16)
+    at 2,000-16,000 points/surface with the numpy/BLAS loops, (8, 4) at
+    50,000 with the compiled ones (16 % less fill, the same flops).
     ``ordering``: ``"metis"`` (nested dissection, default) or ``"mmd"``
     (minimum degree); docs/performance.md compares them.
+    ``kernels``: run the extend-add and the single-precision solves as the
+    compiled loops of :mod:`umbrella.kernels` (True), as numpy/BLAS calls
+    per front (False), or the former from ``KERNELS_MIN_UNKNOWNS`` unknowns
+    on ("auto").  The factor is the same either way, to the bit.
     """
 
-    def __init__(self, G, block=3, leaf=32, relax=16, ordering="metis"):
+    def __init__(self, G, block=3, leaf=None, relax=None, ordering="metis", kernels="auto"):
         G = sp.csr_matrix(G, dtype=bool)
         n = G.shape[0]
         if G.shape != (n, n):
             raise ValueError(f"graph must be square, got {G.shape}")
         self.n, self.block = n, block
+        self.kernels = _kernels(n * block, kernels)
+        # amalgamation: fewer, larger fronts where each front costs Python calls;
+        # with the compiled loops smaller fronts win (less fill: faster solves)
+        dleaf, drelax = AMALGAMATION[self.kernels is not None]
+        leaf = dleaf if leaf is None else leaf
+        relax = drelax if relax is None else relax
         order, sizes, parent = _min_degree_tree(G, relax, leaf, ordering)
         starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         nf = len(sizes)
@@ -266,7 +333,37 @@ class CholeskyAnalysis:
                 raise RuntimeError("symbolic analysis: a front's boundary is not inside its parent's front")
             self._extend[f] = loc
         self._max_front = int((self._ns + self._nb).max(initial=0))
+        # offsets of every front's diagonal block (ns x ns) and off-diagonal block
+        # (nb x ns) in a factor's two flat arrays
+        self._o11 = np.concatenate([[0], np.cumsum(self._ns * self._ns)])
+        self._o21 = np.concatenate([[0], np.cumsum(self._ns * self._nb)])
         self._map_key = None
+        self._packed = None
+        self._pool: dict = {}  # dtype -> [a freed factor's (flat11, flat21)]
+
+    def _take(self, dtype=np.float64):
+        """A pair of flat arrays for a factor's blocks: a freed factor's (their pages already
+        mapped: fresh ones cost up to ~0.9 s of page faults per factorisation at 50,000
+        points/surface), else new ones."""
+        pool = self._pool.get(np.dtype(dtype))
+        if pool:
+            return pool.pop()
+        return np.empty(int(self._o11[-1]), dtype), np.empty(int(self._o21[-1]), dtype)
+
+    def _give_back(self, pair):
+        """Keep ``pair`` (a freed factor's flat arrays) for the next factorisation; at most one per dtype."""
+        pool = self._pool.setdefault(pair[0].dtype, [])
+        if not pool:
+            pool.append(pair)
+
+    def packed_index(self):
+        """``(lo, ns, nb, o11, o21, ob, B)``: the fronts as the arrays :func:`umbrella.kernels.solve_packed`
+        takes before a factor's two flat arrays (made once)."""
+        if self._packed is None:
+            ob = np.concatenate([[0], np.cumsum(self._nb)])
+            B = np.concatenate([f[2] for f in self.fronts] + [np.zeros(0, np.int64)]).astype(np.int64)
+            self._packed = (np.asarray(self._lo, np.int64), self._ns, self._nb, self._o11, self._o21, ob, B)
+        return self._packed
 
     def front_sizes(self):
         """``(eliminated, boundary)`` unknowns of every front."""
@@ -336,35 +433,45 @@ class CholeskyAnalysis:
         data = A.data[src]
         if not np.all(np.isfinite(data)):
             return None
-        L11, L21 = [], []
+        flat11, flat21 = self._take()
+        o11, o21 = self._o11, self._o21
         updates: dict = {}
-        # one workspace for every front: potrf/trsm/syrk are called without
-        # overwrite, so their results are new arrays and it can be reused
+        zero, extend = ((self.kernels.zero_lower, self.kernels.extend_add) if self.kernels is not None
+                        else (_zero_lower, _extend_add))
+        # one workspace for every front: potrf and trsm work on copies of its
+        # blocks in the factor's arrays, syrk returns a new update, so it can be reused
         work = np.zeros(self._max_front ** 2)  # stale upper triangles stay finite
         for f, (lo, hi, b) in enumerate(self.fronts):
             ns = hi - lo
             m = ns + len(b)
             Ff = work[: m * m]
             F = Ff.reshape((m, m), order="F")
-            _zero_lower(Ff, m)
+            zero(Ff, m)
             Ff[flat[bounds[f]:bounds[f + 1]]] = data[bounds[f]:bounds[f + 1]]
             for ch in self.children[f]:
                 U = updates.pop(ch)
                 if U is not None:
-                    _extend_add(Ff, m, self._extend[ch], U)
-            L, info = _potrf(F[:ns, :ns], lower=1, clean=0, overwrite_a=0)
+                    extend(Ff, m, self._extend[ch], U)
+            # the factor's blocks are computed in place in its flat arrays
+            L = flat11[o11[f]:o11[f + 1]].reshape((ns, ns), order="F")
+            L[...] = F[:ns, :ns]
+            L_, info = _potrf(L, lower=1, clean=0, overwrite_a=1)
             if info != 0:
+                self._give_back((flat11, flat21))
                 return None
+            if L_ is not L:  # (f2py works in place on a Fortran float64 array)
+                L[...] = L_
             if len(b):
                 # L21 = F21 L11^-T; Schur complement F22 - L21 L21^T (lower triangle)
-                X = _trsm(1.0, L, F[ns:, :ns], side=1, lower=1, trans_a=1, overwrite_b=0)
+                X = flat21[o21[f]:o21[f + 1]].reshape((len(b), ns), order="F")
+                X[...] = F[ns:, :ns]
+                X_ = _trsm(1.0, L, X, side=1, lower=1, trans_a=1, overwrite_b=1)
+                if X_ is not X:
+                    X[...] = X_
                 updates[f] = _syrk(-1.0, X, beta=1.0, c=F[ns:, ns:], lower=1, overwrite_c=0)
             else:
-                X = np.zeros((0, ns))
                 updates[f] = None
-            L11.append(L)
-            L21.append(X)
-        return Factor(self, L11, L21)
+        return Factor(self, flat11, flat21)
 
 
 def _min_degree_tree(G, relax, leaf, ordering):

@@ -38,13 +38,17 @@ class HessianPattern:
     """Fixed CSR sparsity of the 3n x 3n Hessian of a pair term.
 
     Each pair contributes four 3x3 blocks (ii, jj, ij, ji) = (K, K, -K, -K).
-    The map from the 9 entries of every pair's K to the CSR slots is
-    computed once as a sparse +-1 matrix ``gather`` (slots x 9m), so
-    assembling the Hessian is one sparse matrix-vector product.
+    Assembly is one sparse product: ``rowsum`` (+-1, 4 entries per row of
+    every pair's K) sums row ``a`` of the pairs' blocks into row ``a`` of the
+    Hessian's point blocks, its rows ordered so that the product, flattened,
+    is the CSR data.  Each entry is summed over its pairs in increasing pair
+    order, from 0 -- the sums of the earlier (slots x 9m) gather matrix, so
+    the Hessian is the same to the bit, its pattern built in a fifth of the
+    time (no 18 M-entry matrix at 50,000 points/surface).
     """
 
     n: int
-    gather: sp.csr_matrix  # (nnz, 9m): data = gather @ K.ravel()
+    rowsum: sp.csr_matrix  # (3 blocks, 3m): CSR data = (rowsum @ K.reshape(3m, 3)).ravel()
     indices: np.ndarray
     indptr: np.ndarray
 
@@ -57,36 +61,38 @@ class HessianPattern:
         # point blocks of every pair in the order ii, jj, ij, ji
         key = np.stack([i * n + i, j * n + j, i * n + j, j * n + i], axis=1).ravel()
         blocks, inv = np.unique(key, return_inverse=True)
+        nb = len(blocks)
         bi, bj = blocks // n, blocks % n
         bptr = np.concatenate([[0], np.cumsum(np.bincount(bi, minlength=n))])
         per_row = np.diff(bptr)  # blocks in each block row
-        t = np.arange(len(blocks)) - bptr[bi]  # position of the block in its block row
+        t = np.arange(nb) - bptr[bi]  # position of the block in its block row
         a = np.arange(3)
         # CSR slot of entry (a, c) of block b: row 3*bi + a holds its row's blocks in column order
         slot_b = (9 * bptr[bi][:, None, None] + 3 * per_row[bi][:, None, None] * a[None, :, None]
                   + 3 * t[:, None, None] + a[None, None, :])
-        indices = np.empty(9 * len(blocks), dtype=np.int32)
+        idx = np.int32 if 9 * nb < np.iinfo(np.int32).max else np.int64
+        indices = np.empty(9 * nb, dtype=idx)
         indices[slot_b.ravel()] = np.broadcast_to(3 * bj[:, None, None] + a[None, None, :], slot_b.shape).ravel()
-        indptr = np.append((9 * bptr[:-1][:, None] + 3 * per_row[:, None] * a[None, :]).ravel(), 9 * len(blocks))
-        slot = slot_b[inv.reshape(m, 4)]  # (m, 4, 3, 3)
-        # column 9 s + 3 a + c of the gather (entry (a, c) of pair s's K) has
-        # exactly 4 entries, its slots in the ii, jj, ij, ji blocks: built as CSC
-        # directly (no sort), then transposed into CSR, whose rows come out in
-        # column order -- the same matrix as from (slot, entry) triplets, in 40 %
-        # of the time (2.1 -> 0.9 s at 50,000 points/surface)
-        rows = slot.transpose(0, 2, 3, 1).reshape(-1)
-        sign = np.broadcast_to(np.array([1.0, 1.0, -1.0, -1.0]), (m, 3, 3, 4)).reshape(-1)
-        gidx = np.int32 if max(9 * len(blocks), 36 * m) < np.iinfo(np.int32).max else np.int64
-        gather = sp.csc_matrix((sign, rows.astype(gidx), np.arange(0, 36 * m + 1, 4, dtype=gidx)),
-                               shape=(9 * len(blocks), 9 * m)).tocsr()
+        indptr = np.append((9 * bptr[:-1][:, None] + 3 * per_row[:, None] * a[None, :]).ravel(), 9 * nb)
+        # row (a) of block b is CSR row 3 bi + a from its block's position on:
+        # slot_b[b, a, 0] / 3 numbers these rows in CSR data order
+        brow = slot_b[:, :, 0] // 3  # (blocks, 3)
+        # column 3 s + a (row a of pair s's K) has 4 entries, row a of its ii, jj,
+        # ij, ji blocks: built as CSC, transposed into CSR, whose rows come out in
+        # increasing pair order
+        rows = brow[inv.reshape(m, 4)].transpose(0, 2, 1).reshape(-1)  # (pair, a, block)
+        sign = np.tile(np.array([1.0, 1.0, -1.0, -1.0]), 3 * m)
+        ridx = np.int32 if max(3 * nb, 12 * m) < np.iinfo(np.int32).max else np.int64
+        rowsum = sp.csc_matrix((sign, rows.astype(ridx), np.arange(0, 12 * m + 1, 4, dtype=ridx)),
+                               shape=(3 * nb, 3 * m)).tocsr()
         # index arrays in the dtype scipy picks for them, so every assembled
         # matrix shares them instead of converting a copy
-        idx = np.int32 if 9 * len(blocks) < np.iinfo(np.int32).max else np.int64
-        return cls(n=n, gather=gather, indices=indices.astype(idx), indptr=indptr.astype(idx))
+        return cls(n=n, rowsum=rowsum, indices=indices, indptr=indptr.astype(idx))
 
     def assemble(self, blocks):
         """CSR matrix from per-pair 3x3 blocks ``K`` (m,3,3): [[K,-K],[-K,K]]."""
-        data = self.gather @ np.ascontiguousarray(blocks, dtype=float).ravel()
+        K = np.ascontiguousarray(blocks, dtype=float).reshape(-1, 3)
+        data = (self.rowsum @ K).ravel()
         N = 3 * self.n
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(N, N))
 

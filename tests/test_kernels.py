@@ -1,0 +1,130 @@
+"""The compiled loops of the large factorisations (umbrella.kernels): the same factor as the
+numpy path to the bit, substitutions exact against dense algebra, numba imported only for
+large analyses, and Newton reaching the same equilibrium with them."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from umbrella import cholesky
+from umbrella.cholesky import CholeskyAnalysis, node_graph
+from umbrella.solvers import relax_newton
+from test_cholesky import _random_block_spd, _spring_hessian, analysis_defaults
+
+
+def _grid_matrix(k=90, seed=7):
+    """A k x k grid of 3-vectors: fronts and child updates of several hundred unknowns
+    (the numpy path's column strips are used)."""
+    I = sp.identity(k)
+    T = sp.diags([-1.0, 2.5, -1.0], [-1, 0, 1], shape=(k, k))
+    G = sp.kron(T, I) + sp.kron(I, T)
+    B = np.random.default_rng(seed).normal(size=(3, 3))
+    return sp.csr_matrix(sp.kron(G, B @ B.T + 3 * np.eye(3)))
+
+
+def _factor_pair(A, block=3, leaf=32, relax=16):
+    """Factors of ``A`` without and with the compiled loops, on the same fronts."""
+    G = node_graph(A, block)
+    off = CholeskyAnalysis(G, block=block, leaf=leaf, relax=relax, kernels=False)
+    on = CholeskyAnalysis(G, block=block, leaf=leaf, relax=relax, kernels=True)
+    assert off.kernels is None and on.kernels is not None
+    return off.factor(A), on.factor(A)
+
+
+def _matrices(small_linear30):
+    H, _, _ = _spring_hessian(small_linear30, shift=5.0)
+    return [_random_block_spd(150, 2, 4, 0.02), _random_block_spd(200, 3, 3, 0.005), _grid_matrix(), H]
+
+
+def test_compiled_extend_add_gives_the_numpy_paths_factor_to_the_bit(small_linear30):
+    """Every stored entry of L (lower triangles of the diagonal blocks, the off-diagonal
+    blocks) is bit-identical: the same additions in the same order."""
+    for A, (leaf, relax) in zip(_matrices(small_linear30) * 2, [(32, 16)] * 4 + [(8, 4)] * 4):
+        block = 2 if A.shape[0] == 300 else 3
+        F0, F1 = _factor_pair(A, block, leaf, relax)
+        assert F0 is not None and F1 is not None
+        assert all(np.array_equal(np.tril(a), np.tril(b)) for a, b in zip(F0._L11, F1._L11))
+        assert all(np.array_equal(a, b) for a, b in zip(F0._L21, F1._L21))
+
+
+def test_an_indefinite_matrix_is_refused_on_either_path(small_linear30):
+    H, _, _ = _spring_hessian(small_linear30)  # perturbed state: indefinite
+    assert np.linalg.eigvalsh(H.toarray()).min() < 0
+    F0, F1 = _factor_pair(H)
+    assert F0 is None and F1 is None
+
+
+def test_packed_substitutions_are_exact_in_double_precision(small_linear30):
+    """The compiled forward/backward substitution on the float64 factor solves
+    ``A x = b`` to round-off against SuperLU's solve (checks its algorithm, not just its
+    single-precision accuracy)."""
+    import scipy.sparse.linalg as spla
+
+    from umbrella import kernels
+
+    for A in _matrices(small_linear30):
+        block = 2 if A.shape[0] == 300 else 3
+        _, F = _factor_pair(A, block)
+        b = np.random.default_rng(1).normal(size=A.shape[0])
+        y = b[F._an.perm]
+        kernels.solve_packed(y, *F._an.packed_index(), *F._flat)
+        x = np.empty_like(y)
+        x[F._an.perm] = y
+        assert np.linalg.norm(A @ x - b) <= 1e-12 * np.linalg.norm(b)
+        x_ref = spla.spsolve(A.tocsc(), b)
+        np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9 * np.abs(x_ref).max())
+
+
+def test_kernels_are_used_from_the_threshold_on_and_numba_is_not_imported_below_it():
+    code = (
+        "import sys, numpy as np\n"
+        "from umbrella import cholesky as ch\n"
+        "from test_cholesky import _random_block_spd\n"
+        "A = _random_block_spd(100, 3, 0, 0.03)\n"
+        "an = ch.CholeskyAnalysis(ch.node_graph(A))\n"
+        "an.factor(A).solve(np.ones(A.shape[0]), single=True)\n"
+        "assert an.kernels is None and 'numba' not in sys.modules, 'numba imported below the threshold'\n"
+        "ch.KERNELS_MIN_UNKNOWNS = A.shape[0]\n"
+        "assert ch.CholeskyAnalysis(ch.node_graph(A)).kernels is not None\n"
+        "assert 'numba' in sys.modules\n")
+    import os
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.path.dirname(__file__), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr
+
+
+def test_a_bad_kernels_value_is_refused_by_name():
+    with pytest.raises(ValueError, match="kernels must be True, False or 'auto', got 'yes'"):
+        CholeskyAnalysis(node_graph(_random_block_spd(10, 3, 0, 0.3)), kernels="yes")
+
+
+def test_newton_reaches_the_same_minimum_with_the_compiled_loops(small_linear30):
+    """The solves are the same to rounding: the same equilibrium to the force tolerance
+    (energy to 1e-12 relative, every spring length to 1e-7)."""
+    from umbrella.run import build_model, positions, strain_field, widest_radius
+
+    model = build_model(small_linear30, {}, strain_field({}, 0.825, 0.975, 1.0), widest_radius(small_linear30))
+    x0 = positions(small_linear30)
+    runs = {}
+    for use in (False, True):
+        with analysis_defaults(kernels=use):
+            runs[use] = relax_newton(model, x0, force_tol=1e-9)
+    a, b = runs[False], runs[True]
+    assert a.success and b.success
+    assert abs(a.energy - b.energy) <= 1e-12 * abs(a.energy)
+    springs = model.terms[0]
+    np.testing.assert_allclose(springs.lengths(a.x), springs.lengths(b.x), rtol=1e-7)
+
+
+def test_the_shipped_study_runs_without_the_kernels():
+    """The paper's config (points per surface x 2 surfaces x 3 unknowns, with room for the cut's
+    extra points) stays below the threshold: its jobs never import numba."""
+    from pathlib import Path
+
+    import yaml
+
+    cfg = yaml.safe_load((Path(__file__).parents[1] / "config" / "config.yaml").read_text())
+    assert 2 * 3 * 1.5 * cfg["mesh"]["points_per_surface"] < cholesky.KERNELS_MIN_UNKNOWNS
