@@ -192,9 +192,10 @@ def test_definiteness_decided_like_the_eigenvalues(small_linear30):
     assert an.factor((P + 1e-8 * scale * sp.identity(P.shape[0])).tocsr()) is not None
 
 
-def test_pattern_subsets_reuse_the_analysis_and_outsiders_are_refused():
+@pytest.mark.parametrize("kernels", [False, True])
+def test_pattern_subsets_reuse_the_analysis_and_outsiders_are_refused(kernels):
     A = _random_block_spd(40, 3, 5, 0.05)
-    an = CholeskyAnalysis(node_graph(A))
+    an = CholeskyAnalysis(node_graph(A), kernels=kernels)
     # dropping off-diagonal entries (explicit zeros removed) stays inside the analysed pattern
     B = A.tolil()
     rows, cols = A.nonzero()
@@ -209,7 +210,7 @@ def test_pattern_subsets_reuse_the_analysis_and_outsiders_are_refused():
     np.testing.assert_allclose(an.factor(B).solve(b), np.linalg.solve(B.toarray(), b), rtol=1e-9)
     # two separate components: no fill between them, so a coupling entry is outside
     A = sp.block_diag([A, _random_block_spd(30, 3, 7, 0.05)], format="csr")
-    an = CholeskyAnalysis(node_graph(A))
+    an = CholeskyAnalysis(node_graph(A), kernels=kernels)
     C = A.tolil()
     C[0, 3 * 45] = C[3 * 45, 0] = 1e-3
     assert not an.covers(C.tocsr())

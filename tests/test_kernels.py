@@ -49,6 +49,15 @@ def test_compiled_extend_add_gives_the_numpy_paths_factor_to_the_bit(small_linea
         assert all(np.array_equal(a, b) for a, b in zip(F0._L21, F1._L21))
 
 
+def test_compiled_assembly_map_is_the_numpy_one(small_linear30):
+    """Which entries each front owns and where they go: the same arrays from the compiled pass."""
+    for A in _matrices(small_linear30):
+        block = 2 if A.shape[0] == 300 else 3
+        G = node_graph(A, block)
+        maps = [CholeskyAnalysis(G, block=block, leaf=8, relax=4, kernels=k)._assembly_map(A) for k in (False, True)]
+        assert all(np.array_equal(a, b) for a, b in zip(*maps))
+
+
 def test_an_indefinite_matrix_is_refused_on_either_path(small_linear30):
     H, _, _ = _spring_hessian(small_linear30)  # perturbed state: indefinite
     assert np.linalg.eigvalsh(H.toarray()).min() < 0

@@ -48,7 +48,7 @@ __all__ = ["CholeskyAnalysis", "Factor", "node_graph"]
 # solves run as compiled loops (umbrella.kernels, numba); below, numba's import
 # (~0.4 s) would cost more than its loops save (docs/performance.md, *Compiled
 # loops*).
-KERNELS_MIN_UNKNOWNS = 100_000
+KERNELS_MIN_UNKNOWNS = 60_000
 # default (leaf, relax) of CholeskyAnalysis without / with the compiled loops
 AMALGAMATION = {False: (32, 16), True: (8, 4)}
 
@@ -384,15 +384,24 @@ class CholeskyAnalysis:
         key = self._map_key
         if key is not None and np.array_equal(key[0], A.indptr) and np.array_equal(key[1], A.indices):
             return self._map
-        coo = A.tocoo()
         ipos = np.empty(A.shape[0], dtype=np.int64)
         ipos[self.perm] = np.arange(A.shape[0])  # unknown -> elimination position
+        lo, hi, size = self._lo, self._lo + self._ns, self._ns + self._nb
+        if self.kernels is not None:  # the same map in one compiled pass
+            ob, B = self.packed_index()[5:7]
+            src, flat, bounds, ok = self.kernels.assembly_map(A.indptr, A.indices, ipos, self.owner, self.block,
+                                                              lo, hi, size, ob, B)
+            if not ok:
+                raise ValueError("matrix pattern is not covered by the symbolic analysis")
+            self._map = (src, flat, bounds)
+            self._map_key = (A.indptr.copy(), A.indices.copy())
+            return self._map
+        coo = A.tocoo()
         r, c = ipos[coo.row], ipos[coo.col]
         low = r >= c  # lower triangle in elimination order
         src = np.flatnonzero(low)
         r, c = r[low], c[low]
         f = self.owner[c // self.block]  # the column is eliminated first
-        lo, hi, size = self._lo, self._lo + self._ns, self._ns + self._nb
         lr = r - lo[f]
         # rows in a front's boundary: look them up front by front (grouped once)
         out = np.flatnonzero(r >= hi[f])
@@ -433,11 +442,12 @@ class CholeskyAnalysis:
         data = A.data[src]
         if not np.all(np.isfinite(data)):
             return None
+        if self.kernels is not None:
+            return self._factor_compiled(src, flat, bounds, data)
         flat11, flat21 = self._take()
         o11, o21 = self._o11, self._o21
         updates: dict = {}
-        zero, extend = ((self.kernels.zero_lower, self.kernels.extend_add) if self.kernels is not None
-                        else (_zero_lower, _extend_add))
+        zero, extend = _zero_lower, _extend_add
         # one workspace for every front: potrf and trsm work on copies of its
         # blocks in the factor's arrays, syrk returns a new update, so it can be reused
         work = np.zeros(self._max_front ** 2)  # stale upper triangles stay finite
@@ -471,6 +481,59 @@ class CholeskyAnalysis:
                 updates[f] = _syrk(-1.0, X, beta=1.0, c=F[ns:, ns:], lower=1, overwrite_c=0)
             else:
                 updates[f] = None
+        return Factor(self, flat11, flat21)
+
+
+    def _stack_plan(self):
+        """The compiled path's arrays: children (CSR), every front's boundary positions in its
+        parent (flat, at the boundary offsets) and its update's offset on the update stack;
+        fronts are a postorder, so a front's children are the top of the stack (checked)."""
+        if getattr(self, "_plan", None) is None:
+            nf = len(self.fronts)
+            ch_ptr = np.concatenate([[0], np.cumsum([len(c) for c in self.children])]).astype(np.int64)
+            ch_idx = np.fromiter((c for cs in self.children for c in cs), np.int64, int(ch_ptr[-1]))
+            nb = self._nb
+            ext = np.concatenate([e if e is not None else np.zeros(0, np.int64) for e in self._extend]
+                                 + [np.zeros(0, np.int64)]).astype(np.int64)
+            if len(ext) != int(nb.sum()):
+                raise RuntimeError("symbolic analysis: a root front has a boundary")
+            st_off = np.zeros(nf, np.int64)
+            stack, top, size = [], 0, 0
+            for f in range(nf):
+                for c in reversed(self.children[f]):
+                    if not stack or stack[-1] != c:
+                        raise RuntimeError("symbolic analysis: fronts are not a postorder")
+                    stack.pop()
+                    top = st_off[c]
+                st_off[f] = top
+                top += int(nb[f]) ** 2
+                size = max(size, top)
+                stack.append(f)
+            self._plan = (ch_ptr, ch_idx, ext, self.packed_index()[5], st_off, np.empty(size))
+        return self._plan
+
+    def _factor_compiled(self, src, flat, bounds, data):
+        """:meth:`factor` with the front assembly compiled (:func:`umbrella.kernels.assemble_front`)
+        and the updates on one stack: the same values as the numpy path, to the bit."""
+        ch_ptr, ch_idx, ext, ob, st_off, stack = self._stack_plan()
+        flat11, flat21 = self._take()
+        o11, o21, ns_, nb_ = self._o11, self._o21, self._ns, self._nb
+        assemble = self.kernels.assemble_front
+        work = np.zeros(self._max_front ** 2)
+        for f in range(len(self.fronts)):
+            ns, nb = int(ns_[f]), int(nb_[f])
+            assemble(f, work, ns_, nb_, flat, data, bounds, ch_ptr, ch_idx, ext, ob, stack, st_off,
+                     flat11, o11, flat21, o21)
+            L = flat11[o11[f]:o11[f + 1]].reshape((ns, ns), order="F")
+            _, info = _potrf(L, lower=1, clean=0, overwrite_a=1)  # in place (f2py, Fortran float64)
+            if info != 0:
+                self._give_back((flat11, flat21))
+                return None
+            if nb:
+                X = flat21[o21[f]:o21[f + 1]].reshape((nb, ns), order="F")
+                _trsm(1.0, L, X, side=1, lower=1, trans_a=1, overwrite_b=1)
+                U = stack[st_off[f]:st_off[f] + nb * nb].reshape((nb, nb), order="F")
+                _syrk(-1.0, X, beta=1.0, c=U, lower=1, overwrite_c=1)
         return Factor(self, flat11, flat21)
 
 

@@ -9,12 +9,14 @@ loop's calls, not the arithmetic, bound two parts of every Newton step:
 * the single-precision triangular solves that precondition PCG (four numpy
   or BLAS calls per front and direction).
 
-Here both are one compiled call (numba, ``cache=True``: compiled once per
-machine into ``__pycache__``).  :mod:`umbrella.cholesky` imports this module
+Here the assembly of a front (zeroing, its own entries, its children's
+updates from one update stack, the copies into the factor) is one compiled
+call beside its three LAPACK/BLAS calls, and a whole solve is one (numba,
+``cache=True``: compiled once per checkout into ``__pycache__``).  :mod:`umbrella.cholesky` imports this module
 only for analyses of at least ``cholesky.KERNELS_MIN_UNKNOWNS`` unknowns, so
 the shipped study's small jobs never pay numba's import (~0.4 s).
 
-* :func:`zero_lower` and :func:`extend_add` do exactly the additions of
+* :func:`assemble_front` does exactly the additions of
   ``cholesky._zero_lower`` / ``cholesky._extend_add`` on the lower triangle,
   in the same order: the factor is bit-identical to the numpy path's
   (``tests/test_kernels.py``).
@@ -31,24 +33,6 @@ import numba
 import numpy as np
 
 _JIT = dict(cache=True, boundscheck=False, nogil=True)
-
-
-@numba.njit(**_JIT)
-def zero_lower(Ff, m):
-    """Zero the lower triangle (diagonal included) of the column-major ``m x m`` front ``Ff`` (flat)."""
-    for j in range(m):
-        Ff[j * m + j:(j + 1) * m] = 0.0
-
-
-@numba.njit(**_JIT)
-def extend_add(Ff, m, loc, U):
-    """Add the lower triangle of a child's update ``U`` into its parent front ``Ff`` (column-major
-    ``m x m``, flat) at the increasing positions ``loc``: ``F[loc[i], loc[j]] += U[i, j]``, i >= j."""
-    nc = loc.shape[0]
-    for j in range(nc):
-        cj = loc[j] * m
-        for i in range(j, nc):
-            Ff[cj + loc[i]] += U[i, j]
 
 
 @numba.njit(fastmath=True, **_JIT)
@@ -132,3 +116,86 @@ def solve_packed(y, lo, ns, nb, o11, o21, ob, B, L11, L21):
             _backward_update(L21[o21[f]:o21[f + 1]], t, ys, n, m)
         _lower_t_solve(L11[o11[f]:o11[f + 1]], ys, n)
         y[s0:s0 + n] = ys
+
+
+@numba.njit(**_JIT)
+def assemble_front(f, work, ns, nb, own, data, bounds, ch_ptr, ch_idx, ext, ob, stack, st_off,
+                   flat11, o11, flat21, o21):
+    """Front ``f`` of a multifrontal factorisation, up to its dense kernels, in one call.
+
+    Zeroes the lower triangle of the column-major front ``work[:m*m]`` (``m =
+    ns[f] + nb[f]``), puts the matrix entries it owns there (``work[own[k]] =
+    data[k]`` for ``k`` in ``bounds[f]:bounds[f + 1]``), adds its children's
+    updates from the update stack (child ``c``'s ``nb[c] x nb[c]`` lower
+    triangle at ``stack[st_off[c]:]``, placed at ``ext[ob[c]:ob[c + 1]]``; the
+    same additions in the same order as the numpy path's
+    ``cholesky._zero_lower`` and ``cholesky._extend_add``), then copies the front's eliminated columns into the
+    factor's flat arrays (diagonal block to ``flat11[o11[f]:]``, the rows below
+    to ``flat21[o21[f]:]``) and the lower triangle of its trailing block into
+    its own stack slot, where ``dsyrk`` turns it into the update.
+    """
+    n, b = ns[f], nb[f]
+    m = n + b
+    for j in range(m):
+        work[j * m + j:(j + 1) * m] = 0.0
+    for k in range(bounds[f], bounds[f + 1]):
+        work[own[k]] = data[k]
+    for q in range(ch_ptr[f], ch_ptr[f + 1]):
+        c = ch_idx[q]
+        nc = nb[c]
+        u0 = st_off[c]
+        e0 = ob[c]
+        for j in range(nc):
+            cj = ext[e0 + j] * m
+            uj = u0 + j * nc
+            for i in range(j, nc):
+                work[cj + ext[e0 + i]] += stack[uj + i]
+    a0, x0, s0 = o11[f], o21[f], st_off[f]
+    for j in range(n):
+        flat11[a0 + j * n:a0 + (j + 1) * n] = work[j * m:j * m + n]
+        flat21[x0 + j * b:x0 + (j + 1) * b] = work[j * m + n:(j + 1) * m]
+    for j in range(b):
+        col = (n + j) * m + n
+        stack[s0 + j * b + j:s0 + (j + 1) * b] = work[col + j:col + b]
+
+
+@numba.njit(**_JIT)
+def assembly_map(indptr, indices, ipos, owner, block, lo, hi, size, ob, B):
+    """``(src, flat, bounds, ok)``: the map of :meth:`umbrella.cholesky.CholeskyAnalysis._assembly_map`
+    (the CSR matrix's lower-triangle entries in elimination order, grouped by the front that owns
+    them, each with its column-major position in that front), in two passes over the matrix.
+    ``ok`` is False when an entry lies outside the analysed fronts."""
+    nf = lo.shape[0]
+    n = indptr.shape[0] - 1
+    bounds = np.zeros(nf + 1, np.int64)
+    for i in range(n):
+        r = ipos[i]
+        for k in range(indptr[i], indptr[i + 1]):
+            c = ipos[indices[k]]
+            if r >= c:
+                bounds[owner[c // block] + 1] += 1
+    for f in range(nf):
+        bounds[f + 1] += bounds[f]
+    src = np.empty(bounds[nf], np.int64)
+    flat = np.empty(bounds[nf], np.int64)
+    fill = bounds[:nf].copy()
+    for i in range(n):
+        r = ipos[i]
+        for k in range(indptr[i], indptr[i + 1]):
+            c = ipos[indices[k]]
+            if r < c:
+                continue
+            f = owner[c // block]
+            if r < hi[f]:
+                lr = r - lo[f]
+            else:  # a boundary row: its place in the front's (increasing) boundary
+                a, e = ob[f], ob[f + 1]
+                j = np.searchsorted(B[a:e], r)
+                if j >= e - a or B[a + j] != r:
+                    return src, flat, bounds, False
+                lr = hi[f] - lo[f] + j
+            p = fill[f]
+            fill[f] += 1
+            src[p] = k
+            flat[p] = (c - lo[f]) * size[f] + lr
+    return src, flat, bounds, True
