@@ -487,7 +487,9 @@ class CholeskyAnalysis:
     def _stack_plan(self):
         """The compiled path's arrays: children (CSR), every front's boundary positions in its
         parent (flat, at the boundary offsets) and its update's offset on the update stack;
-        fronts are a postorder, so a front's children are the top of the stack (checked)."""
+        fronts are a postorder, so a front's children are the top of the stack (checked).
+        The stack is the analysis' own: one factorisation at a time per analysis (processes,
+        not threads, run jobs here)."""
         if getattr(self, "_plan", None) is None:
             nf = len(self.fronts)
             ch_ptr = np.concatenate([[0], np.cumsum([len(c) for c in self.children])]).astype(np.int64)
