@@ -53,6 +53,21 @@ KERNELS_MIN_UNKNOWNS = 60_000
 AMALGAMATION = {False: (32, 16), True: (8, 4)}
 
 
+def _potrf_in_place(L):
+    """``dpotrf`` on the Fortran float64 block ``L`` in place (f2py's overwrite); ``info``."""
+    out, info = _potrf(L, lower=1, clean=0, overwrite_a=1)
+    if out is not L:  # f2py copied after all: keep the result where the factor expects it
+        L[...] = out
+    return info
+
+
+def _trsm_in_place(L, X):
+    """``X <- X L^-T`` (``dtrsm``) on the Fortran float64 block ``X`` in place."""
+    out = _trsm(1.0, L, X, side=1, lower=1, trans_a=1, overwrite_b=1)
+    if out is not X:
+        X[...] = out
+
+
 def _kernels(n_unknowns, use):
     """:mod:`umbrella.kernels` when ``use`` is True, or "auto" and ``n_unknowns`` is large; else None."""
     if use == "auto":
@@ -339,6 +354,7 @@ class CholeskyAnalysis:
         self._o21 = np.concatenate([[0], np.cumsum(self._ns * self._nb)])
         self._map_key = None
         self._packed = None
+        self._plan = None
         self._pool: dict = {}  # dtype -> [a freed factor's (flat11, flat21)]
 
     def _take(self, dtype=np.float64):
@@ -389,13 +405,18 @@ class CholeskyAnalysis:
         lo, hi, size = self._lo, self._lo + self._ns, self._ns + self._nb
         if self.kernels is not None:  # the same map in one compiled pass
             ob, B = self.packed_index()[5:7]
-            src, flat, bounds, ok = self.kernels.assembly_map(A.indptr, A.indices, ipos, self.owner, self.block,
-                                                              lo, hi, size, ob, B)
+            *m, ok = self.kernels.assembly_map(A.indptr, A.indices, ipos, self.owner, self.block,
+                                               lo, hi, size, ob, B)
             if not ok:
                 raise ValueError("matrix pattern is not covered by the symbolic analysis")
-            self._map = (src, flat, bounds)
-            self._map_key = (A.indptr.copy(), A.indices.copy())
-            return self._map
+        else:
+            m = self._numpy_map(A, ipos, lo, hi, size)
+        self._map = tuple(m)
+        self._map_key = (A.indptr.copy(), A.indices.copy())
+        return self._map
+
+    def _numpy_map(self, A, ipos, lo, hi, size):
+        """:meth:`_assembly_map`'s ``(src, flat, bounds)`` with numpy (smaller analyses)."""
         coo = A.tocoo()
         r, c = ipos[coo.row], ipos[coo.col]
         low = r >= c  # lower triangle in elimination order
@@ -418,9 +439,7 @@ class CholeskyAnalysis:
         flat = (c - lo[f]) * size[f] + lr  # column-major position of (row, col)
         o = _stable_argsort(f)
         bounds = np.searchsorted(f[o], np.arange(len(self.fronts) + 1))
-        self._map = (src[o], flat[o], bounds)
-        self._map_key = (A.indptr.copy(), A.indices.copy())
-        return self._map
+        return src[o], flat[o], bounds
 
     def covers(self, A):
         """Whether the pattern of ``A`` lies inside this analysis' filled graph."""
@@ -447,7 +466,6 @@ class CholeskyAnalysis:
         flat11, flat21 = self._take()
         o11, o21 = self._o11, self._o21
         updates: dict = {}
-        zero, extend = _zero_lower, _extend_add
         # one workspace for every front: potrf and trsm work on copies of its
         # blocks in the factor's arrays, syrk returns a new update, so it can be reused
         work = np.zeros(self._max_front ** 2)  # stale upper triangles stay finite
@@ -456,33 +474,27 @@ class CholeskyAnalysis:
             m = ns + len(b)
             Ff = work[: m * m]
             F = Ff.reshape((m, m), order="F")
-            zero(Ff, m)
+            _zero_lower(Ff, m)
             Ff[flat[bounds[f]:bounds[f + 1]]] = data[bounds[f]:bounds[f + 1]]
             for ch in self.children[f]:
                 U = updates.pop(ch)
                 if U is not None:
-                    extend(Ff, m, self._extend[ch], U)
+                    _extend_add(Ff, m, self._extend[ch], U)
             # the factor's blocks are computed in place in its flat arrays
             L = flat11[o11[f]:o11[f + 1]].reshape((ns, ns), order="F")
             L[...] = F[:ns, :ns]
-            L_, info = _potrf(L, lower=1, clean=0, overwrite_a=1)
-            if info != 0:
+            if _potrf_in_place(L) != 0:
                 self._give_back((flat11, flat21))
                 return None
-            if L_ is not L:  # (f2py works in place on a Fortran float64 array)
-                L[...] = L_
             if len(b):
                 # L21 = F21 L11^-T; Schur complement F22 - L21 L21^T (lower triangle)
                 X = flat21[o21[f]:o21[f + 1]].reshape((len(b), ns), order="F")
                 X[...] = F[ns:, :ns]
-                X_ = _trsm(1.0, L, X, side=1, lower=1, trans_a=1, overwrite_b=1)
-                if X_ is not X:
-                    X[...] = X_
+                _trsm_in_place(L, X)
                 updates[f] = _syrk(-1.0, X, beta=1.0, c=F[ns:, ns:], lower=1, overwrite_c=0)
             else:
                 updates[f] = None
         return Factor(self, flat11, flat21)
-
 
     def _stack_plan(self):
         """The compiled path's arrays: children (CSR), every front's boundary positions in its
@@ -490,7 +502,7 @@ class CholeskyAnalysis:
         fronts are a postorder, so a front's children are the top of the stack (checked).
         The stack is the analysis' own: one factorisation at a time per analysis (processes,
         not threads, run jobs here)."""
-        if getattr(self, "_plan", None) is None:
+        if self._plan is None:
             nf = len(self.fronts)
             ch_ptr = np.concatenate([[0], np.cumsum([len(c) for c in self.children])]).astype(np.int64)
             ch_idx = np.fromiter((c for cs in self.children for c in cs), np.int64, int(ch_ptr[-1]))
@@ -527,15 +539,15 @@ class CholeskyAnalysis:
             assemble(f, work, ns_, nb_, flat, data, bounds, ch_ptr, ch_idx, ext, ob, stack, st_off,
                      flat11, o11, flat21, o21)
             L = flat11[o11[f]:o11[f + 1]].reshape((ns, ns), order="F")
-            _, info = _potrf(L, lower=1, clean=0, overwrite_a=1)  # in place (f2py, Fortran float64)
-            if info != 0:
+            if _potrf_in_place(L) != 0:
                 self._give_back((flat11, flat21))
                 return None
             if nb:
                 X = flat21[o21[f]:o21[f + 1]].reshape((nb, ns), order="F")
-                _trsm(1.0, L, X, side=1, lower=1, trans_a=1, overwrite_b=1)
+                _trsm_in_place(L, X)
                 U = stack[st_off[f]:st_off[f] + nb * nb].reshape((nb, nb), order="F")
-                _syrk(-1.0, X, beta=1.0, c=U, lower=1, overwrite_c=1)
+                if _syrk(-1.0, X, beta=1.0, c=U, lower=1, overwrite_c=1) is not U:
+                    raise RuntimeError("dsyrk did not update the stack in place")
         return Factor(self, flat11, flat21)
 
 
