@@ -1,6 +1,7 @@
-"""The compiled loops of the large factorisations (umbrella.kernels): the same factor as the
-numpy path to the bit, substitutions exact against dense algebra, numba imported only for
-large analyses, and Newton reaching the same equilibrium with them."""
+"""The compiled loops of large problems (umbrella.kernels): the same factor and the same spring
+gradient, Hessian and energy change as the numpy path to the bit, substitutions exact against
+dense algebra, numba imported only for large problems, and Newton reaching the same equilibrium
+with them."""
 import subprocess
 import sys
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from umbrella import cholesky
+from umbrella import cholesky, compiled
 from umbrella.cholesky import CholeskyAnalysis, node_graph
 from umbrella.solvers import relax_newton
 from test_cholesky import _random_block_spd, _spring_hessian, analysis_defaults
@@ -30,7 +31,36 @@ def _factor_pair(A, block=3, leaf=32, relax=16):
     off = CholeskyAnalysis(G, block=block, leaf=leaf, relax=relax, kernels=False)
     on = CholeskyAnalysis(G, block=block, leaf=leaf, relax=relax, kernels=True)
     assert off.kernels is None and on.kernels is not None
+    _assert_same_analysis(off, on)
     return off.factor(A), on.factor(A)
+
+
+def _assert_same_analysis(off, on):
+    """The compiled symbolic analysis (tree and counts from the graph, boundaries and their
+    places in the parents) gives the numpy/SuperLU path's fronts exactly."""
+    assert np.array_equal(off.perm, on.perm) and off.children == on.children
+    assert len(off.fronts) == len(on.fronts)
+    for (lo0, hi0, b0), (lo1, hi1, b1), e0, e1 in zip(off.fronts, on.fronts, off._extend, on._extend):
+        assert (lo0, hi0) == (lo1, hi1) and np.array_equal(b0, b1)
+        assert (e0 is None and e1 is None) or np.array_equal(e0, e1)
+
+
+def test_the_compiled_analysis_of_a_forest_is_the_numpy_one():
+    """Disconnected components (several roots) and a graph with self-loops."""
+    A = sp.block_diag([_random_block_spd(60, 3, s, 0.05) for s in range(3)]).tocsr()
+    G = node_graph(A)
+    for graph in (G, G + sp.identity(G.shape[0], dtype=bool, format="csr")):
+        off, on = (CholeskyAnalysis(graph, leaf=8, relax=4, kernels=k) for k in (False, True))
+        assert sum(p < 0 for p in _parents(on)) >= 3
+        _assert_same_analysis(off, on)
+
+
+def _parents(an):
+    parent = [-1] * len(an.fronts)
+    for p, cs in enumerate(an.children):
+        for c in cs:
+            parent[c] = p
+    return parent
 
 
 def _matrices(small_linear30):
@@ -95,7 +125,8 @@ def test_kernels_are_used_from_the_threshold_on_and_numba_is_not_imported_below_
         "an = ch.CholeskyAnalysis(ch.node_graph(A))\n"
         "an.factor(A).solve(np.ones(A.shape[0]), single=True)\n"
         "assert an.kernels is None and 'numba' not in sys.modules, 'numba imported below the threshold'\n"
-        "ch.KERNELS_MIN_UNKNOWNS = A.shape[0]\n"
+        "from umbrella import compiled\n"
+        "compiled.KERNELS_MIN_UNKNOWNS = A.shape[0]\n"
         "assert ch.CholeskyAnalysis(ch.node_graph(A)).kernels is not None\n"
         "assert 'numba' in sys.modules\n")
     import os
@@ -136,4 +167,62 @@ def test_the_shipped_study_runs_without_the_kernels():
     import yaml
 
     cfg = yaml.safe_load((Path(__file__).parents[1] / "config" / "config.yaml").read_text())
-    assert 2 * 3 * 1.5 * cfg["mesh"]["points_per_surface"] < cholesky.KERNELS_MIN_UNKNOWNS
+    assert 2 * 3 * 1.5 * cfg["mesh"]["points_per_surface"] < compiled.KERNELS_MIN_UNKNOWNS
+
+
+def _springs_pair(monkeypatch, i, j, rest, k, n):
+    """The same springs without and with the compiled loops (the threshold is the only switch)."""
+    from umbrella.energy import Springs
+
+    off = Springs.create(i, j, rest, k, n)
+    assert off._kernels is None  # decided (and kept) on first use
+    monkeypatch.setattr(compiled, "KERNELS_MIN_UNKNOWNS", 0)
+    on = Springs.create(i, j, rest, k, n)
+    assert off._kernels is None and on._kernels is not None
+    return off, on
+
+
+def _lattice_springs(mesh, seed=3):
+    """A mesh's springs at random rest lengths and stiffnesses, with duplicated and zero-length
+    springs added (the floor's branch and a point block shared by two springs)."""
+    rng = np.random.default_rng(seed)
+    i = mesh["springs"]["i"].to_numpy(np.int64)
+    j = mesh["springs"]["j"].to_numpy(np.int64)
+    i = np.concatenate([i, i[:5], [0]])
+    j = np.concatenate([j, j[:5], [1]])
+    x = mesh["points"][["x", "y", "z"]].to_numpy(float).copy()
+    x[1] = x[0]  # the last spring has length 0
+    rest = rng.uniform(0.5, 1.5, len(i)) * np.linalg.norm(x[i] - x[j], axis=1).mean()
+    rest[-1] = 0.0
+    return i, j, rest, rng.uniform(0.5, 2.0, len(i)), x
+
+
+@pytest.mark.parametrize("stretch", [1.0, 0.6, 1.4])  # compressed springs make projected differ
+def test_spring_terms_are_the_numpy_ones_to_the_bit(small_linear30, monkeypatch, stretch):
+    i, j, rest, k, x = _lattice_springs(small_linear30)
+    off, on = _springs_pair(monkeypatch, i, j, rest * stretch, k, len(x))
+    rng = np.random.default_rng(4)
+    y = x + 0.01 * rng.normal(size=x.shape)
+    y[1] = y[0]
+    z = y + 1e-5 * rng.normal(size=x.shape)
+    assert np.array_equal(off.gradient(y), on.gradient(y))
+    assert off.energy_change(y, z) == on.energy_change(y, z)
+    for projected in (False, True):
+        a, b = off.hessian(y, projected), on.hessian(y, projected)
+        assert np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices)
+        assert np.array_equal(a.data, b.data)
+    # and both are right: the Hessian is the gradient's derivative (central differences; away
+    # from points 0 and 1, whose zero-length spring has by design no direction and no stiffness)
+    d = rng.normal(size=x.shape)
+    eps = 1e-6
+    fd = (on.gradient(y + eps * d) - on.gradient(y - eps * d))[2:] / (2 * eps)
+    Hd = (on.hessian(y) @ d.ravel()).reshape(-1, 3)[2:]
+    np.testing.assert_allclose(Hd, fd, rtol=0, atol=1e-6 * np.abs(fd).max())
+
+
+def test_the_spring_patterns_of_both_builds_are_the_same(small_linear30, monkeypatch):
+    i, j, rest, k, x = _lattice_springs(small_linear30)
+    off, on = _springs_pair(monkeypatch, i, j, rest, k, len(x))
+    a, b = off.pattern, on.pattern
+    assert np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices)
+    assert a.indices.dtype == b.indices.dtype and a.indptr.dtype == b.indptr.dtype

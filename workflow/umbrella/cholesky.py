@@ -42,13 +42,10 @@ from scipy.linalg.blas import strsv as _strsv
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.sparse.linalg import splu as _splu
 
+from .compiled import kernels_for
+
 __all__ = ["CholeskyAnalysis", "Factor", "node_graph"]
 
-# From this many unknowns on, the fronts' extend-add and the single-precision
-# solves run as compiled loops (umbrella.kernels, numba); below, numba's import
-# (~0.4 s) would cost more than its loops save (docs/performance.md, *Compiled
-# loops*).
-KERNELS_MIN_UNKNOWNS = 60_000
 # default (leaf, relax) of CholeskyAnalysis without / with the compiled loops
 AMALGAMATION = {False: (32, 16), True: (8, 4)}
 
@@ -66,19 +63,6 @@ def _trsm_in_place(L, X):
     out = _trsm(1.0, L, X, side=1, lower=1, trans_a=1, overwrite_b=1)
     if out is not X:
         X[...] = out
-
-
-def _kernels(n_unknowns, use):
-    """:mod:`umbrella.kernels` when ``use`` is True, or "auto" and ``n_unknowns`` is large; else None."""
-    if use == "auto":
-        use = n_unknowns >= KERNELS_MIN_UNKNOWNS
-    elif not isinstance(use, bool):
-        raise ValueError(f"kernels must be True, False or 'auto', got {use!r}")
-    if not use:
-        return None
-    from . import kernels
-
-    return kernels
 
 
 def _postorder(parent):
@@ -287,7 +271,7 @@ class CholeskyAnalysis:
     (minimum degree); docs/performance.md compares them.
     ``kernels``: run the extend-add and the single-precision solves as the
     compiled loops of :mod:`umbrella.kernels` (True), as numpy/BLAS calls
-    per front (False), or the former from ``KERNELS_MIN_UNKNOWNS`` unknowns
+    per front (False), or the former from ``compiled.KERNELS_MIN_UNKNOWNS`` unknowns
     on ("auto").  The factor is the same either way, to the bit.
     """
 
@@ -297,13 +281,13 @@ class CholeskyAnalysis:
         if G.shape != (n, n):
             raise ValueError(f"graph must be square, got {G.shape}")
         self.n, self.block = n, block
-        self.kernels = _kernels(n * block, kernels)
+        self.kernels = kernels_for(n * block, kernels)
         # amalgamation: fewer, larger fronts where each front costs Python calls;
         # with the compiled loops smaller fronts win (less fill: faster solves)
         dleaf, drelax = AMALGAMATION[self.kernels is not None]
         leaf = dleaf if leaf is None else leaf
         relax = drelax if relax is None else relax
-        order, sizes, parent = _min_degree_tree(G, relax, leaf, ordering)
+        order, sizes, parent = _min_degree_tree(G, relax, leaf, ordering, self.kernels)
         starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         nf = len(sizes)
         children: list = [[] for _ in range(nf)]
@@ -312,14 +296,20 @@ class CholeskyAnalysis:
                 children[parent[f]].append(f)
         # graph in elimination order: the rows of front f are a contiguous slice
         Gp = G[order][:, order].tocsr()
-        bnd: list = [None] * nf
-        for f in range(nf):  # children come before their parent
-            lo, hi = starts[f], starts[f + 1]
-            parts = [Gp.indices[Gp.indptr[lo]:Gp.indptr[hi]]] + [bnd[ch] for ch in children[f]]
-            cand = np.unique(np.concatenate(parts))
-            bnd[f] = cand[cand >= hi]
         k = block
         ar = np.arange(k)
+        if self.kernels is not None:  # boundaries and their places in the parents, compiled
+            bptr, bpts, loc, ok = self.kernels.front_boundaries(
+                Gp.indptr, Gp.indices, starts, np.asarray(parent, np.int64),
+                np.concatenate([[0], np.cumsum([len(c) for c in children])]).astype(np.int64),
+                np.fromiter((c for cs in children for c in cs), np.int64))
+            if not ok:
+                raise RuntimeError("symbolic analysis: a front's boundary is not inside its parent's front")
+            bnd = [bpts[bptr[f]:bptr[f + 1]] for f in range(nf)]
+            ext = (k * loc[:, None] + ar).ravel()
+            extend = [ext[k * bptr[f]:k * bptr[f + 1]] if parent[f] >= 0 else None for f in range(nf)]
+        else:
+            bnd = _front_boundaries(Gp, starts, children)
         self.perm = (k * order[:, None] + ar).ravel()  # elimination position -> unknown
         self.owner = np.repeat(np.arange(nf), sizes)  # point position -> front
         self.children = children
@@ -332,9 +322,21 @@ class CholeskyAnalysis:
         self._ns = k * np.asarray(sizes, dtype=np.int64)
         self._nb = k * np.fromiter((len(bf) for bf in bnd), np.int64, nf)
         # where each front's boundary sits inside its parent's front
-        self._extend = [None] * nf
-        for f in range(nf):
-            p = parent[f]
+        self._extend = extend if self.kernels is not None else self._extend_positions(parent)
+        self._max_front = int((self._ns + self._nb).max(initial=0))
+        # offsets of every front's diagonal block (ns x ns) and off-diagonal block
+        # (nb x ns) in a factor's two flat arrays
+        self._o11 = np.concatenate([[0], np.cumsum(self._ns * self._ns)])
+        self._o21 = np.concatenate([[0], np.cumsum(self._ns * self._nb)])
+        self._map_key = None
+        self._packed = None
+        self._plan = None
+        self._pool: dict = {}  # dtype -> [a freed factor's (flat11, flat21)]
+
+    def _extend_positions(self, parent):
+        """Per front, where its boundary unknowns sit in its parent's front (None for a root)."""
+        extend = [None] * len(self.fronts)
+        for f, p in enumerate(parent):
             if p < 0:
                 continue
             lo, hi, pb = self.fronts[p]
@@ -346,16 +348,8 @@ class CholeskyAnalysis:
             full = np.concatenate([np.arange(lo, hi), pb])
             if np.any(loc >= len(full)) or not np.array_equal(full[loc], b):
                 raise RuntimeError("symbolic analysis: a front's boundary is not inside its parent's front")
-            self._extend[f] = loc
-        self._max_front = int((self._ns + self._nb).max(initial=0))
-        # offsets of every front's diagonal block (ns x ns) and off-diagonal block
-        # (nb x ns) in a factor's two flat arrays
-        self._o11 = np.concatenate([[0], np.cumsum(self._ns * self._ns)])
-        self._o21 = np.concatenate([[0], np.cumsum(self._ns * self._nb)])
-        self._map_key = None
-        self._packed = None
-        self._plan = None
-        self._pool: dict = {}  # dtype -> [a freed factor's (flat11, flat21)]
+            extend[f] = loc
+        return extend
 
     def _take(self, dtype=np.float64):
         """A pair of flat arrays for a factor's blocks: a freed factor's (their pages already
@@ -551,7 +545,19 @@ class CholeskyAnalysis:
         return Factor(self, flat11, flat21)
 
 
-def _min_degree_tree(G, relax, leaf, ordering):
+def _front_boundaries(Gp, starts, children):
+    """Per front, the sorted later points coupled to its points or in its children's boundaries
+    (``Gp``: the point graph in elimination order; children come before their parent)."""
+    bnd: list = [None] * len(children)
+    for f in range(len(children)):
+        lo, hi = starts[f], starts[f + 1]
+        parts = [Gp.indices[Gp.indptr[lo]:Gp.indptr[hi]]] + [bnd[ch] for ch in children[f]]
+        cand = np.unique(np.concatenate(parts))
+        bnd[f] = cand[cand >= hi]
+    return bnd
+
+
+def _min_degree_tree(G, relax, leaf, ordering, kernels=None):
     """Fill-reducing ordering and supernodal elimination tree of graph ``G``.
 
     The ordering (``ordering``: ``"metis"`` nested dissection, or ``"mmd"``,
@@ -559,7 +565,8 @@ def _min_degree_tree(G, relax, leaf, ordering):
     graph's Laplacian + I (SPD, so no pivoting), which SuperLU factors;
     the filled pattern of that factor gives the elimination tree
     (parent of column j: first sub-diagonal entry) and the column
-    counts.  The tree is postordered (same fill, every subtree a
+    counts (given ``kernels``, :func:`umbrella.kernels.etree_counts` computes
+    the same two from the graph for the METIS order).  The tree is postordered (same fill, every subtree a
     contiguous range); subtrees of at most ``leaf`` points become one
     front, chains with nested column structure become supernodes, and a
     supernode is merged into its parent while the two have at most
@@ -570,7 +577,7 @@ def _min_degree_tree(G, relax, leaf, ordering):
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
     deg = np.asarray(G.sum(axis=1)).ravel()
-    M = (sp.diags(deg + 1.0) - G.astype(float)).tocsc()
+    M = (sp.diags(deg + 1.0) - G.astype(float)).tocsc() if kernels is None or ordering != "metis" else None
     if ordering == "mmd":
         lu = _splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
         if not np.array_equal(lu.perm_r, lu.perm_c):
@@ -578,16 +585,21 @@ def _min_degree_tree(G, relax, leaf, ordering):
         order = np.argsort(lu.perm_c)
     elif ordering == "metis":
         order = metis_order(G)
-        lu = _splu(M[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                   options=dict(SymmetricMode=True))
-        if not np.array_equal(lu.perm_r, np.arange(n)):
-            raise RuntimeError("nested-dissection analysis pivoted off the diagonal")
+        if kernels is None:
+            lu = _splu(M[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                       options=dict(SymmetricMode=True))
+            if not np.array_equal(lu.perm_r, np.arange(n)):
+                raise RuntimeError("nested-dissection analysis pivoted off the diagonal")
     else:
         raise ValueError(f"ordering {ordering!r} is not accepted; accepted values: {', '.join(ORDERINGS)}")
-    L = lu.L.tocsc()
-    L.sort_indices()  # column j: the unit diagonal first, then its sub-diagonal rows
-    cc = np.diff(L.indptr) - 1  # sub-diagonal entries per column
-    etree = np.where(cc > 0, L.indices[np.minimum(L.indptr[:-1] + 1, len(L.indices) - 1)], -1).astype(np.int64)
+    if kernels is not None and ordering == "metis":
+        # the same tree and counts straight from the graph (~10x faster than SuperLU's factor)
+        etree, cc = kernels.etree_counts(G.indptr, G.indices, order)
+    else:
+        L = lu.L.tocsc()
+        L.sort_indices()  # column j: the unit diagonal first, then its sub-diagonal rows
+        cc = np.diff(L.indptr) - 1  # sub-diagonal entries per column
+        etree = np.where(cc > 0, L.indices[np.minimum(L.indptr[:-1] + 1, len(L.indices) - 1)], -1).astype(np.int64)
     # postorder the elimination tree (fill-equivalent): every subtree
     # becomes a contiguous range ending at its root
     post = _postorder(etree)

@@ -18,11 +18,23 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import structure_cache
+from .compiled import kernels_for
 
 # Springs shorter than this (relative to their rest length, or absolutely
 # when the rest length is 0) have no defined direction: their force and the
 # transverse part of their Hessian are set to 0 instead of dividing by ~0.
 _TINY = 1e-12
+
+
+def _index_dtype(nnz):
+    """The index dtype scipy picks for ``nnz`` entries: every assembled matrix then shares the
+    pattern's index arrays instead of converting a copy."""
+    return np.int32 if nnz < np.iinfo(np.int32).max else np.int64
+
+
+def _positions(x):
+    """``x`` as the C-contiguous float64 (n, 3) array the compiled loops take."""
+    return np.ascontiguousarray(x, dtype=np.float64)
 
 
 def _incidence(i, j, n):
@@ -37,27 +49,47 @@ def _incidence(i, j, n):
 class HessianPattern:
     """Fixed CSR sparsity of the 3n x 3n Hessian of a pair term.
 
-    Each pair contributes four 3x3 blocks (ii, jj, ij, ji) = (K, K, -K, -K).
-    Assembly is one sparse product: ``rowsum`` (+-1, 4 entries per row of
-    every pair's K) sums row ``a`` of the pairs' blocks into row ``a`` of the
-    Hessian's point blocks, its rows ordered so that the product, flattened,
-    is the CSR data.  Each entry is summed over its pairs in increasing pair
-    order, from 0 -- the sums of the earlier (slots x 9m) gather matrix, so
-    the Hessian is the same to the bit, its pattern built in a fifth of the
-    time (no 18 M-entry matrix at 50,000 points/surface).
+    Each pair contributes four 3x3 blocks (ii, jj, ij, ji) = (K, K, -K, -K);
+    a point's block row holds the point and its pairs' other ends, in
+    increasing order.  Two builds of the same pattern, for two assemblies
+    that give the same matrix to the bit (``tests/test_kernels.py``):
+
+    * numpy (:meth:`build` without kernels): assembly is one sparse product.
+      ``rowsum`` (+-1, 4 entries per row of every pair's K) sums row ``a`` of
+      the pairs' blocks into row ``a`` of the Hessian's point blocks, its rows
+      ordered so that the product, flattened, is the CSR data; each entry is
+      summed over its pairs in increasing pair order, from 0.
+    * compiled (with :mod:`umbrella.kernels`): ``inc_ptr``, ``inc_spring``,
+      ``inc_other``, ``inc_off``, ``diag_base`` and ``row_len`` place the
+      same entries point block row by row for
+      :func:`umbrella.kernels.spring_hessian_data` (which documents them),
+      every entry getting the same pairs' terms in the same order; built in
+      one compiled pass (:func:`umbrella.kernels.spring_pattern`: ~0.1 s
+      against ~1 s at 50,000 points/surface).
     """
 
     n: int
-    rowsum: sp.csr_matrix  # (3 blocks, 3m): CSR data = (rowsum @ K.reshape(3m, 3)).ravel()
     indices: np.ndarray
     indptr: np.ndarray
+    rowsum: sp.csr_matrix | None = None  # (3 blocks, 3m): CSR data = (rowsum @ K.reshape(3m, 3)).ravel()
+    inc_ptr: np.ndarray | None = None  # (n + 1,) point p's pairs: inc_spring[inc_ptr[p]:inc_ptr[p + 1]]
+    inc_spring: np.ndarray | None = None  # (2m,) in increasing order per point
+    inc_other: np.ndarray | None = None  # (2m,) the pair's other point
+    inc_off: np.ndarray | None = None  # (2m,) CSR slot of entry (0, 0) of the block (p, other end)
+    diag_base: np.ndarray | None = None  # (n,) CSR slot of entry (0, 0) of the block (p, p); -1 without pairs
+    row_len: np.ndarray | None = None  # (n,) point blocks in each block row
 
     @classmethod
-    def build(cls, i, j, n):
-        """Pattern of the pairs ``(i, j)``: unique point blocks first, then their 9 entries each."""
+    def build(cls, i, j, n, kernels=None):
+        """Pattern of the pairs ``(i, j)``, for the numpy assembly or, given :mod:`umbrella.kernels`,
+        the compiled one."""
         i = np.asarray(i, dtype=np.int64)
         j = np.asarray(j, dtype=np.int64)
         m = len(i)
+        if kernels is not None:
+            indices, indptr, *per_point = kernels.spring_pattern(i, j, n)
+            idx = _index_dtype(len(indices))
+            return cls(n, indices.astype(idx), indptr.astype(idx), None, *per_point)
         # point blocks of every pair in the order ii, jj, ij, ji
         key = np.stack([i * n + i, j * n + j, i * n + j, j * n + i], axis=1).ravel()
         blocks, inv = np.unique(key, return_inverse=True)
@@ -70,7 +102,7 @@ class HessianPattern:
         # CSR slot of entry (a, c) of block b: row 3*bi + a holds its row's blocks in column order
         slot_b = (9 * bptr[bi][:, None, None] + 3 * per_row[bi][:, None, None] * a[None, :, None]
                   + 3 * t[:, None, None] + a[None, None, :])
-        idx = np.int32 if 9 * nb < np.iinfo(np.int32).max else np.int64
+        idx = _index_dtype(9 * nb)
         indices = np.empty(9 * nb, dtype=idx)
         indices[slot_b.ravel()] = np.broadcast_to(3 * bj[:, None, None] + a[None, None, :], slot_b.shape).ravel()
         indptr = np.append((9 * bptr[:-1][:, None] + 3 * per_row[:, None] * a[None, :]).ravel(), 9 * nb)
@@ -85,14 +117,15 @@ class HessianPattern:
         ridx = np.int32 if max(3 * nb, 12 * m) < np.iinfo(np.int32).max else np.int64
         rowsum = sp.csc_matrix((sign, rows.astype(ridx), np.arange(0, 12 * m + 1, 4, dtype=ridx)),
                                shape=(3 * nb, 3 * m)).tocsr()
-        # index arrays in the dtype scipy picks for them, so every assembled
-        # matrix shares them instead of converting a copy
-        return cls(n=n, rowsum=rowsum, indices=indices, indptr=indptr.astype(idx))
+        return cls(n, indices, indptr.astype(idx), rowsum)
 
     def assemble(self, blocks):
         """CSR matrix from per-pair 3x3 blocks ``K`` (m,3,3): [[K,-K],[-K,K]]."""
         K = np.ascontiguousarray(blocks, dtype=float).reshape(-1, 3)
-        data = (self.rowsum @ K).ravel()
+        return self.matrix((self.rowsum @ K).ravel())
+
+    def matrix(self, data):
+        """The CSR matrix with this pattern and ``data``."""
         N = 3 * self.n
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(N, N))
 
@@ -131,11 +164,30 @@ class Springs:
         p = self.__dict__.get("_pattern")
         if p is None:
             # the same springs in every run of a mesh: one pattern per warm worker
+            kern = self._kernels
             p = structure_cache.get_or_build(
-                lambda: ("hessian_pattern", self.n, structure_cache.array_key(self.i, self.j)),
-                lambda: HessianPattern.build(self.i, self.j, self.n))
+                lambda: ("hessian_pattern", self.n, kern is not None, structure_cache.array_key(self.i, self.j)),
+                lambda: HessianPattern.build(self.i, self.j, self.n, kern))
             object.__setattr__(self, "_pattern", p)
         return p
+
+    @property
+    def _kernels(self):
+        """:mod:`umbrella.kernels` for a large lattice (:func:`umbrella.compiled.kernels_for`), else
+        None: ``gradient``, ``energy_change`` and ``hessian`` are then one compiled pass over the
+        springs, the numpy expressions' values to the bit."""
+        if "_kernels_" not in self.__dict__:
+            object.__setattr__(self, "_kernels_", kernels_for(3 * self.n))
+        return self.__dict__["_kernels_"]
+
+    def _per_end(self, pat):
+        """Rest lengths, stiffnesses and floors in the pattern's per-point order of spring ends."""
+        v = self.__dict__.get("_per_end_")
+        if v is None:
+            s = pat.inc_spring
+            v = (self.rest[s], self.k[s], self._floor[s])
+            object.__setattr__(self, "_per_end_", v)
+        return v
 
     def lengths(self, x):
         return np.linalg.norm(self.D @ x, axis=1)
@@ -145,6 +197,8 @@ class Springs:
         return 0.5 * float(np.dot(self.k, d * d))
 
     def gradient(self, x):
+        if self._kernels is not None:
+            return self._kernels.spring_gradient(_positions(x), self.i, self.j, self.rest, self.k, self._floor)
         dx = self.D @ x
         l = np.sqrt(np.einsum("ij,ij->i", dx, dx))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -177,6 +231,9 @@ class Springs:
         far below ``eps * E`` -- those of the last Newton steps -- are
         resolved instead of drowning in the round-off of E itself.
         """
+        if self._kernels is not None:
+            w = self._kernels.spring_energy_change_terms(_positions(x0), _positions(x1), self.i, self.j, self.rest)
+            return 0.5 * float(np.dot(self.k, w))
         d0 = self.D @ x0
         e = self.D @ (np.asarray(x1) - np.asarray(x0))
         l0 = np.linalg.norm(d0, axis=1)
@@ -208,7 +265,12 @@ class Springs:
         return out
 
     def hessian(self, x, projected=False):
-        return self.pattern.assemble(self.hessian_blocks(x, projected))
+        pat = self.pattern
+        if self._kernels is not None:
+            return pat.matrix(self._kernels.spring_hessian_data(
+                _positions(x), bool(projected), pat.inc_ptr, pat.inc_other, *self._per_end(pat), pat.inc_off,
+                pat.diag_base, pat.row_len, np.zeros(len(pat.indices))))
+        return pat.assemble(self.hessian_blocks(x, projected))
 
     def max_relative_step(self, x, d):
         """max over springs of |change of x_i - x_j| / |x_i - x_j| for a step d."""

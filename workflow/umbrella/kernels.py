@@ -13,7 +13,7 @@ Here the assembly of a front (zeroing, its own entries, its children's
 updates from one update stack, the copies into the factor) is one compiled
 call beside its three LAPACK/BLAS calls, and a whole solve is one (numba,
 ``cache=True``: compiled once per checkout into ``__pycache__``).  :mod:`umbrella.cholesky` imports this module
-only for analyses of at least ``cholesky.KERNELS_MIN_UNKNOWNS`` unknowns, so
+only for problems of at least ``compiled.KERNELS_MIN_UNKNOWNS`` unknowns, so
 the shipped study's small jobs never pay numba's import (~0.4 s).
 
 * :func:`assemble_front` does exactly the additions of
@@ -28,6 +28,8 @@ the shipped study's small jobs never pay numba's import (~0.4 s).
 """
 
 from __future__ import annotations
+
+import math
 
 import numba
 import numpy as np
@@ -199,3 +201,281 @@ def assembly_map(indptr, indices, ipos, owner, block, lo, hi, size, ob, B):
             src[p] = k
             flat[p] = (c - lo[f]) * size[f] + lr
     return src, flat, bounds, True
+
+
+# ------------------------------------------------------------------ spring terms
+# One pass over the springs instead of numpy's sparse products and temporaries
+# (:class:`umbrella.energy.Springs` calls these from the same threshold on).
+# Each does the same floating-point operations in the same order as the numpy
+# expression it replaces -- ``np.linalg.norm(d, axis=1)`` sums ``(d0 d0 + d1 d1)
+# + d2 d2``, ``np.einsum("ij,ij->i", a, b)`` sums ``(a0 b0 + a2 b2) + a1 b1``, a
+# sparse product adds a point's springs in increasing order from 0 -- so the
+# results are the numpy path's to the bit (``tests/test_kernels.py``).
+
+
+@numba.njit(**_JIT)
+def spring_gradient(x, i, j, rest, k, floor):
+    """Gradient (n, 3) of ``sum_s k_s / 2 (|x_i - x_j| - L_s)^2``; springs no longer than
+    ``floor`` have no direction and no force (:meth:`umbrella.energy.Springs.gradient`)."""
+    g = np.zeros(x.shape)
+    for s in range(i.shape[0]):
+        p, q = i[s], j[s]
+        d0, d1, d2 = x[p, 0] - x[q, 0], x[p, 1] - x[q, 1], x[p, 2] - x[q, 2]
+        l = math.sqrt((d0 * d0 + d2 * d2) + d1 * d1)
+        c = 0.0 if l <= floor[s] else k[s] * (1.0 - rest[s] / l)
+        f0, f1, f2 = c * d0, c * d1, c * d2
+        g[p, 0] += f0
+        g[p, 1] += f1
+        g[p, 2] += f2
+        g[q, 0] -= f0
+        g[q, 1] -= f1
+        g[q, 2] -= f2
+    return g
+
+
+@numba.njit(**_JIT)
+def spring_energy_change_terms(x0, x1, i, j, rest):
+    """Per spring ``(l1 - l0)(l1 + l0 - 2 L)``, with ``l1 - l0`` from the displacement
+    (:meth:`umbrella.energy.Springs.energy_change` sums ``k``-weighted halves of them)."""
+    w = np.empty(i.shape[0])
+    for s in range(i.shape[0]):
+        p, q = i[s], j[s]
+        a0, a1, a2 = x0[p, 0] - x0[q, 0], x0[p, 1] - x0[q, 1], x0[p, 2] - x0[q, 2]
+        e0 = (x1[p, 0] - x0[p, 0]) - (x1[q, 0] - x0[q, 0])
+        e1 = (x1[p, 1] - x0[p, 1]) - (x1[q, 1] - x0[q, 1])
+        e2 = (x1[p, 2] - x0[p, 2]) - (x1[q, 2] - x0[q, 2])
+        b0, b1, b2 = a0 + e0, a1 + e1, a2 + e2
+        l0 = math.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
+        l1 = math.sqrt((b0 * b0 + b1 * b1) + b2 * b2)
+        sm = l0 + l1
+        if sm > 0:
+            dl = ((e0 * (2.0 * a0 + e0) + e2 * (2.0 * a2 + e2)) + e1 * (2.0 * a1 + e1)) / sm
+        else:
+            dl = 0.0
+        w[s] = dl * (sm - 2.0 * rest[s])
+    return w
+
+
+@numba.njit(**_JIT)
+def spring_hessian_data(x, projected, inc_ptr, inc_other, inc_rest, inc_k, inc_floor, inc_off, diag_base,
+                        row_len, data):
+    """Adds to ``data`` (zeros: ``np.zeros``' pages come lazily, numba's are written at once) the CSR data of the spring Hessian on :class:`umbrella.energy.HessianPattern`'s pattern.
+
+    A spring's block ``K = k[(1 - L/l) I + (L/l) n n^T]`` (transverse part
+    clamped at 0 when ``projected``; 0 when ``l <= floor``) goes into its
+    (ii, jj) point blocks and, negated, into (ij, ji).  Point block row by row,
+    computing each spring's block once per end (the same bits either way:
+    ``n -> -n`` leaves ``n n^T`` exact): point ``p``'s springs are the entries
+    ``e`` in ``inc_ptr[p]:inc_ptr[p + 1]``, in increasing spring order, with
+    other end ``inc_other[e]`` and rest length, stiffness and floor
+    ``inc_rest[e]``, ``inc_k[e]``, ``inc_floor[e]``; its diagonal block starts
+    at CSR slot ``diag_base[p]``, the block shared with ``inc_other[e]`` at
+    ``inc_off[e]``, and entry ``(a, c)`` of a block lies ``3 row_len[p] a + c``
+    further.  Reads and writes stay local, against the scattered writes of a
+    pass in spring order (3-4x slower at 50,000 points/surface).
+    """
+    for p in range(inc_ptr.shape[0] - 1):
+        w = 3 * row_len[p]
+        dg = diag_base[p]
+        xp0, xp1, xp2 = x[p, 0], x[p, 1], x[p, 2]
+        for e in range(inc_ptr[p], inc_ptr[p + 1]):
+            q = inc_other[e]
+            d0, d1, d2 = xp0 - x[q, 0], xp1 - x[q, 1], xp2 - x[q, 2]
+            l = math.sqrt((d0 * d0 + d1 * d1) + d2 * d2)
+            ks = inc_k[e]
+            if l > inc_floor[e]:
+                n0, n1, n2 = d0 / l, d1 / l, d2 / l
+                a = 1.0 - inc_rest[e] / l
+                if projected:
+                    a = max(a, 0.0)
+                along = ks * (1.0 - a)
+            else:
+                n0 = n1 = n2 = a = along = 0.0
+            ka = ks * a
+            b0, b1, b2 = along * n0, along * n1, along * n2
+            K = ((n0 * b0 + ka, n0 * b1, n0 * b2),
+                 (n1 * b0, n1 * b1 + ka, n1 * b2),
+                 (n2 * b0, n2 * b1, n2 * b2 + ka))
+            od = inc_off[e]
+            for r in range(3):
+                Kr = K[r]
+                for c in range(3):
+                    data[dg + w * r + c] += Kr[c]
+                    data[od + w * r + c] -= Kr[c]
+    return data
+
+
+@numba.njit(**_JIT)
+def spring_pattern(i, j, n):
+    """The CSR pattern of :class:`umbrella.energy.HessianPattern` and its per-point arrays, in two
+    passes: ``(indices, indptr, inc_ptr, inc_spring, inc_other, inc_off, diag_base, row_len)``.
+
+    A point's block row holds the point itself and its springs' other ends, in
+    increasing order; the CSR layout is numpy's build's (rows of a block row
+    side by side, three entries per block), so both give the same matrix.
+    """
+    m = i.shape[0]
+    inc_ptr = np.zeros(n + 1, np.int64)
+    for s in range(m):
+        inc_ptr[i[s] + 1] += 1
+        inc_ptr[j[s] + 1] += 1
+    for p in range(n):
+        inc_ptr[p + 1] += inc_ptr[p]
+    fill = inc_ptr[:n].copy()
+    inc_spring = np.empty(2 * m, np.int64)
+    inc_other = np.empty(2 * m, np.int64)
+    for s in range(m):  # in increasing spring order per point
+        for p, q in ((i[s], j[s]), (j[s], i[s])):
+            e = fill[p]
+            fill[p] += 1
+            inc_spring[e] = s
+            inc_other[e] = q
+    # block rows: sorted distinct column points
+    row_len = np.zeros(n, np.int64)
+    cols = np.empty(2 * m + n, np.int64)
+    bptr = np.zeros(n + 1, np.int64)
+    for p in range(n):
+        a, b = inc_ptr[p], inc_ptr[p + 1]
+        c0 = bptr[p]
+        if b > a:
+            nbr = np.sort(np.concatenate((inc_other[a:b], np.array([p]))))
+            k = 0
+            for t in range(nbr.shape[0]):
+                if t == 0 or nbr[t] != nbr[t - 1]:
+                    cols[c0 + k] = nbr[t]
+                    k += 1
+            row_len[p] = k
+        bptr[p + 1] = c0 + row_len[p]
+    nb = bptr[n]
+    indices = np.empty(9 * nb, np.int64)
+    indptr = np.empty(3 * n + 1, np.int64)
+    diag_base = np.full(n, -1, np.int64)
+    inc_off = np.empty(2 * m, np.int64)
+    for p in range(n):
+        c0, L = bptr[p], row_len[p]
+        for a in range(3):
+            r0 = 9 * c0 + 3 * L * a
+            indptr[3 * p + a] = r0
+            for t in range(L):
+                for c in range(3):
+                    indices[r0 + 3 * t + c] = 3 * cols[c0 + t] + c
+        row = cols[c0:c0 + L]
+        if L:
+            diag_base[p] = 9 * c0 + 3 * np.searchsorted(row, p)
+        for e in range(inc_ptr[p], inc_ptr[p + 1]):
+            inc_off[e] = 9 * c0 + 3 * np.searchsorted(row, inc_other[e])
+    indptr[3 * n] = 9 * nb
+    return indices, indptr, inc_ptr, inc_spring, inc_other, inc_off, diag_base, row_len
+
+
+# ------------------------------------------------------------------ symbolic analysis
+
+
+@numba.njit(**_JIT)
+def etree_counts(indptr, indices, order):
+    """Elimination tree and column counts of the graph (CSR, symmetric) eliminated in ``order``.
+
+    Returns ``(parent, cc)`` in elimination positions: ``parent[j]`` the first
+    sub-diagonal row of column ``j`` of the Cholesky factor (-1 for a root),
+    ``cc[j]`` its number of sub-diagonal entries -- what the numpy path reads
+    off SuperLU's factor of the graph's Laplacian (an M-matrix: no
+    cancellation, so the filled pattern is the symbolic one).  Liu's
+    algorithm with path compression for the tree, then every row's subtree
+    (its entries' paths up the tree) for the counts: ``O(nnz(L))``.
+    """
+    n = order.shape[0]
+    pos = np.empty(n, np.int64)
+    for k in range(n):
+        pos[order[k]] = k
+    parent = np.full(n, -1, np.int64)
+    anc = np.full(n, -1, np.int64)
+    for k in range(n):
+        v = order[k]
+        for e in range(indptr[v], indptr[v + 1]):
+            r = pos[indices[e]]
+            while r != -1 and r < k:
+                t = anc[r]
+                anc[r] = k
+                if t == -1:
+                    parent[r] = k
+                r = t
+    cc = np.zeros(n, np.int64)
+    mark = np.full(n, -1, np.int64)
+    for k in range(n):
+        mark[k] = k
+        v = order[k]
+        for e in range(indptr[v], indptr[v + 1]):
+            r = pos[indices[e]]
+            if r >= k:
+                continue
+            while mark[r] != k:  # L[k, r] != 0, and so on up the tree
+                cc[r] += 1
+                mark[r] = k
+                r = parent[r]
+    return parent, cc
+
+
+@numba.njit(**_JIT)
+def front_boundaries(indptr, indices, starts, parent, ch_ptr, ch_idx):
+    """Every front's boundary and its place in the parent front, in points (elimination positions).
+
+    Front ``f`` eliminates points ``starts[f]:starts[f + 1]`` of the graph
+    ``(indptr, indices)`` (CSR, in elimination order); its boundary is the
+    sorted set of later points coupled to them or in its children's
+    (``ch_idx[ch_ptr[f]:ch_ptr[f + 1]]``) boundaries.  Returns ``(bptr,
+    bnd, loc, ok)``: front ``f``'s boundary ``bnd[bptr[f]:bptr[f + 1]]`` and
+    where each of its points sits in its parent's front (``loc``, aligned:
+    position among the parent's eliminated points, then its boundary);
+    ``ok`` is False when a boundary point lies outside the parent's front.
+    """
+    nf = starts.shape[0] - 1
+    n = starts[nf]
+    mark = np.full(n, -1, np.int64)
+    bptr = np.zeros(nf + 1, np.int64)
+    bnd = np.empty(max(n, 16), np.int64)
+    tmp = np.empty(n, np.int64)
+    for f in range(nf):
+        lo, hi = starts[f], starts[f + 1]
+        k = 0
+        for e in range(indptr[lo], indptr[hi]):
+            v = indices[e]
+            if v >= hi and mark[v] != f:
+                mark[v] = f
+                tmp[k] = v
+                k += 1
+        for q in range(ch_ptr[f], ch_ptr[f + 1]):
+            c = ch_idx[q]
+            for e in range(bptr[c], bptr[c + 1]):
+                v = bnd[e]
+                if v >= hi and mark[v] != f:
+                    mark[v] = f
+                    tmp[k] = v
+                    k += 1
+        b0 = bptr[f]
+        if b0 + k > bnd.shape[0]:
+            grown = np.empty(max(2 * bnd.shape[0], b0 + k), np.int64)
+            grown[:b0] = bnd[:b0]
+            bnd = grown
+        bnd[b0:b0 + k] = np.sort(tmp[:k])
+        bptr[f + 1] = b0 + k
+    loc = np.empty(bptr[nf], np.int64)
+    for f in range(nf):
+        p = parent[f]
+        if p < 0:
+            if bptr[f + 1] > bptr[f]:
+                return bptr, bnd[:bptr[nf]], loc, False
+            continue
+        lo, hi = starts[p], starts[p + 1]
+        pb = bnd[bptr[p]:bptr[p + 1]]
+        for e in range(bptr[f], bptr[f + 1]):
+            v = bnd[e]
+            if v < lo:
+                return bptr, bnd[:bptr[nf]], loc, False
+            if v < hi:
+                loc[e] = v - lo
+            else:
+                t = np.searchsorted(pb, v)
+                if t >= pb.shape[0] or pb[t] != v:
+                    return bptr, bnd[:bptr[nf]], loc, False
+                loc[e] = hi - lo + t
+    return bptr, bnd[:bptr[nf]], loc, True
