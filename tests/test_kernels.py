@@ -77,6 +77,8 @@ def test_compiled_extend_add_gives_the_numpy_paths_factor_to_the_bit(small_linea
         assert F0 is not None and F1 is not None
         assert all(np.array_equal(np.tril(a), np.tril(b)) for a, b in zip(F0._L11, F1._L11))
         assert all(np.array_equal(a, b) for a, b in zip(F0._L21, F1._L21))
+        # the preconditioner's float32 copy, made during the factorisation, is numpy's conversion
+        assert all(np.array_equal(s, a.astype(np.float32)) for s, a in zip(F1._single, F1._flat))
 
 
 def test_compiled_assembly_map_is_the_numpy_one(small_linear30):
@@ -98,22 +100,27 @@ def test_an_indefinite_matrix_is_refused_on_either_path(small_linear30):
 def test_packed_substitutions_are_exact_in_double_precision(small_linear30):
     """The compiled forward/backward substitution on the float64 factor solves
     ``A x = b`` to round-off against SuperLU's solve (checks its algorithm, not just its
-    single-precision accuracy)."""
+    single-precision accuracy), on both its paths: loops for the small diagonal blocks, BLAS
+    ``trsv`` from ``kernels.TRSV_MIN`` unknowns on."""
     import scipy.sparse.linalg as spla
 
     from umbrella import kernels
 
+    sizes = []
     for A in _matrices(small_linear30):
         block = 2 if A.shape[0] == 300 else 3
         _, F = _factor_pair(A, block)
+        sizes.append(F._an._ns)
         b = np.random.default_rng(1).normal(size=A.shape[0])
         y = b[F._an.perm]
-        kernels.solve_packed(y, *F._an.packed_index(), *F._flat)
+        kernels.solve_packed(y, *F._an.packed_index(), *F._flat, kernels.TRSV)
         x = np.empty_like(y)
         x[F._an.perm] = y
         assert np.linalg.norm(A @ x - b) <= 1e-12 * np.linalg.norm(b)
         x_ref = spla.spsolve(A.tocsc(), b)
         np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-9 * np.abs(x_ref).max())
+    sizes = np.concatenate(sizes)
+    assert (sizes >= kernels.TRSV_MIN).any() and (sizes < kernels.TRSV_MIN).any()
 
 
 def test_kernels_are_used_from_the_threshold_on_and_numba_is_not_imported_below_it():

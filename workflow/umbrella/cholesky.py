@@ -177,14 +177,27 @@ class Factor:
     freed: views of them are valid only while the factor lives.
     """
 
-    def __init__(self, analysis, flat11, flat21):
+    def __init__(self, analysis, flat11, flat21, single=None):
         self._an = analysis
         # every front's blocks, column-major, at the analysis' offsets (views: _L11, _L21);
         # given back to the analysis' pool when this factor is freed
         self._flat = (flat11, flat21)
-        self._L11, self._L21 = self._blocks(flat11, flat21)
-        self._single = None  # float32 copy of the factor, made by the first single-precision solve
+        self._views = None
+        # float32 copy of the factor: made with it by the compiled factorisation, else by the
+        # first single-precision solve
+        self._single = single
         self._single_blocks = None
+
+    def _front_views(self):
+        """``(L11, L21)``: every front's diagonal block (lower triangle valid) and off-diagonal
+        block, as column-major views of the flat arrays (made on first use: the compiled path's
+        solves never need them)."""
+        if self._views is None:
+            self._views = self._blocks(*self._flat)
+        return self._views
+
+    _L11 = property(lambda self: self._front_views()[0])
+    _L21 = property(lambda self: self._front_views()[1])
 
     def __del__(self):
         an = getattr(self, "_an", None)
@@ -222,7 +235,7 @@ class Factor:
             # all fronts in one compiled call
             flat11, flat21 = self._single if single else self._flat
             y = np.asarray(b, dtype=np.float32 if single else np.float64)[perm]
-            kern.solve_packed(y, *self._an.packed_index(), flat11, flat21)
+            kern.solve_packed(y, *self._an.packed_index(), flat11, flat21, kern.TRSV)
             x = np.empty(len(y))
             x[perm] = y
             return x
@@ -252,8 +265,8 @@ class Factor:
     @property
     def nnz(self):
         """Stored entries of L (lower triangles of the diagonal blocks + the off-diagonal blocks)."""
-        return int(sum(a.shape[0] * (a.shape[0] + 1) // 2 for a in self._L11)
-                   + sum(a.size for a in self._L21))
+        ns, nb = self._an._ns, self._an._nb
+        return int(np.sum(ns * (ns + 1) // 2 + ns * nb))
 
 
 class CholeskyAnalysis:
@@ -521,28 +534,21 @@ class CholeskyAnalysis:
         return self._plan
 
     def _factor_compiled(self, src, flat, bounds, data):
-        """:meth:`factor` with the front assembly compiled (:func:`umbrella.kernels.assemble_front`)
-        and the updates on one stack: the same values as the numpy path, to the bit."""
+        """:meth:`factor` as one compiled call (:func:`umbrella.kernels.factor_fronts`: the front
+        assembly and the same LAPACK/BLAS calls, the updates on one stack): the numpy path's factor
+        to the bit."""
         ch_ptr, ch_idx, ext, ob, st_off, stack = self._stack_plan()
         flat11, flat21 = self._take()
-        o11, o21, ns_, nb_ = self._o11, self._o21, self._ns, self._nb
-        assemble = self.kernels.assemble_front
+        single = self._take(np.float32)  # the preconditioner's copy, made while each front is in cache
         work = np.zeros(self._max_front ** 2)
-        for f in range(len(self.fronts)):
-            ns, nb = int(ns_[f]), int(nb_[f])
-            assemble(f, work, ns_, nb_, flat, data, bounds, ch_ptr, ch_idx, ext, ob, stack, st_off,
-                     flat11, o11, flat21, o21)
-            L = flat11[o11[f]:o11[f + 1]].reshape((ns, ns), order="F")
-            if _potrf_in_place(L) != 0:
-                self._give_back((flat11, flat21))
-                return None
-            if nb:
-                X = flat21[o21[f]:o21[f + 1]].reshape((nb, ns), order="F")
-                _trsm_in_place(L, X)
-                U = stack[st_off[f]:st_off[f] + nb * nb].reshape((nb, nb), order="F")
-                if _syrk(-1.0, X, beta=1.0, c=U, lower=1, overwrite_c=1) is not U:
-                    raise RuntimeError("dsyrk did not update the stack in place")
-        return Factor(self, flat11, flat21)
+        kern = self.kernels
+        bad = kern.factor_fronts(kern.LAPACK, work, self._ns, self._nb, flat, data, bounds, ch_ptr, ch_idx,
+                                 ext, ob, stack, st_off, flat11, self._o11, flat21, self._o21, *single)
+        if bad >= 0:
+            self._give_back((flat11, flat21))
+            self._give_back(single)
+            return None
+        return Factor(self, flat11, flat21, single)
 
 
 def _front_boundaries(Gp, starts, children):

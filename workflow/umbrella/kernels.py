@@ -33,8 +33,55 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import get_cython_function_address, intrinsic
 
 _JIT = dict(cache=True, boundscheck=False, nogil=True)
+
+
+@intrinsic
+def _fortran_call(typingctx, addr, args):
+    """Call the Fortran routine at address ``addr`` (an integer) with pointer arguments ``args``
+    (a tuple of integers): the address is an argument, not a constant, so the calling function
+    can be cached (numba refuses to cache a ctypes function pointer baked into the code)."""
+    if not isinstance(args, types.UniTuple):
+        return None
+
+    def codegen(context, builder, signature, llargs):
+        faddr, tup = llargs
+        voidptr = ir.IntType(8).as_pointer()
+        n = len(signature.args[1])
+        fn = builder.inttoptr(faddr, ir.FunctionType(ir.VoidType(), [voidptr] * n).as_pointer())
+        builder.call(fn, [builder.inttoptr(builder.extract_value(tup, k), voidptr) for k in range(n)])
+        return context.get_dummy_value()
+
+    return types.void(addr, args), codegen
+
+
+# dpotrf, dtrsm, dsyrk of the LAPACK/BLAS scipy links (its f2py wrappers call the same ones)
+LAPACK = np.array([get_cython_function_address("scipy.linalg.cython_lapack", "dpotrf"),
+                   get_cython_function_address("scipy.linalg.cython_blas", "dtrsm"),
+                   get_cython_function_address("scipy.linalg.cython_blas", "dsyrk")], np.int64)
+# strsv, dtrsv: the triangular solves of the large diagonal blocks
+TRSV = np.array([get_cython_function_address("scipy.linalg.cython_blas", "strsv"),
+                 get_cython_function_address("scipy.linalg.cython_blas", "dtrsv")], np.int64)
+# from this many unknowns on, a diagonal block's solves are BLAS calls (blocked: several times
+# faster than the loops below on the ~100 largest fronts)
+TRSV_MIN = 64
+
+
+@numba.njit(**_JIT)
+def _addr(a):
+    """The address of array ``a``'s first element, as an int64."""
+    return np.int64(a.ctypes.data)
+
+
+@numba.njit(**_JIT)
+def _alive(*arrays):
+    """A use of ``arrays`` (call it last): numba frees an array after its last use, and passing
+    its address to Fortran (:func:`_addr`) is none."""
+    return len(arrays)
 
 
 @numba.njit(fastmath=True, **_JIT)
@@ -83,7 +130,7 @@ def _lower_t_solve(L, y, n):
 
 
 @numba.njit(fastmath=True, **_JIT)
-def solve_packed(y, lo, ns, nb, o11, o21, ob, B, L11, L21):
+def solve_packed(y, lo, ns, nb, o11, o21, ob, B, L11, L21, trsv):
     """``y <- (L L^T)^-1 y`` in elimination order, in place.
 
     Front ``f`` eliminates unknowns ``lo[f]:lo[f] + ns[f]``; its boundary is
@@ -91,16 +138,30 @@ def solve_packed(y, lo, ns, nb, o11, o21, ob, B, L11, L21):
     is ``L11[o11[f]:o11[f + 1]]`` and its off-diagonal block (``nb x ns``)
     ``L21[o21[f]:o21[f + 1]]``, both column-major
     (:meth:`umbrella.cholesky.CholeskyAnalysis.packed_index` and a factor's
-    flat arrays).
+    flat arrays).  Diagonal blocks of at least :data:`TRSV_MIN` unknowns are
+    solved by BLAS (``trsv``: :data:`TRSV`), the others by the loops here.
     """
     nf = lo.shape[0]
     t = np.empty(max(nb.max(), 1), y.dtype)
     ybuf = np.empty(max(ns.max(), 1), y.dtype)
+    chars = np.array([76, 78, 84], np.int8)  # L, N, T
+    c_l = _addr(chars)
+    c_n, c_t = c_l + 1, c_l + 2
+    ints = np.array([0, 1], np.int32)  # n, incx
+    i_n = _addr(ints)
+    i_1 = i_n + 4
+    fn = trsv[0] if y.itemsize == 4 else trsv[1]
+    p11, wb = _addr(L11), y.itemsize
+    yb = _addr(ybuf)
     for f in range(nf):
         s0, n, m = lo[f], ns[f], nb[f]
         ys = ybuf[:n]
         ys[:] = y[s0:s0 + n]
-        _lower_solve(L11[o11[f]:o11[f + 1]], ys, n)
+        if n >= TRSV_MIN:
+            ints[0] = n
+            _fortran_call(fn, (c_l, c_n, c_n, i_n, p11 + wb * o11[f], i_n, yb, i_1))
+        else:
+            _lower_solve(L11[o11[f]:o11[f + 1]], ys, n)
         y[s0:s0 + n] = ys
         if m:
             _forward_update(L21[o21[f]:o21[f + 1]], ys, t, n, m)
@@ -116,8 +177,13 @@ def solve_packed(y, lo, ns, nb, o11, o21, ob, B, L11, L21):
             for i in range(m):
                 t[i] = y[B[q + i]]
             _backward_update(L21[o21[f]:o21[f + 1]], t, ys, n, m)
-        _lower_t_solve(L11[o11[f]:o11[f + 1]], ys, n)
+        if n >= TRSV_MIN:
+            ints[0] = n
+            _fortran_call(fn, (c_l, c_t, c_n, i_n, p11 + wb * o11[f], i_n, yb, i_1))
+        else:
+            _lower_t_solve(L11[o11[f]:o11[f + 1]], ys, n)
         y[s0:s0 + n] = ys
+    _alive(chars, ints, ybuf)
 
 
 @numba.njit(**_JIT)
@@ -159,6 +225,49 @@ def assemble_front(f, work, ns, nb, own, data, bounds, ch_ptr, ch_idx, ext, ob, 
     for j in range(b):
         col = (n + j) * m + n
         stack[s0 + j * b + j:s0 + (j + 1) * b] = work[col + j:col + b]
+
+
+@numba.njit(**_JIT)
+def factor_fronts(lapack, work, ns, nb, own, data, bounds, ch_ptr, ch_idx, ext, ob, stack, st_off,
+                  flat11, o11, flat21, o21, single11, single21):
+    """A whole multifrontal factorisation in one call: per front :func:`assemble_front`, then
+    ``dpotrf`` on its diagonal block, ``dtrsm`` on the rows below and ``dsyrk`` into its update
+    on the stack -- the numpy path's calls with the same arguments, so the same factor to the
+    bit -- and a float32 copy of its blocks into ``single11``/``single21`` while they are in
+    cache (a separate pass over the 0.4 GB factor cost ~0.1 s at 50,000 points/surface).
+    ``lapack``: :data:`LAPACK`.  Returns -1, or the first front whose diagonal block is not
+    positive definite."""
+    chars = np.array([76, 82, 84, 78], np.int8)  # L, R, T, N
+    c_l = _addr(chars)
+    c_r, c_t, c_n = c_l + 1, c_l + 2, c_l + 3
+    ints = np.zeros(3, np.int32)  # ns, nb, info
+    i_s = _addr(ints)
+    i_b, info = i_s + 4, i_s + 8
+    one_m1 = np.array([1.0, -1.0])
+    d1 = _addr(one_m1)
+    dm1 = d1 + 8
+    p11, p21, pst = _addr(flat11), _addr(flat21), _addr(stack)
+    for f in range(ns.shape[0]):
+        assemble_front(f, work, ns, nb, own, data, bounds, ch_ptr, ch_idx, ext, ob, stack, st_off,
+                       flat11, o11, flat21, o21)
+        ints[0], ints[1], ints[2] = ns[f], nb[f], 0
+        L = p11 + 8 * o11[f]
+        _fortran_call(lapack[0], (c_l, i_s, L, i_s, info))  # dpotrf('L', ns, L, ns, info)
+        if ints[2] != 0:
+            _alive(chars, ints, one_m1)
+            return f
+        if nb[f]:
+            X = p21 + 8 * o21[f]
+            # X <- X L^-T: dtrsm('R', 'L', 'T', 'N', nb, ns, 1, L, ns, X, nb)
+            _fortran_call(lapack[1], (c_r, c_l, c_t, c_n, i_b, i_s, d1, L, i_s, X, i_b))
+            # U <- U - X X^T (lower): dsyrk('L', 'N', nb, ns, -1, X, nb, 1, U, nb)
+            _fortran_call(lapack[2], (c_l, c_n, i_b, i_s, dm1, X, i_b, d1, pst + 8 * st_off[f], i_b))
+        for k in range(o11[f], o11[f + 1]):
+            single11[k] = flat11[k]
+        for k in range(o21[f], o21[f + 1]):
+            single21[k] = flat21[k]
+    _alive(chars, ints, one_m1)
+    return -1
 
 
 @numba.njit(**_JIT)
