@@ -5,7 +5,8 @@ study's ~12,000 unknowns; from ``KERNELS_MIN_UNKNOWNS`` unknowns on they win
 (break-even measured at ~48,000: docs/performance.md, *Compiled loops*).
 The sparse Cholesky (:mod:`umbrella.cholesky`) and the spring terms
 (:mod:`umbrella.energy`) both ask :func:`kernels_for`, so a problem uses the
-compiled loops everywhere or nowhere.
+compiled loops everywhere or nowhere (``CholeskyAnalysis(kernels=...)`` can
+still force one analysis either way).
 """
 
 from __future__ import annotations

@@ -1,30 +1,33 @@
-"""Compiled loops of the large sparse Cholesky factorisations (numba).
+"""Compiled loops of large problems (numba): spring terms, symbolic analysis, factorisation, solves.
 
-:mod:`umbrella.cholesky` runs its per-front work as numpy/BLAS calls from a
-Python loop: on the ~6,000 fronts of a 50,000-points/surface Hessian that
-loop's calls, not the arithmetic, bound two parts of every Newton step:
+On a 50,000-points/surface lattice (~18,000 fronts, ~500,000 springs) the
+numpy path's per-front Python calls and its sparse products with their
+temporaries, not the arithmetic, bound much of every Newton step.  Here each
+is one compiled pass (``cache=True``: compiled once per checkout into
+``__pycache__``, ~25 s for every specialisation).  They are used only for
+problems of at least ``compiled.KERNELS_MIN_UNKNOWNS`` unknowns
+(:func:`umbrella.compiled.kernels_for`), so the shipped study's small jobs
+never pay numba's import (~0.4 s).
 
-* the extend-add of the children's Schur complements (``np.add.at``: a
-  fifth of a factorisation), and
-* the single-precision triangular solves that precondition PCG (four numpy
-  or BLAS calls per front and direction).
-
-Here the assembly of a front (zeroing, its own entries, its children's
-updates from one update stack, the copies into the factor) is one compiled
-call beside its three LAPACK/BLAS calls, and a whole solve is one (numba,
-``cache=True``: compiled once per checkout into ``__pycache__``).  :mod:`umbrella.cholesky` imports this module
-only for problems of at least ``compiled.KERNELS_MIN_UNKNOWNS`` unknowns, so
-the shipped study's small jobs never pay numba's import (~0.4 s).
-
-* :func:`assemble_front` does exactly the additions of
-  ``cholesky._zero_lower`` / ``cholesky._extend_add`` on the lower triangle,
-  in the same order: the factor is bit-identical to the numpy path's
-  (``tests/test_kernels.py``).
-* :func:`solve_packed` is the forward and backward substitution over all
+* Spring terms (:func:`spring_gradient`, :func:`spring_energy_change_terms`,
+  :func:`spring_hessian_data`, :func:`spring_pattern`) for
+  :class:`umbrella.energy.Springs`: the numpy expressions' operations in
+  their order, so the same values to the bit.
+* Symbolic analysis (:func:`etree_counts`, :func:`front_boundaries`,
+  :func:`assembly_map`) for :class:`umbrella.cholesky.CholeskyAnalysis`: the
+  same integer arrays as the numpy/SuperLU path.
+* Factorisation (:func:`factor_fronts`, with :func:`assemble_front`): the
+  front loop, calling ``dpotrf``/``dtrsm``/``dsyrk`` through scipy's Cython
+  BLAS/LAPACK addresses with the numpy path's arguments; the factor is
+  bit-identical to the numpy path's.
+* :func:`solve_packed`: the forward and backward substitution over all
   fronts of a factor, on its two flat arrays.  Its sums run in another order
-  than BLAS's (``fastmath``: vectorised reductions), so it agrees with the
-  BLAS loop to rounding; in single precision it is a preconditioner, whose
-  accuracy PCG's double-precision iteration decides.
+  than BLAS's (``fastmath``: vectorised reductions; BLAS ``trsv`` for the
+  large diagonal blocks), so it agrees with the BLAS loop to rounding; in
+  single precision it is a preconditioner, whose accuracy PCG's
+  double-precision iteration decides.
+
+(``tests/test_kernels.py`` checks every claim of sameness.)
 """
 
 from __future__ import annotations
