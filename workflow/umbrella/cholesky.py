@@ -282,10 +282,11 @@ class CholeskyAnalysis:
     50,000 with the compiled ones (16 % less fill, the same flops).
     ``ordering``: ``"metis"`` (nested dissection, default) or ``"mmd"``
     (minimum degree); docs/performance.md compares them.
-    ``kernels``: run the extend-add and the single-precision solves as the
-    compiled loops of :mod:`umbrella.kernels` (True), as numpy/BLAS calls
-    per front (False), or the former from ``compiled.KERNELS_MIN_UNKNOWNS`` unknowns
-    on ("auto").  The factor is the same either way, to the bit.
+    ``kernels``: run the symbolic analysis' loops, the factorisation and the
+    solves as the compiled loops of :mod:`umbrella.kernels` (True), as
+    numpy/SuperLU/BLAS calls (False), or the former from
+    ``compiled.KERNELS_MIN_UNKNOWNS`` unknowns on ("auto").  The fronts and the
+    factor are the same either way, to the bit.
     """
 
     def __init__(self, G, block=3, leaf=None, relax=None, ordering="metis", kernels="auto"):
@@ -307,15 +308,16 @@ class CholeskyAnalysis:
         for f in range(nf):
             if parent[f] >= 0:
                 children[parent[f]].append(f)
+        # the same children as CSR (the compiled loops' form)
+        self._ch_ptr = np.concatenate([[0], np.cumsum([len(c) for c in children])]).astype(np.int64)
+        self._ch_idx = np.fromiter((c for cs in children for c in cs), np.int64, int(self._ch_ptr[-1]))
         # graph in elimination order: the rows of front f are a contiguous slice
         Gp = G[order][:, order].tocsr()
         k = block
         ar = np.arange(k)
         if self.kernels is not None:  # boundaries and their places in the parents, compiled
             bptr, bpts, loc, ok = self.kernels.front_boundaries(
-                Gp.indptr, Gp.indices, starts, np.asarray(parent, np.int64),
-                np.concatenate([[0], np.cumsum([len(c) for c in children])]).astype(np.int64),
-                np.fromiter((c for cs in children for c in cs), np.int64))
+                Gp.indptr, Gp.indices, starts, np.asarray(parent, np.int64), self._ch_ptr, self._ch_idx)
             if not ok:
                 raise RuntimeError("symbolic analysis: a front's boundary is not inside its parent's front")
             bnd = [bpts[bptr[f]:bptr[f + 1]] for f in range(nf)]
@@ -511,8 +513,7 @@ class CholeskyAnalysis:
         not threads, run jobs here)."""
         if self._plan is None:
             nf = len(self.fronts)
-            ch_ptr = np.concatenate([[0], np.cumsum([len(c) for c in self.children])]).astype(np.int64)
-            ch_idx = np.fromiter((c for cs in self.children for c in cs), np.int64, int(ch_ptr[-1]))
+            ch_ptr, ch_idx = self._ch_ptr, self._ch_idx
             nb = self._nb
             ext = np.concatenate([e if e is not None else np.zeros(0, np.int64) for e in self._extend]
                                  + [np.zeros(0, np.int64)]).astype(np.int64)
