@@ -506,14 +506,13 @@ class CholeskyAnalysis:
         return Factor(self, flat11, flat21)
 
     def _stack_plan(self):
-        """The compiled path's arrays: children (CSR), every front's boundary positions in its
-        parent (flat, at the boundary offsets) and its update's offset on the update stack;
+        """The compiled path's arrays: every front's boundary positions in its parent (flat, at the
+        boundary offsets), the boundary offsets, its update's offset on the update stack, the stack;
         fronts are a postorder, so a front's children are the top of the stack (checked).
         The stack is the analysis' own: one factorisation at a time per analysis (processes,
         not threads, run jobs here)."""
         if self._plan is None:
             nf = len(self.fronts)
-            ch_ptr, ch_idx = self._ch_ptr, self._ch_idx
             nb = self._nb
             ext = np.concatenate([e if e is not None else np.zeros(0, np.int64) for e in self._extend]
                                  + [np.zeros(0, np.int64)]).astype(np.int64)
@@ -531,20 +530,21 @@ class CholeskyAnalysis:
                 top += int(nb[f]) ** 2
                 size = max(size, top)
                 stack.append(f)
-            self._plan = (ch_ptr, ch_idx, ext, self.packed_index()[5], st_off, np.empty(size))
+            self._plan = (ext, self.packed_index()[5], st_off, np.empty(size))
         return self._plan
 
     def _factor_compiled(self, src, flat, bounds, data):
         """:meth:`factor` as one compiled call (:func:`umbrella.kernels.factor_fronts`: the front
         assembly and the same LAPACK/BLAS calls, the updates on one stack): the numpy path's factor
         to the bit."""
-        ch_ptr, ch_idx, ext, ob, st_off, stack = self._stack_plan()
+        ext, ob, st_off, stack = self._stack_plan()
         flat11, flat21 = self._take()
         single = self._take(np.float32)  # the preconditioner's copy, made while each front is in cache
         work = np.zeros(self._max_front ** 2)
         kern = self.kernels
-        bad = kern.factor_fronts(kern.LAPACK, work, self._ns, self._nb, flat, data, bounds, ch_ptr, ch_idx,
-                                 ext, ob, stack, st_off, flat11, self._o11, flat21, self._o21, *single)
+        bad = kern.factor_fronts(kern.LAPACK, work, self._ns, self._nb, flat, data, bounds, self._ch_ptr,
+                                 self._ch_idx, ext, ob, stack, st_off, flat11, self._o11, flat21, self._o21,
+                                 *single)
         if bad >= 0:
             self._give_back((flat11, flat21))
             self._give_back(single)
@@ -583,8 +583,10 @@ def _min_degree_tree(G, relax, leaf, ordering, kernels=None):
     n = G.shape[0]
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    # the compiled tree and counts need no SuperLU factor (the METIS order is known first)
+    from_graph = kernels is not None and ordering == "metis"
     deg = np.asarray(G.sum(axis=1)).ravel()
-    M = (sp.diags(deg + 1.0) - G.astype(float)).tocsc() if kernels is None or ordering != "metis" else None
+    M = None if from_graph else (sp.diags(deg + 1.0) - G.astype(float)).tocsc()
     if ordering == "mmd":
         lu = _splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
         if not np.array_equal(lu.perm_r, lu.perm_c):
@@ -592,14 +594,14 @@ def _min_degree_tree(G, relax, leaf, ordering, kernels=None):
         order = np.argsort(lu.perm_c)
     elif ordering == "metis":
         order = metis_order(G)
-        if kernels is None:
+        if not from_graph:
             lu = _splu(M[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
                        options=dict(SymmetricMode=True))
             if not np.array_equal(lu.perm_r, np.arange(n)):
                 raise RuntimeError("nested-dissection analysis pivoted off the diagonal")
     else:
         raise ValueError(f"ordering {ordering!r} is not accepted; accepted values: {', '.join(ORDERINGS)}")
-    if kernels is not None and ordering == "metis":
+    if from_graph:
         # the same tree and counts straight from the graph (~10x faster than SuperLU's factor)
         etree, cc = kernels.etree_counts(G.indptr, G.indices, order)
     else:

@@ -114,7 +114,7 @@ class HessianPattern:
         # increasing pair order
         rows = brow[inv.reshape(m, 4)].transpose(0, 2, 1).reshape(-1)  # (pair, a, block)
         sign = np.tile(np.array([1.0, 1.0, -1.0, -1.0]), 3 * m)
-        ridx = np.int32 if max(3 * nb, 12 * m) < np.iinfo(np.int32).max else np.int64
+        ridx = _index_dtype(max(3 * nb, 12 * m))
         rowsum = sp.csc_matrix((sign, rows.astype(ridx), np.arange(0, 12 * m + 1, 4, dtype=ridx)),
                                shape=(3 * nb, 3 * m)).tocsr()
         return cls(n, indices, indptr.astype(idx), rowsum)

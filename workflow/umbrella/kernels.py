@@ -133,6 +133,22 @@ def _lower_t_solve(L, y, n):
 
 
 @numba.njit(fastmath=True, **_JIT)
+def _diagonal_solve(trsv, L, y, n, transpose, chars, ints):
+    """``y <- L^-1 y`` (``L^-T y`` if ``transpose``) for the column-major lower triangle of ``L``
+    (``n x n``): by BLAS ``trsv`` (its address) from :data:`TRSV_MIN` unknowns on, else by the
+    loops above.  ``chars`` holds "L", "N", "T" and ``ints`` two int32 (n, 1) for the Fortran
+    call; the caller owns both, so they live through it."""
+    if n >= TRSV_MIN:
+        ints[0] = n
+        c, i = _addr(chars), _addr(ints)
+        _fortran_call(trsv, (c, c + 2 if transpose else c + 1, c + 1, i, _addr(L), i, _addr(y), i + 4))
+    elif transpose:
+        _lower_t_solve(L, y, n)
+    else:
+        _lower_solve(L, y, n)
+
+
+@numba.njit(fastmath=True, **_JIT)
 def solve_packed(y, lo, ns, nb, o11, o21, ob, B, L11, L21, trsv):
     """``y <- (L L^T)^-1 y`` in elimination order, in place.
 
@@ -148,23 +164,13 @@ def solve_packed(y, lo, ns, nb, o11, o21, ob, B, L11, L21, trsv):
     t = np.empty(max(nb.max(), 1), y.dtype)
     ybuf = np.empty(max(ns.max(), 1), y.dtype)
     chars = np.array([76, 78, 84], np.int8)  # L, N, T
-    c_l = _addr(chars)
-    c_n, c_t = c_l + 1, c_l + 2
     ints = np.array([0, 1], np.int32)  # n, incx
-    i_n = _addr(ints)
-    i_1 = i_n + 4
     fn = trsv[0] if y.itemsize == 4 else trsv[1]
-    p11, wb = _addr(L11), y.itemsize
-    yb = _addr(ybuf)
     for f in range(nf):
         s0, n, m = lo[f], ns[f], nb[f]
         ys = ybuf[:n]
         ys[:] = y[s0:s0 + n]
-        if n >= TRSV_MIN:
-            ints[0] = n
-            _fortran_call(fn, (c_l, c_n, c_n, i_n, p11 + wb * o11[f], i_n, yb, i_1))
-        else:
-            _lower_solve(L11[o11[f]:o11[f + 1]], ys, n)
+        _diagonal_solve(fn, L11[o11[f]:o11[f + 1]], ys, n, False, chars, ints)
         y[s0:s0 + n] = ys
         if m:
             _forward_update(L21[o21[f]:o21[f + 1]], ys, t, n, m)
@@ -180,13 +186,8 @@ def solve_packed(y, lo, ns, nb, o11, o21, ob, B, L11, L21, trsv):
             for i in range(m):
                 t[i] = y[B[q + i]]
             _backward_update(L21[o21[f]:o21[f + 1]], t, ys, n, m)
-        if n >= TRSV_MIN:
-            ints[0] = n
-            _fortran_call(fn, (c_l, c_t, c_n, i_n, p11 + wb * o11[f], i_n, yb, i_1))
-        else:
-            _lower_t_solve(L11[o11[f]:o11[f + 1]], ys, n)
+        _diagonal_solve(fn, L11[o11[f]:o11[f + 1]], ys, n, True, chars, ints)
         y[s0:s0 + n] = ys
-    _alive(chars, ints, ybuf)
 
 
 @numba.njit(**_JIT)
