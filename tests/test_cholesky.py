@@ -493,3 +493,64 @@ def test_a_freed_factors_arrays_are_reused_and_a_live_ones_never():
     bad.data[:] = -bad.data
     assert an.factor(bad) is None
     assert an._pool.get(np.dtype(float)), "the failed factorisation's arrays were not given back"
+
+
+@pytest.mark.parametrize("kernels", [False, True])
+def test_a_factor_kept_as_preconditioner_lends_its_float64_pages_to_the_next(kernels):
+    """``release_double``: the float32 copy still solves as before, a float64 solve raises instead
+    of reading reused memory, and the next factorisation takes those pages and is the same factor,
+    to the bit, as one from a new analysis (the kept workspace and gather buffer leave no trace)."""
+    A = _random_block_spd(150, 3, 7, 0.02)
+    b = np.random.default_rng(7).normal(size=A.shape[0])
+    an = CholeskyAnalysis(node_graph(A), kernels=kernels)
+    F1 = an.factor(A)
+    x32 = F1.solve(b, single=True)  # makes the numpy path's float32 copy
+    pages = F1._flat[0]
+    F1.release_double()
+    assert np.array_equal(F1.solve(b, single=True), x32)
+    with pytest.raises(RuntimeError, match="release_double"):
+        F1.solve(b)
+    A2 = A + sp.identity(A.shape[0], format="csr")  # same pattern, other values
+    F2 = an.factor(A2)
+    assert np.shares_memory(F2._flat[0], pages)
+    assert np.array_equal(F1.solve(b, single=True), x32), "the preconditioner's copy was overwritten"
+    ref = CholeskyAnalysis(node_graph(A), kernels=kernels).factor(A2)
+    for mine, new in zip(F2._flat, ref._flat):
+        assert np.array_equal(mine, new)
+    x_ref = np.linalg.solve(A2.toarray(), b)
+    np.testing.assert_allclose(F2.solve(b), x_ref, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
+
+
+def test_release_double_without_a_float32_copy_keeps_the_factor():
+    A = _random_block_spd(40, 3, 8, 0.1)
+    b = np.ones(A.shape[0])
+    F = CholeskyAnalysis(node_graph(A), kernels=False).factor(A)
+    x = F.solve(b)
+    F.release_double()  # nothing to fall back on: keeps its float64 blocks
+    assert np.array_equal(F.solve(b), x)
+
+
+def test_the_newton_factoriser_keeps_one_float64_factor(small_linear30):
+    """Once a newer factorisation is asked for, the last factor lives on only as ``last``, the
+    float32 preconditioner: its float64 blocks go to the new factor (one float64 factor at a
+    time), and both solves stay exact."""
+    H, _, _ = _spring_hessian(small_linear30, shift=0.0)
+    A = (H + 2.0 * float(abs(H).sum(axis=1).max()) * sp.identity(H.shape[0])).tocsr()  # SPD
+    n = A.shape[0] // 3
+    g = np.random.default_rng(0).normal(size=(n, 3))
+    x_ref = np.linalg.solve(A.toarray(), g.ravel()).reshape(n, 3)
+    fz = ShiftedFactoriser()
+    solve1, pd = fz(A, None, n)
+    assert pd
+    np.testing.assert_allclose(solve1(g), x_ref, rtol=1e-10, atol=1e-10 * np.abs(x_ref).max())
+    d32 = fz.last(g.ravel())
+    F1 = fz._factor
+    pages = F1._flat[0]
+    solve2, pd = fz(2.0 * A, None, n)
+    assert pd and F1._flat is None and np.shares_memory(fz._factor._flat[0], pages)
+    np.testing.assert_allclose(solve2(g), x_ref / 2, rtol=1e-10, atol=1e-10 * np.abs(x_ref).max())
+    with pytest.raises(RuntimeError, match="release_double"):
+        solve1(g)  # never a silently wrong answer from reused memory
+    # the float32 preconditioner of the new factor: ~float32-accurate on this well-conditioned matrix
+    np.testing.assert_allclose(fz.last(g.ravel()).reshape(n, 3), x_ref / 2, rtol=0, atol=1e-4 * np.abs(x_ref).max())
+    assert np.isfinite(d32).all()

@@ -202,9 +202,20 @@ class Factor:
     def __del__(self):
         an = getattr(self, "_an", None)
         if an is not None:
-            an._give_back(self._flat)
+            if self._flat is not None:
+                an._give_back(self._flat)
             if self._single is not None:
                 an._give_back(self._single)
+
+    def release_double(self):
+        """Give the float64 blocks back to the analysis for its next factorisation, keeping the
+        float32 copy if there is one (then only ``solve(single=True)`` works: a double-precision
+        solve raises).  For a factor kept only as a preconditioner: the next factorisation reuses
+        its pages instead of mapping new ones (0.5 GB at 50,000 points/surface, whose first touch
+        costs ~1 s on a VM).  Without a float32 copy it keeps everything."""
+        if self._single is not None and self._flat is not None:
+            self._an._give_back(self._flat)
+            self._flat = self._views = None
 
     def _blocks(self, flat11, flat21):
         """Every front's diagonal and off-diagonal block, as column-major views of the flat arrays."""
@@ -227,6 +238,9 @@ class Factor:
         fronts = self._an.fronts
         perm = self._an.perm
         kern = self._an.kernels
+        if not single and self._flat is None:
+            raise RuntimeError("this factor's float64 blocks were released (release_double): "
+                               "only single-precision solves are left")
         if single and self._single is None:
             self._single = self._an._take(np.float32)
             for a, src in zip(self._single, self._flat):
@@ -347,6 +361,7 @@ class CholeskyAnalysis:
         self._packed = None
         self._plan = None
         self._pool: dict = {}  # dtype -> [a freed factor's (flat11, flat21)]
+        self._work = self._data = None  # workspace and gathered entries, kept (see _workspace)
 
     def _extend_positions(self, parent):
         """Per front, where its boundary unknowns sit in its parent's front (None for a root)."""
@@ -374,6 +389,24 @@ class CholeskyAnalysis:
         if pool:
             return pool.pop()
         return np.empty(int(self._o11[-1]), dtype), np.empty(int(self._o21[-1]), dtype)
+
+    def _workspace(self):
+        """The dense workspace of every front (the largest front's size squared, zeros), the analysis' own and
+        zeroed again for each factorisation: the same contents as a new one, without a new one's
+        page faults (34 MB at 50,000 points/surface)."""
+        if self._work is None:
+            self._work = np.zeros(self._max_front ** 2)
+        else:
+            self._work.fill(0.0)
+        return self._work
+
+    def _gather(self, values, src):
+        """``values[src]`` (the matrix entries the fronts own, in assembly order) into a buffer the
+        analysis keeps for the next factorisation (40 MB at 50,000 points/surface)."""
+        buf = self._data
+        if buf is None or len(buf) != len(src) or buf.dtype != values.dtype:
+            buf = self._data = np.empty(len(src), values.dtype)
+        return np.take(values, src, out=buf)
 
     def _give_back(self, pair):
         """Keep ``pair`` (a freed factor's flat arrays) for the next factorisation; at most one per dtype."""
@@ -467,7 +500,7 @@ class CholeskyAnalysis:
         if A.shape != (m_all, m_all):
             raise ValueError(f"matrix shape {A.shape} does not match the analysis ({m_all} unknowns)")
         src, flat, bounds = self._assembly_map(A)
-        data = A.data[src]
+        data = self._gather(A.data, src)
         if not np.all(np.isfinite(data)):
             return None
         if self.kernels is not None:
@@ -477,7 +510,7 @@ class CholeskyAnalysis:
         updates: dict = {}
         # one workspace for every front: potrf and trsm work on copies of its
         # blocks in the factor's arrays, syrk returns a new update, so it can be reused
-        work = np.zeros(self._max_front ** 2)  # stale upper triangles stay finite
+        work = self._workspace()  # stale upper triangles stay finite
         for f, (lo, hi, b) in enumerate(self.fronts):
             ns = hi - lo
             m = ns + len(b)
@@ -540,7 +573,7 @@ class CholeskyAnalysis:
         ext, ob, st_off, stack = self._stack_plan()
         flat11, flat21 = self._take()
         single = self._take(np.float32)  # the preconditioner's copy, made while each front is in cache
-        work = np.zeros(self._max_front ** 2)
+        work = self._workspace()
         kern = self.kernels
         bad = kern.factor_fronts(kern.LAPACK, work, self._ns, self._nb, flat, data, bounds, self._ch_ptr,
                                  self._ch_idx, ext, ob, stack, st_off, flat11, self._o11, flat21, self._o21,

@@ -190,6 +190,7 @@ class ShiftedFactoriser:
         self.analysis = None
         self.n_analyses = 0
         self.last = None  # free-DOF preconditioner of the last positive definite factorisation (Cholesky: single precision)
+        self._factor = None  # the Cholesky factor behind ``last``
 
     def __call__(self, A, free, n):
         timer = self.timer
@@ -200,6 +201,10 @@ class ShiftedFactoriser:
             return solve, pd
         from .cholesky import analysis_for, node_graph
 
+        if self._factor is not None:
+            # the last step's double-precision solve is done with; its factor lives on only as
+            # ``last``'s float32 copy, and the new factorisation takes its float64 pages
+            self._factor.release_double()
         try:
             if self.analysis is None:
                 raise ValueError("no analysis yet")
@@ -215,6 +220,7 @@ class ShiftedFactoriser:
         if F is None:
             return None, False
         timer.factored(lambda: F.nnz)
+        self._factor = F
         self.last = _finite_or_none(lambda r: F.solve(r, single=True))
         return on_free_dofs(_finite_or_none(_timed_calls(F.solve, timer, "triangular_solve")), free, n), True
 
