@@ -227,12 +227,23 @@ def test_pattern_subsets_reuse_the_analysis_and_outsiders_are_refused(kernels):
     assert fz.n_analyses == 2
 
 
-def test_non_finite_matrix_is_not_positive_definite():
+@pytest.mark.parametrize("kernels", [False, True])
+def test_non_finite_matrix_is_not_positive_definite(kernels):
     A = _random_block_spd(20, 3, 6, 0.1)
+    an = CholeskyAnalysis(node_graph(A), kernels=kernels)
+    b = np.ones(A.shape[0])
+    x_ref = np.linalg.solve(A.toarray(), b)
+    rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
+    k = np.flatnonzero(rows != A.indices)[7]  # a stored off-diagonal entry
+    for i, j, bad in [(0, 0, np.nan), (A.shape[0] - 1, A.shape[0] - 1, np.inf), (rows[k], A.indices[k], -np.inf)]:
+        M = A.copy()
+        M.data[(rows == i) & (M.indices == j)] = bad  # (i, j) and (j, i): the read triangle has one
+        M.data[(rows == j) & (M.indices == i)] = bad
+        assert np.sum(~np.isfinite(M.data)) == (1 if i == j else 2)
+        assert an.factor(M) is None, (i, j, bad)
+    # the analysis is unharmed: the next matrix factorises exactly
+    np.testing.assert_allclose(an.factor(A).solve(b), x_ref, rtol=1e-10, atol=1e-10 * np.abs(x_ref).max())
     an = CholeskyAnalysis(node_graph(A))
-    A = A.copy()
-    A.data[3] = np.nan
-    assert an.factor(A) is None
     with pytest.raises(ValueError, match="does not match"):
         an.factor(sp.identity(6, format="csr"))
     with pytest.raises(ValueError, match="multiple of the block size"):
@@ -499,7 +510,7 @@ def test_a_freed_factors_arrays_are_reused_and_a_live_ones_never():
 def test_a_factor_kept_as_preconditioner_lends_its_float64_pages_to_the_next(kernels):
     """``release_double``: the float32 copy still solves as before, a float64 solve raises instead
     of reading reused memory, and the next factorisation takes those pages and is the same factor,
-    to the bit, as one from a new analysis (the kept workspace and gather buffer leave no trace)."""
+    to the bit, as one from a new analysis (the reused pages leave no trace)."""
     A = _random_block_spd(150, 3, 7, 0.02)
     b = np.random.default_rng(7).normal(size=A.shape[0])
     an = CholeskyAnalysis(node_graph(A), kernels=kernels)

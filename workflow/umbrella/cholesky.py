@@ -361,7 +361,6 @@ class CholeskyAnalysis:
         self._packed = None
         self._plan = None
         self._pool: dict = {}  # dtype -> [a freed factor's (flat11, flat21)]
-        self._work = self._data = None  # workspace and gathered entries, kept (see _workspace)
 
     def _extend_positions(self, parent):
         """Per front, where its boundary unknowns sit in its parent's front (None for a root)."""
@@ -389,24 +388,6 @@ class CholeskyAnalysis:
         if pool:
             return pool.pop()
         return np.empty(int(self._o11[-1]), dtype), np.empty(int(self._o21[-1]), dtype)
-
-    def _workspace(self):
-        """The dense workspace of every front (the largest front's size squared, zeros), the analysis' own and
-        zeroed again for each factorisation: the same contents as a new one, without a new one's
-        page faults (34 MB at 50,000 points/surface)."""
-        if self._work is None:
-            self._work = np.zeros(self._max_front ** 2)
-        else:
-            self._work.fill(0.0)
-        return self._work
-
-    def _gather(self, values, src):
-        """``values[src]`` (the matrix entries the fronts own, in assembly order) into a buffer the
-        analysis keeps for the next factorisation (40 MB at 50,000 points/surface)."""
-        buf = self._data
-        if buf is None or len(buf) != len(src) or buf.dtype != values.dtype:
-            buf = self._data = np.empty(len(src), values.dtype)
-        return np.take(values, src, out=buf)
 
     def _give_back(self, pair):
         """Keep ``pair`` (a freed factor's flat arrays) for the next factorisation; at most one per dtype."""
@@ -500,7 +481,7 @@ class CholeskyAnalysis:
         if A.shape != (m_all, m_all):
             raise ValueError(f"matrix shape {A.shape} does not match the analysis ({m_all} unknowns)")
         src, flat, bounds = self._assembly_map(A)
-        data = self._gather(A.data, src)
+        data = A.data[src]
         if not np.all(np.isfinite(data)):
             return None
         if self.kernels is not None:
@@ -510,7 +491,7 @@ class CholeskyAnalysis:
         updates: dict = {}
         # one workspace for every front: potrf and trsm work on copies of its
         # blocks in the factor's arrays, syrk returns a new update, so it can be reused
-        work = self._workspace()  # stale upper triangles stay finite
+        work = np.zeros(self._max_front ** 2)  # stale upper triangles stay finite
         for f, (lo, hi, b) in enumerate(self.fronts):
             ns = hi - lo
             m = ns + len(b)
@@ -573,7 +554,7 @@ class CholeskyAnalysis:
         ext, ob, st_off, stack = self._stack_plan()
         flat11, flat21 = self._take()
         single = self._take(np.float32)  # the preconditioner's copy, made while each front is in cache
-        work = self._workspace()
+        work = np.zeros(self._max_front ** 2)
         kern = self.kernels
         bad = kern.factor_fronts(kern.LAPACK, work, self._ns, self._nb, flat, data, bounds, self._ch_ptr,
                                  self._ch_idx, ext, ob, stack, st_off, flat11, self._o11, flat21, self._o21,
