@@ -211,13 +211,15 @@ def test_machine_speed_reports_flops_and_bandwidth_of_the_timed_kernels(monkeypa
     intervals."""
     from umbrella import bench_timing
 
-    # dgemm 0.5 then 0.25 s; copy 0.25 s both times; 2000 calls in 0.004 then 0.002 s
-    ticks = iter([0.0, 0.5, 0.75, 0.754, 10.0, 10.25, 10.5, 10.502])
+    # new 1-MB array filled in 0.001 s; dgemm 0.5 then 0.25 s; copy 0.25 s both times; 2000 calls
+    # in 0.004 then 0.002 s
+    ticks = iter([-1.0, -0.999, 0.0, 0.5, 0.75, 0.754, 10.0, 10.25, 10.5, 10.502])
     monkeypatch.setattr(bench_timing.time, "perf_counter", lambda: next(ticks))
     out = bench_timing.machine_speed(n=100, mb=1, repeats=2)
     assert out["dgemm_gflops"] == pytest.approx(2 * 100 ** 3 / 0.25 / 1e9)
     assert out["copy_gbs"] == pytest.approx(2 * 2 ** 20 / 0.25 / 1e9)
     assert out["call_us"] == pytest.approx(1.0)
+    assert out["fresh_s_per_gb"] == pytest.approx(0.001 / (2 ** 20 / 1e9))
 
 
 def test_study_wall_is_the_floor_arithmetic_of_its_rows_and_tsvs(tmp_path):

@@ -238,3 +238,39 @@ def test_the_spring_patterns_of_both_builds_are_the_same(small_linear30, monkeyp
     a, b = off.pattern, on.pattern
     assert np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices)
     assert a.indices.dtype == b.indices.dtype and a.indptr.dtype == b.indptr.dtype
+
+
+def test_heap_kept_keeps_freed_memory_in_the_process_only_for_large_problems(monkeypatch):
+    """``compiled.heap_kept``: inside it (large problem, glibc) a freed 64-MB array stays in the
+    heap as free bytes (glibc's ``mallinfo2``); outside it, and for a small problem, glibc unmaps
+    it; nested uses hold until the outermost ends."""
+    import ctypes
+
+    from umbrella import compiled
+
+    libc = compiled._glibc()
+    if libc is None or not hasattr(libc, "mallinfo2"):
+        pytest.skip("not glibc >= 2.33")
+
+    class Mallinfo2(ctypes.Structure):
+        _fields_ = [(name, ctypes.c_size_t) for name in
+                    ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks",
+                     "fordblks", "keepcost")]
+
+    libc.mallinfo2.restype = Mallinfo2
+
+    def freed_bytes_kept():
+        a = np.ones(8 * 2 ** 20)  # 64 MB
+        before = libc.mallinfo2().fordblks
+        del a
+        return libc.mallinfo2().fordblks - before
+
+    big = compiled.KERNELS_MIN_UNKNOWNS
+    assert freed_bytes_kept() < 2 ** 20  # default: mmapped, unmapped when freed
+    with compiled.heap_kept(big - 1):
+        assert freed_bytes_kept() < 2 ** 20
+    with compiled.heap_kept(big):
+        with compiled.heap_kept(big):  # nested: the outer one still holds after the inner one
+            pass
+        assert freed_bytes_kept() >= 64 * 2 ** 20
+    assert freed_bytes_kept() < 2 ** 20  # the defaults are back

@@ -345,7 +345,8 @@ def summary_markdown(inp, targets):
     L += ["## 3. Scaling", ""]
     scc = ["points_per_surface", "n_points", "converged", "iterations", "factorisations", "cg_solves", "cpu_s", "wall_s",
            "factorisation_s", "assembly_s", "cg_s", "line_search_s", "triangular_solve_s", "gradient_s",
-           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz", "dgemm_gflops", "copy_gbs", "call_us", "blas_threads"]
+           "other_s", "peak_rss_mb", "rss_before_mb", "factor_nnz", "dgemm_gflops", "copy_gbs", "call_us", "fresh_s_per_gb",
+           "blas_threads"]
     L += [md_table(sc[[c for c in scc if c in sc.columns]]), "", md_table(fits), ""]
     L += ["## 4. Whole-study cost", "", md_table(ov.drop(columns=["command"], errors="ignore")), "",
           md_table(imp.head(10)), "", md_table(cost), ""]
@@ -394,6 +395,7 @@ def summary_markdown(inp, targets):
           f"peak RSS {big['peak_rss_mb']:.0f} MB"
           + (f"; machine at the time: dgemm {big['dgemm_gflops']:.0f} GF/s, copy {big['copy_gbs']:.1f} GB/s, "
              f"{big['call_us']:.2f} µs per small numpy call"
+             + (f", new memory {big['fresh_s_per_gb']:.2f} s/GB" if "fresh_s_per_gb" in big else "")
              if "dgemm_gflops" in big and np.isfinite(big["dgemm_gflops"]) else "")
           + " -> "
           f"{'MET' if big['cpu_s'] <= targets['solve_50k_s'] and big['converged'] else 'NOT MET'}",

@@ -90,11 +90,17 @@ def machine_speed(n=1000, mb=200, repeats=3):
     fronts are bound by these calls).  Best of ``repeats``.  On a shared
     virtual machine all three move by 10-50 % within an hour, and the large
     solves with them: compare solve times only together with these.
+    ``fresh_s_per_gb``: the first fill of a new ``mb``-MB array (once): the
+    price of new memory, which on a VM ranges from ~0.15 s/GB (pages the
+    guest holds) to ~2 s/GB (pages the host must supply) and moves a 50,000
+    points/surface solve, with its ~2 GB, by seconds.
     """
     from scipy.linalg.blas import dgemm
 
     a = np.asfortranarray(np.random.default_rng(0).random((n, n)))
+    w = time.perf_counter()
     src = np.ones(mb * 2 ** 20 // 8)
+    fresh = time.perf_counter() - w
     dst = np.empty_like(src)
     y, v, calls = np.zeros(64), np.ones(8), 2000
     t_mm, t_cp, t_call = [], [], []
@@ -111,4 +117,4 @@ def machine_speed(n=1000, mb=200, repeats=3):
         t_cp.append(w2 - w1)
         t_call.append(w3 - w2)
     return {"dgemm_gflops": 2.0 * n ** 3 / min(t_mm) / 1e9, "copy_gbs": 2.0 * src.nbytes / min(t_cp) / 1e9,
-            "call_us": 1e6 * min(t_call) / calls}
+            "call_us": 1e6 * min(t_call) / calls, "fresh_s_per_gb": fresh / (src.nbytes / 1e9)}

@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .compiled import heap_kept
 from .linalg import (NO_TIMER, ShiftedFactoriser, cg_solver, diagonal_scale, free_index, gershgorin,
                      shifted_free)
 
@@ -476,62 +477,64 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     o = NewtonSettings(force_tol=force_tol, max_iter=max_iter, h0=h0, grow=grow, shrink=shrink, h_max=h_max,
                        rigid_shift=rigid_shift, max_rel_step=max_rel_step, path_tol=path_tol, cg_cond=cg_cond,
                        reuse_factor=reuse_factor, reuse_maxiter=reuse_maxiter)
-    factorise = ShiftedFactoriser(linear_solver, timer)
-    free = free_index(len(x), getattr(model, "pinned", None))
-    with timer.phase("energy"):
-        E = model.energy(x)
-    if not np.isfinite(E):
-        raise ValueError("newton: initial energy is not finite")
-    with timer.phase("gradient"):
-        g = model.gradient(x)
-    s = NewtonState(x=x, E=E, g=g, h=h0, g0=float(np.linalg.norm(g)) or 1.0)
-    hist: dict = {}
-    while True:
-        fmax = max_force(s.g)
-        _record(hist, iteration=s.it, **clock.stamp(), energy=s.E, max_force=fmax, h=s.h)
-        if log is not None:
-            log(f"newton it {s.it}: energy {s.E:.10e}, max|F| {fmax:.3e}, h {s.h:.3g}")
-        if fmax <= force_tol:
-            ok, msg = True, f"max|F| {fmax:.3e} <= force_tol {force_tol:g} after {s.it} iterations"
-            break
-        if s.it >= max_iter:
-            ok, msg = False, f"iteration cap {max_iter} hit with max|F| {fmax:.3e} > force_tol {force_tol:g}"
-            break
-        d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer)
-        if log is not None:
-            log(f"  step {s.it + 1}: {how}")
-        eta, err = 0.0, 0.0
-        if d is not None and max_rel_step is not None and hasattr(model, "max_relative_step"):
-            eta = model.max_relative_step(s.x, d)
-            if not eta > max_rel_step:
-                eta = 0.0  # short enough
-        trial = _line_search(model, s, d, timer) if d is not None and not eta else None
-        s.it += 1
-        full = trial is not None and trial[0] == 1.0
-        if trial is not None:
-            t, xt, dE = trial
-            with timer.phase("gradient"):
-                g_new = model.gradient(xt)
-            if path_tol is not None and full:
-                err = _path_error(solve, s.g, g_new)
-                if err > path_tol:
-                    trial, full, eta = None, False, None
-        if trial is not None:
-            s.last_step = float(np.mean(np.linalg.norm(t * d, axis=1)))
-            s.x, s.E, s.g = xt, s.E + dE, g_new
-        _update_step_size(s, o, trial is not None, full, eta, err)
-        if trial is not None and callback is not None:
-            callback(s.it, s.x)
-        if reused and not full:
-            s.stale = True
-        if s.h < 1e-14:
-            ok, msg = False, (f"stalled: no acceptable step (round-off level) at "
-                              f"max|F| {max_force(s.g):.3e} > force_tol {force_tol:g}")
-            break
-    with timer.phase("energy"):
-        E = model.energy(s.x)
-    return clock.result(x=s.x, success=ok, message=_newton_message(s, msg), nit=s.it, energy=E,
-                        max_force=max_force(s.g), mean_step=s.last_step, solver="newton", history=hist)
+    # large problems: freed memory stays in the process (compiled.heap_kept)
+    with heap_kept(x.size):
+        factorise = ShiftedFactoriser(linear_solver, timer)
+        free = free_index(len(x), getattr(model, "pinned", None))
+        with timer.phase("energy"):
+            E = model.energy(x)
+        if not np.isfinite(E):
+            raise ValueError("newton: initial energy is not finite")
+        with timer.phase("gradient"):
+            g = model.gradient(x)
+        s = NewtonState(x=x, E=E, g=g, h=h0, g0=float(np.linalg.norm(g)) or 1.0)
+        hist: dict = {}
+        while True:
+            fmax = max_force(s.g)
+            _record(hist, iteration=s.it, **clock.stamp(), energy=s.E, max_force=fmax, h=s.h)
+            if log is not None:
+                log(f"newton it {s.it}: energy {s.E:.10e}, max|F| {fmax:.3e}, h {s.h:.3g}")
+            if fmax <= force_tol:
+                ok, msg = True, f"max|F| {fmax:.3e} <= force_tol {force_tol:g} after {s.it} iterations"
+                break
+            if s.it >= max_iter:
+                ok, msg = False, f"iteration cap {max_iter} hit with max|F| {fmax:.3e} > force_tol {force_tol:g}"
+                break
+            d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer)
+            if log is not None:
+                log(f"  step {s.it + 1}: {how}")
+            eta, err = 0.0, 0.0
+            if d is not None and max_rel_step is not None and hasattr(model, "max_relative_step"):
+                eta = model.max_relative_step(s.x, d)
+                if not eta > max_rel_step:
+                    eta = 0.0  # short enough
+            trial = _line_search(model, s, d, timer) if d is not None and not eta else None
+            s.it += 1
+            full = trial is not None and trial[0] == 1.0
+            if trial is not None:
+                t, xt, dE = trial
+                with timer.phase("gradient"):
+                    g_new = model.gradient(xt)
+                if path_tol is not None and full:
+                    err = _path_error(solve, s.g, g_new)
+                    if err > path_tol:
+                        trial, full, eta = None, False, None
+            if trial is not None:
+                s.last_step = float(np.mean(np.linalg.norm(t * d, axis=1)))
+                s.x, s.E, s.g = xt, s.E + dE, g_new
+            _update_step_size(s, o, trial is not None, full, eta, err)
+            if trial is not None and callback is not None:
+                callback(s.it, s.x)
+            if reused and not full:
+                s.stale = True
+            if s.h < 1e-14:
+                ok, msg = False, (f"stalled: no acceptable step (round-off level) at "
+                                  f"max|F| {max_force(s.g):.3e} > force_tol {force_tol:g}")
+                break
+        with timer.phase("energy"):
+            E = model.energy(s.x)
+        return clock.result(x=s.x, success=ok, message=_newton_message(s, msg), nit=s.it, energy=E,
+                            max_force=max_force(s.g), mean_step=s.last_step, solver="newton", history=hist)
 
 
 def options_of(solver):
