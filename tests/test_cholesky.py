@@ -243,7 +243,6 @@ def test_non_finite_matrix_is_not_positive_definite(kernels):
         assert an.factor(M) is None, (i, j, bad)
     # the analysis is unharmed: the next matrix factorises exactly
     np.testing.assert_allclose(an.factor(A).solve(b), x_ref, rtol=1e-10, atol=1e-10 * np.abs(x_ref).max())
-    an = CholeskyAnalysis(node_graph(A))
     with pytest.raises(ValueError, match="does not match"):
         an.factor(sp.identity(6, format="csr"))
     with pytest.raises(ValueError, match="multiple of the block size"):

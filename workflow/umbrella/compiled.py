@@ -57,8 +57,10 @@ def heap_kept(n_unknowns):
     GB at 50,000 points/surface).  Given back, the pages cost a fault each when touched again, and
     on a VM with free page reporting they return to the host within ~1-3 s, after which a
     touch costs ~1.7-2.2 s/GB instead of ~0.15 (measured: docs/performance.md, *One float64
-    factor at a time*).  On leaving, glibc's defaults are set back and ``malloc_trim(0)``
-    returns the heap's free memory.  Below the threshold, or without glibc, it does nothing.
+    factor at a time*).  On leaving, the two parameters get glibc's default values back and
+    ``malloc_trim(0)`` returns the heap's free memory (glibc's sliding mmap threshold stays
+    fixed where it stood: any ``mallopt`` of these ends its sliding).  Below the threshold, or
+    without glibc, it does nothing.
     """
     global _kept_depth
     libc = _glibc() if n_unknowns >= KERNELS_MIN_UNKNOWNS else None
