@@ -1,6 +1,7 @@
 """The sparse Cholesky: exact against dense linear algebra, definiteness against eigenvalues,
 and the Newton solver gives the same iterates with it as with SuperLU."""
 import contextlib
+import gc
 
 import numpy as np
 import pytest
@@ -481,7 +482,6 @@ def test_newton_reaches_the_same_minimum_with_either_ordering(small_linear30):
 def test_a_freed_factors_arrays_are_reused_and_a_live_ones_never():
     """The next factorisation takes a freed factor's flat arrays (their pages are mapped
     already); two live factors never share one, and each still solves exactly."""
-    import gc
 
     A = _random_block_spd(120, 3, 5, 0.02)
     an = CholeskyAnalysis(node_graph(A))
@@ -506,44 +506,41 @@ def test_a_freed_factors_arrays_are_reused_and_a_live_ones_never():
 
 
 @pytest.mark.parametrize("kernels", [False, True])
-def test_a_factor_kept_as_preconditioner_lends_its_float64_pages_to_the_next(kernels):
-    """``release_double``: the float32 copy still solves as before, a float64 solve raises instead
-    of reading reused memory, and the next factorisation takes those pages and is the same factor,
-    to the bit, as one from a new analysis (the reused pages leave no trace)."""
+def test_a_released_factor_lends_its_pages_to_the_next(kernels):
+    """``release``: every solve of the released factor raises instead of reading reused memory,
+    the next factorisation takes its float64 and float32 pages and is the same factor, to the
+    bit, as one from a new analysis (the reused pages leave no trace), and freeing the released
+    factor later gives back nothing that the new one owns."""
     A = _random_block_spd(150, 3, 7, 0.02)
     b = np.random.default_rng(7).normal(size=A.shape[0])
     an = CholeskyAnalysis(node_graph(A), kernels=kernels)
     F1 = an.factor(A)
-    x32 = F1.solve(b, single=True)  # makes the numpy path's float32 copy
-    pages = F1._flat[0]
-    F1.release_double()
-    assert np.array_equal(F1.solve(b, single=True), x32)
-    with pytest.raises(RuntimeError, match="release_double"):
-        F1.solve(b)
+    F1.solve(b, single=True)  # makes the numpy path's float32 copy
+    pages64, pages32 = F1._flat[0], F1._single[0]
+    F1.release()
+    for single in (False, True):
+        with pytest.raises(RuntimeError, match="released"):
+            F1.solve(b, single=single)
     A2 = A + sp.identity(A.shape[0], format="csr")  # same pattern, other values
     F2 = an.factor(A2)
-    assert np.shares_memory(F2._flat[0], pages)
-    assert np.array_equal(F1.solve(b, single=True), x32), "the preconditioner's copy was overwritten"
+    x32 = F2.solve(b, single=True)
+    assert np.shares_memory(F2._flat[0], pages64) and np.shares_memory(F2._single[0], pages32)
     ref = CholeskyAnalysis(node_graph(A), kernels=kernels).factor(A2)
-    for mine, new in zip(F2._flat, ref._flat):
+    assert np.array_equal(ref.solve(b, single=True), x32)
+    for mine, new in zip(F2._flat + F2._single, ref._flat + ref._single):
         assert np.array_equal(mine, new)
     x_ref = np.linalg.solve(A2.toarray(), b)
     np.testing.assert_allclose(F2.solve(b), x_ref, rtol=1e-9, atol=1e-9 * np.abs(x_ref).max())
+    del F1
+    gc.collect()
+    assert not an._pool.get(np.dtype(float)) and not an._pool.get(np.dtype(np.float32)), \
+        "the released factor gave back pages the new factor owns"
 
 
-def test_release_double_without_a_float32_copy_keeps_the_factor():
-    A = _random_block_spd(40, 3, 8, 0.1)
-    b = np.ones(A.shape[0])
-    F = CholeskyAnalysis(node_graph(A), kernels=False).factor(A)
-    x = F.solve(b)
-    F.release_double()  # nothing to fall back on: keeps its float64 blocks
-    assert np.array_equal(F.solve(b), x)
-
-
-def test_the_newton_factoriser_keeps_one_float64_factor(small_linear30):
-    """Once a newer factorisation is asked for, the last factor lives on only as ``last``, the
-    float32 preconditioner: its float64 blocks go to the new factor (one float64 factor at a
-    time), and both solves stay exact."""
+def test_the_newton_factoriser_keeps_one_factor(small_linear30):
+    """A new factorisation replaces the last factor: it takes its pages (float64 and the float32
+    preconditioner copy), the old solves raise, the new ones are exact, and a factorisation that
+    fails leaves no preconditioner behind (``last`` None) rather than a stale one."""
     H, _, _ = _spring_hessian(small_linear30, shift=0.0)
     A = (H + 2.0 * float(abs(H).sum(axis=1).max()) * sp.identity(H.shape[0])).tocsr()  # SPD
     n = A.shape[0] // 3
@@ -553,14 +550,44 @@ def test_the_newton_factoriser_keeps_one_float64_factor(small_linear30):
     solve1, pd = fz(A, None, n)
     assert pd
     np.testing.assert_allclose(solve1(g), x_ref, rtol=1e-10, atol=1e-10 * np.abs(x_ref).max())
-    d32 = fz.last(g.ravel())
+    last1 = fz.last
+    assert np.isfinite(last1(g.ravel())).all()
     F1 = fz._factor
-    pages = F1._flat[0]
+    pages64, pages32 = F1._flat[0], F1._single[0]
     solve2, pd = fz(2.0 * A, None, n)
-    assert pd and F1._flat is None and np.shares_memory(fz._factor._flat[0], pages)
+    assert pd and F1._flat is None and F1._single is None
     np.testing.assert_allclose(solve2(g), x_ref / 2, rtol=1e-10, atol=1e-10 * np.abs(x_ref).max())
-    with pytest.raises(RuntimeError, match="release_double"):
-        solve1(g)  # never a silently wrong answer from reused memory
     # the float32 preconditioner of the new factor: ~float32-accurate on this well-conditioned matrix
     np.testing.assert_allclose(fz.last(g.ravel()).reshape(n, 3), x_ref / 2, rtol=0, atol=1e-4 * np.abs(x_ref).max())
-    assert np.isfinite(d32).all()
+    assert np.shares_memory(fz._factor._flat[0], pages64) and np.shares_memory(fz._factor._single[0], pages32)
+    with pytest.raises(RuntimeError, match="released"):
+        solve1(g)  # never a silently wrong answer from reused memory
+    with pytest.raises(RuntimeError, match="released"):
+        last1(g.ravel())
+    solve3, pd = fz(-A, None, n)  # not positive definite
+    assert solve3 is None and not pd and fz.last is None
+    solve4, pd = fz(3.0 * A, None, n)
+    assert pd
+    np.testing.assert_allclose(solve4(g), x_ref / 3, rtol=1e-10, atol=1e-10 * np.abs(x_ref).max())
+    np.testing.assert_allclose(fz.last(g.ravel()).reshape(n, 3), x_ref / 3, rtol=0, atol=1e-4 * np.abs(x_ref).max())
+
+
+def test_gershgorin_is_the_max_absolute_row_sum_and_bounds_the_spectrum():
+    """Row blocks (more than one block of 65,536 rows, empty rows, an empty matrix): the same
+    number as scipy's ``abs(H).sum(axis=1).max()``, and an upper bound on every |eigenvalue|."""
+    from umbrella.linalg import gershgorin
+
+    rng = np.random.default_rng(3)
+    n = 150_000
+    r, c = rng.integers(0, n, 600_000), rng.integers(0, n, 600_000)
+    r[r % 5 == 0] = 17  # one long row, and many rows left empty
+    H = sp.csr_matrix((rng.normal(size=len(r)), (r, c)), shape=(n, n))
+    H = (H + H.T).tocsr()
+    assert np.diff(H.indptr).min() == 0
+    assert gershgorin(H) == float(abs(H).sum(axis=1).max())
+    assert gershgorin(sp.csr_matrix((4, 4))) == 0.0 and gershgorin(sp.csr_matrix((0, 0))) == 0.0
+    S = _random_block_spd(30, 3, 5, 0.1)
+    lam = np.linalg.eigvalsh(S.toarray())
+    assert gershgorin(S) >= np.abs(lam).max() * (1 - 1e-12)
+    D = sp.diags([-4.0, 1.0, 0.0, 2.5]).tocsr()
+    assert gershgorin(D) == 4.0

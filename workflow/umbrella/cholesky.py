@@ -207,15 +207,17 @@ class Factor:
             if self._single is not None:
                 an._give_back(self._single)
 
-    def release_double(self):
-        """Give the float64 blocks back to the analysis for its next factorisation, keeping the
-        float32 copy if there is one (then only ``solve(single=True)`` works: a double-precision
-        solve raises).  For a factor kept only as a preconditioner: the next factorisation reuses
-        its pages instead of mapping new ones (0.5 GB at 50,000 points/surface, whose first touch
-        costs ~1 s on a VM).  Without a float32 copy it keeps everything."""
-        if self._single is not None and self._flat is not None:
-            self._an._give_back(self._flat)
-            self._flat = self._views = None
+    def release(self):
+        """Give every block (float64 and the float32 copy) back to the analysis for its next
+        factorisation; after this every solve raises.  For a factor that a newer one replaces:
+        the next factorisation reuses its pages instead of mapping new ones (0.74 GB at 50,000
+        points/surface, whose first touch costs ~1.5-2 s on a VM: docs/performance.md)."""
+        an = self._an
+        if self._flat is not None:
+            an._give_back(self._flat)
+        if self._single is not None:
+            an._give_back(self._single)
+        self._flat = self._views = self._single = self._single_blocks = None
 
     def _blocks(self, flat11, flat21):
         """Every front's diagonal and off-diagonal block, as column-major views of the flat arrays."""
@@ -238,9 +240,8 @@ class Factor:
         fronts = self._an.fronts
         perm = self._an.perm
         kern = self._an.kernels
-        if not single and self._flat is None:
-            raise RuntimeError("this factor's float64 blocks were released (release_double): "
-                               "only single-precision solves are left")
+        if self._flat is None and (not single or self._single is None):
+            raise RuntimeError("this factor was released (Factor.release): its pages belong to a newer factor")
         if single and self._single is None:
             self._single = self._an._take(np.float32)
             for a, src in zip(self._single, self._flat):

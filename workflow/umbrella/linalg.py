@@ -189,7 +189,7 @@ class ShiftedFactoriser:
         self.timer = timer
         self.analysis = None
         self.n_analyses = 0
-        self.last = None  # free-DOF preconditioner of the last positive definite factorisation (Cholesky: single precision)
+        self.last = None  # free-DOF preconditioner of the last factorisation if it was positive definite (Cholesky: single precision)
         self._factor = None  # the Cholesky factor behind ``last``
 
     def __call__(self, A, free, n):
@@ -202,9 +202,11 @@ class ShiftedFactoriser:
         from .cholesky import analysis_for, node_graph
 
         if self._factor is not None:
-            # the last step's double-precision solve is done with; its factor lives on only as
-            # ``last``'s float32 copy, and the new factorisation takes its float64 pages
-            self._factor.release_double()
+            # a new factorisation replaces the last one (a failed one is followed at once by the
+            # projected Hessian's): it takes the old factor's pages, float64 and float32, and
+            # until it succeeds there is no preconditioner to reuse
+            self._factor.release()
+            self._factor = self.last = None
         try:
             if self.analysis is None:
                 raise ValueError("no analysis yet")
@@ -240,7 +242,18 @@ def _superlu_shifted(A, free, n, timer=NO_TIMER):
 
 def gershgorin(H):
     """Upper bound on the largest eigenvalue of symmetric ``H`` (max abs row sum)."""
-    return float(np.max(np.asarray(abs(H).sum(axis=1)).ravel())) if H.shape[0] else 0.0
+    if not H.shape[0]:
+        return 0.0
+    H = sp.csr_matrix(H)
+    # abs(H).sum(axis=1)'s row sums (scipy: reduceat over the non-empty rows), a block of rows
+    # at a time: abs(H) copies all of H (76 MB at 50,000 points/surface, new memory each call)
+    ptr = H.indptr
+    rows = np.flatnonzero(np.diff(ptr))
+    best = 0.0
+    for r in np.array_split(rows, max(1, len(rows) // 65536)) if len(rows) else ():
+        lo = ptr[r[0]]
+        best = max(best, float(np.add.reduceat(np.abs(H.data[lo:ptr[r[-1] + 1]]), ptr[r] - lo).max()))
+    return best
 
 
 def pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):

@@ -348,6 +348,7 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     if only_projected:
         P = A
     else:
+        H = A = None  # the true Hessian is done with: its memory goes to the projected one
         with timer.phase("assembly"):
             Hp = model.hessian(s.x, projected=True)
         P = shifted_free(Hp, shift, free, overwrite=True)
