@@ -52,3 +52,8 @@ rule all:
         # evaluated while the DAG is built: rebuild what was made from a deleted file
         lambda wc: C.force_stale(config, workflow, logger, RUNS),
     default_target: True
+
+
+# Snakemake's process: the parsed workflow frozen, full garbage collections 10x rarer
+# (a 4,000-relaxation dry run spent 1.2 s of ~7 s in them: umbrella.rulefuncs)
+lighter_gc()

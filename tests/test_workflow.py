@@ -263,6 +263,35 @@ def test_fixed_signature_is_the_functions_own():
     assert list(inspect.signature(g).parameters) == ["wildcards", "input", "attempt"]
 
 
+def test_lighter_gc_walks_the_parsed_workflow_no_more_and_still_frees_new_cycles():
+    """``lighter_gc`` (end of the Snakefile): what exists then is frozen, full collections come
+    ``full_every`` middle-generation collections apart, and a reference cycle made afterwards
+    is still freed by an ordinary young collection."""
+    import gc
+    import weakref
+
+    from umbrella.rulefuncs import lighter_gc
+
+    class Node:
+        pass
+
+    before = gc.get_threshold()
+    try:
+        kept = Node()
+        lighter_gc(full_every=77)
+        assert gc.get_freeze_count() > 0 and gc.get_threshold() == (before[0], before[1], 77)
+        assert not any(o is kept for o in gc.get_objects()), "a frozen object is still walked"
+        a, b = Node(), Node()
+        a.other, b.other = b, a  # a cycle: only the collector frees it
+        gone = weakref.ref(a)
+        del a, b
+        gc.collect(0)
+        assert gone() is None, "a new reference cycle survived a young collection"
+    finally:
+        gc.unfreeze()
+        gc.set_threshold(*before)
+
+
 def _command_setup(root, mesh, relax=None):
     from umbrella import paths
 

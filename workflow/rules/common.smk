@@ -9,7 +9,7 @@ import tempfile
 
 from snakemake.settings.types import DeploymentMethod
 from umbrella import paths as PATHS
-from umbrella.rulefuncs import JOB_RESOURCES, fixed_signature
+from umbrella.rulefuncs import JOB_RESOURCES, fixed_signature, lighter_gc
 
 RUNS = C.all_runs(config)
 MESHES = C.all_meshes(config, RUNS)

@@ -11,6 +11,7 @@ arguments as before.  This module imports only the standard library.
 
 from __future__ import annotations
 
+import gc
 import inspect
 
 
@@ -30,3 +31,19 @@ JOB_RESOURCES = {
     "relax": dict(mem_mb=1000, runtime=2),
     "relax_trajectory": dict(mem_mb=1000, runtime=5),
 }
+
+
+def lighter_gc(full_every=100):
+    """Fewer full garbage collections in Snakemake's own process, from the end of the Snakefile.
+
+    Snakemake keeps one object graph per job; each full collection walks all of them (and all
+    modules and config read while parsing): 9 full collections took 1.2-1.3 s of a
+    4,000-relaxation dry run of ~7 s (docs/performance.md, *Dry run of a large sweep*).  The
+    objects alive when the Snakefile is parsed live as long as the process, so they are frozen
+    (never walked again), and a full collection comes after ``full_every`` (Python: 10)
+    collections of the middle generation; the young ones run as before, so reference cycles
+    are still freed.
+    """
+    gc.freeze()
+    young, middle, _ = gc.get_threshold()
+    gc.set_threshold(young, middle, full_every)
