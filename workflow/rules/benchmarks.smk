@@ -189,7 +189,10 @@ rule bench_overhead:
         relax=config["relax"],
         metrics=config["metrics"],
         overhead=BENCH["overhead"],
-    threads: 1
+    # both cores reserved: its timings are of one process each (the dry runs against
+    # Snakemake's floor, the job overheads); beside a long solve on the other core the
+    # same dry runs took 10-11 s instead of 6.5-8.6 s (2026-12-20, docs/performance.md)
+    threads: 2
     log:
         "results/logs/benchmarks/overhead.log",
     conda:
