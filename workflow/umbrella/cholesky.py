@@ -174,7 +174,7 @@ class Factor:
     """A Cholesky factor ``P A P^T = L L^T`` stored front by front; ``solve(b)`` solves ``A x = b``.
 
     Its arrays go back to the analysis for the next factorisation when it is
-    freed: views of them are valid only while the factor lives.
+    freed or released (:meth:`release`): views of them are valid only until then.
     """
 
     def __init__(self, analysis, flat11, flat21, single=None):

@@ -1,4 +1,5 @@
-"""What the rules hand to Snakemake per job: callables, and the jobs' resources.
+"""What the rules hand to Snakemake per job (callables, the jobs' resources), and how
+Snakemake's own process collects its garbage (:func:`lighter_gc`).
 
 For every job, Snakemake asks ``inspect.signature`` which arguments a params
 or resources function takes (it passes only those), and it does so again on
