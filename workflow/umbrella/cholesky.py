@@ -200,12 +200,8 @@ class Factor:
     _L21 = property(lambda self: self._front_views()[1])
 
     def __del__(self):
-        an = getattr(self, "_an", None)
-        if an is not None:
-            if self._flat is not None:
-                an._give_back(self._flat)
-            if self._single is not None:
-                an._give_back(self._single)
+        if getattr(self, "_an", None) is not None:  # (not if __init__ failed)
+            self.release()
 
     def release(self):
         """Give every block (float64 and the float32 copy) back to the analysis for its next
