@@ -39,6 +39,7 @@ include: "workflow/rules/figures.smk"
 include: "workflow/rules/refinement.smk"
 include: "workflow/rules/benchmarks.smk"
 include: "workflow/rules/scenes.smk"
+include: "workflow/rules/export.smk"
 
 
 rule all:

@@ -83,7 +83,7 @@ CASES = [
     ("lambda_str", "sweeps.s.lambda0", ["1e-6"], ["sweeps.s.lambda0[0]", "number"]),
     ("angle_scalar", "sweeps.s.angle", 30, ["sweeps.s.angle", "array"]),
     ("force_tol_str", "relax.force_tol", "1e-6", ["relax.force_tol", "number"]),
-    ("ply_str", "export.ply", "yes", ["export.ply", "boolean"]),
+    ("vtu_str", "export.vtu", "yes", ["export.vtu", "boolean"]),
     ("sweeps_list", "sweeps", [1], ["sweeps", "object"]),
     ("sweep_null", "sweeps.s", None, ["sweeps.s", "object"]),
     # out of range

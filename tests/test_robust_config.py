@@ -152,22 +152,22 @@ def test_values_with_one_spelling_are_refused(tmp_path):
 # ----------------------------------------------------------------------------- --config
 
 def test_nested_config_values_are_typed(tmp_path):
-    """The documented `--config export='{ply: true}'` (and relax/mesh values) work."""
+    """The documented `--config export='{vtu: true}'` (and relax/mesh values) work."""
     text = f"sweeps:\n  s: {SWEEP}\n"
-    rc, out, written, _ = dry(tmp_path, text, "--config", "export={ply: true}",
+    rc, out, written, _ = dry(tmp_path, text, "--config", "export={vtu: true}",
                               "relax={force_tol: 1e-7, max_iter: 50}", "mesh={points_per_surface: 500}")
     assert rc == 0, out[-3000:]
-    assert jobs(out)["export_ply"] == 1 and written == []
-    cfg = C.load(None, {"sweeps": yaml.safe_load(f"s: {SWEEP}"), "export": {"ply": "true"},
+    assert jobs(out)["export_vtu"] == 1 and written == []
+    cfg = C.load(None, {"sweeps": yaml.safe_load(f"s: {SWEEP}"), "export": {"vtu": "true"},
                         "relax": {"force_tol": "1e-7", "max_iter": "50"}},
-                 overrides={"export": {"ply": "true"}, "relax": {"force_tol": "1e-7", "max_iter": "50"}})
-    assert cfg["export"]["ply"] is True and cfg["relax"]["force_tol"] == 1e-7
+                 overrides={"export": {"vtu": "true"}, "relax": {"force_tol": "1e-7", "max_iter": "50"}})
+    assert cfg["export"]["vtu"] is True and cfg["relax"]["force_tol"] == 1e-7
     assert cfg["relax"]["max_iter"] == 50
 
 
 def test_nested_config_values_are_still_validated():
-    with pytest.raises(C.ConfigError, match=r"export\.ply: 'maybe' is not of type 'boolean'"):
-        C.load(None, {"sweeps": yaml.safe_load(f"s: {SWEEP}")}, overrides={"export": {"ply": "maybe"}})
+    with pytest.raises(C.ConfigError, match=r"export\.vtu: 'maybe' is not of type 'boolean'"):
+        C.load(None, {"sweeps": yaml.safe_load(f"s: {SWEEP}")}, overrides={"export": {"vtu": "maybe"}})
 
 
 # ----------------------------------------------------------------------------- figures

@@ -48,6 +48,7 @@ default-resources:
 groups:
   relax: relaxations
   relax_trajectory: relaxations
-  export_ply: relaxations
+  export_vtu: relaxations
+  export_trajectory: relaxations
 group-components:
   relaxations: 40

@@ -64,9 +64,15 @@ def sweep_runs(name):
 
 
 def export_targets():
-    if not config["export"]["ply"]:
+    """Config `export: {vtu: true}`: every run's initial and final state as VTU, and the
+    relaxation path of every trajectory scene's run as a PVD series (workflow/rules/export.smk)."""
+    if not config["export"]["vtu"]:
         return []
-    return [f"results/export/{PATHS.run_stem(r)}.{s}.ply" for r in RUNS for s in ("initial", "final")]
+    from umbrella import scene_plots as SP
+
+    moving = set(SP.trajectory_scenes(config))
+    return [PATHS.export_file(r, s) for r in RUNS for s in ("initial", "final")] + [
+        PATHS.export_series_file(r) for r in RUNS if r["scene"] in moving]
 
 
 def figure_targets():

@@ -35,21 +35,3 @@ rule relax:
     shell:
         RELAX_CMD
 
-
-rule export_ply:
-    input:
-        **MESH_INPUT,
-        positions=PATHS.run_output("positions"),
-    output:
-        initial=f"results/export/{PATHS.RUN}.initial.ply",
-        final=f"results/export/{PATHS.RUN}.final.ply",
-    # grouped with the relaxations on SLURM (profiles/slurm): the same plain resources
-    resources:
-        disk_mb=1000,
-        tmpdir=SYSTEM_TMPDIR,
-    log:
-        PATHS.run_log("export"),
-    conda:
-        "../envs/umbrella.yaml"
-    script:
-        "../scripts/export_ply.py"

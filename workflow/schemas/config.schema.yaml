@@ -292,12 +292,17 @@ properties:
         items: {type: number}
 
   export:
+    description: files of every run for other tools (ParaView); off by default
     type: object
     additionalProperties: false
     default: {}
     properties:
-      ply:
-        description: also write initial and final states of every run as PLY (ParaView)
+      vtu:
+        description: >
+          also write every run's initial and final state as VTU (results/runs/<run>.{initial,final}.vtu:
+          both surfaces' triangles, cross springs as lines, displacement, residual force, lambda_rr,
+          surface, cut-face flag, per-cell strain and energy), and the relaxation path of every run of
+          a `trajectory` scene as a ParaView time series (<run>.trajectory.pvd); docs/outputs.md
         type: boolean
         default: false
 

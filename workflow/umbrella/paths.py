@@ -9,6 +9,8 @@ module imports nothing, so the Snakefile and the relaxation job's client
     results/meshes/base/mesh{mesh}.{part}.parquet             uncut base mesh
     results/meshes/{cut}_{angle}/mesh{mesh}.{part}.parquet    cut mesh
     results/runs/<RUN>.{row,positions,frames}.parquet         one relaxation
+    results/runs/<RUN>.{initial,final}.vtu                     its states for ParaView (export)
+    results/runs/<RUN>.trajectory.pvd, <RUN>.trajectory/       its relaxation path (export)
     results/logs/runs/<RUN>.log, results/benchmarks/jobs/runs/<RUN>.tsv
 """
 
@@ -34,8 +36,23 @@ def run_output(kind):
     return f"{RESULTS}/runs/{RUN}.{kind}.parquet"
 
 
+def export_output(state):
+    """Template of a run's exported state (state initial or final) as a VTU file."""
+    return f"{RESULTS}/runs/{RUN}.{state}.vtu"
+
+
+def export_series():
+    """Template of a run's relaxation path as a ParaView time series (PVD) ..."""
+    return f"{RESULTS}/runs/{RUN}.trajectory.pvd"
+
+
+def export_series_dir():
+    """... and of the directory beside it that holds its frames (one VTU per frame)."""
+    return f"{RESULTS}/runs/{RUN}.trajectory"
+
+
 def run_log(section="runs"):
-    """Template of a run's log (section runs; export for the PLY export)."""
+    """Template of a run's log (section runs; export and export_trajectory for the exports)."""
     return f"{RESULTS}/logs/{section}/{RUN}.log"
 
 
@@ -59,6 +76,16 @@ def run_stem(key):
 def run_file(key, kind):
     """results/runs/... file of run ``key`` (kind row, positions or frames)."""
     return f"{RESULTS}/runs/{run_stem(key)}.{kind}.parquet"
+
+
+def export_file(key, state):
+    """results/runs/... exported state of run ``key`` (state initial or final; .vtu)."""
+    return export_output(state).format(**key)
+
+
+def export_series_file(key):
+    """results/runs/... relaxation path of run ``key`` (.trajectory.pvd)."""
+    return export_series().format(**key)
 
 
 def run_log_file(key, section="runs"):
