@@ -4,6 +4,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash setup.sh
 . .venv/bin/activate
+# ParaView for tests/check_paraview.py (Debian's; renders under xvfb-run), only if missing
+if ! command -v pvpython >/dev/null || ! command -v xvfb-run >/dev/null; then
+    SUDO=""; [ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null && SUDO="sudo"
+    $SUDO apt-get update -qq
+    $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq paraview xvfb >/dev/null
+fi
 export MPLBACKEND=Agg
 python -m pytest -q -p no:cacheprovider tests
 # the workflow itself: dry run of the full paper config, lint, tiny end-to-end run
@@ -13,4 +19,10 @@ snakemake --lint
 out=$(mktemp -d)
 snakemake --cores 2 --configfile config/test.yaml --directory "$out" --quiet rules
 python tests/check_outputs.py "$out"
-echo "workflow: 4 passed, 0 failed"
+# the documented report and run-by-run comparison, on the tiny study (tests/test_documented.py)
+snakemake --configfile config/test.yaml --directory "$out" --report "$out/results/report.html"
+python -m umbrella.tables "$out/results/tables/runs.parquet" "$out/results/tables/runs.parquet" > "$out/compare.txt"
+grep -qE '^([0-9]+) of \1 runs in the same minimum' "$out/compare.txt"
+# ParaView opens and renders every exported kind (VTU states, PVD series)
+python tests/check_paraview.py
+echo "workflow: 7 passed, 0 failed"
