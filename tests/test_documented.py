@@ -18,7 +18,8 @@ and each would have failed on a module that never existed, because no test ran t
 * Rules: every rule of the workflow (``snakemake --list-rules`` under each config/*.yaml) is
   planned from scratch by a study that a test or CI runs end to end: CI's tiny study
   (config/test.yaml, run by tests/run_all.sh and checked by tests/check_outputs.py) or a
-  test's own study (STUDIES).  The rules only the slow ``benchmarks`` target runs are listed
+  test's own study (STUDIES; tests/test_documented_studies.py holds those of rules no other
+  test runs).  The rules of the timing studies of the slow ``benchmarks`` target are listed
   in DRY_RUN_ONLY with the documented command that plans them (dry-run above); an entry there
   that is not planned by it, or that a study now runs, fails.
 
@@ -46,15 +47,16 @@ PLACEHOLDERS = {"my_study.yaml": "config/test.yaml"}
 PROGRAMS = {"snakemake", "python", "python3", "bash", "sudo"}
 SHELL_STATE = {".", "source", "cd", "export"}
 #: tests that run a study of their own end to end: file -> the module-level config dict it runs
-STUDIES = {"tests/test_export.py": "STUDY", "tests/test_workflow.py": "TINY"}
+#: (and, if the module has NAME_TARGETS, the targets it asks for)
+STUDIES = {"tests/test_export.py": "STUDY", "tests/test_workflow.py": "TINY",
+           "tests/test_documented_studies.py": "REFINEMENT"}
 #: rules no test runs end to end, each planned by a documented command (a dry run here)
 _BENCH = ("snakemake", "benchmarks")
 DRY_RUN_ONLY = {
     **{rule: _BENCH for rule in (
         "benchmarks", "bench_mesh", "bench_mesh_large", "bench_accuracy", "bench_gather_accuracy",
         "bench_solve", "bench_solve_large", "bench_resolution", "bench_scaling", "bench_overhead",
-        "bench_study_cost", "bench_study_wall", "refine_base", "refine_runs", "refine_table")},
-    "refinement_compare": ("snakemake", "refinement_compare", "--configfile", "config/converged.yaml"),
+        "bench_study_cost", "bench_study_wall")},
 }
 #: documented commands that start from another study's output (the docs say which): the files
 #: that must exist first, relative to the study directory, made (empty) for the dry run
@@ -253,8 +255,8 @@ def test_every_config_key_is_read_and_tested():
     word = lambda k, text: re.search(rf"\b{re.escape(k.rsplit('.', 1)[-1])}\b", text)  # noqa: E731
     unread = [k for k in schema_keys() if not word(k, code)]
     assert not unread, f"schema keys no workflow code reads (remove them, or read them): {unread}"
-    bench = tuple(f"{s}." for s in ("benchmarks", "refinement"))   # the benchmarks target's: see DRY_RUN_ONLY
-    untested = [k for k in schema_keys() if not k.startswith(bench) and not word(k, tests)]
+    # the settings of the benchmarks target's timing studies, whose rules are DRY_RUN_ONLY
+    untested = [k for k in schema_keys() if not k.startswith("benchmarks.") and not word(k, tests)]
     assert not untested, (f"schema keys no test or test config names (add a test that sets or checks "
                           f"each): {untested}")
 
@@ -277,7 +279,8 @@ def all_rules():
     return rules
 
 
-def _study_config(test_file, name, tmp):
+def _study(test_file, name, tmp):
+    """The snakemake_key of a test's own study: its config (written to ``tmp``) and targets."""
     spec = importlib.util.spec_from_file_location(Path(test_file).stem + "_studies", ROOT / test_file)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -285,7 +288,7 @@ def _study_config(test_file, name, tmp):
     assert "SNAKEMAKE" in text and name in text, f"{test_file} does not run its study {name}"
     path = Path(tmp) / f"{Path(test_file).stem}_{name}.yaml"
     path.write_text(yaml.safe_dump(getattr(mod, name)))
-    return str(path)
+    return ("snakemake", *getattr(mod, f"{name}_TARGETS", ()), "--configfile", str(path))
 
 
 def test_every_rule_is_run_end_to_end_by_a_test(tmp_path):
@@ -294,8 +297,7 @@ def test_every_rule_is_run_end_to_end_by_a_test(tmp_path):
     assert "check_outputs.py" in "\n".join(_ci_lines()), "tests/run_all.sh no longer checks the tiny study"
     ran = {_family(r) for r in dry_run(ci_key)}
     for test_file, name in STUDIES.items():
-        cfg = _study_config(test_file, name, tmp_path)
-        ran |= {_family(r) for r in dry_run(("snakemake", "--configfile", cfg))}
+        ran |= {_family(r) for r in dry_run(_study(test_file, name, tmp_path))}
     rules = all_rules() - {"all"}
     uncovered = sorted(rules - ran - set(DRY_RUN_ONLY))
     assert not uncovered, (f"rules no test runs end to end: {uncovered}. Make config/test.yaml (CI's tiny "

@@ -38,8 +38,8 @@ EXPORT_ARRAYS = {
                                "at the point's initial radius r"),
     "displacement": ("point", "length", "x - x_initial (3 components; 0 in the initial state)"),
     "residual_force": ("point", "force", "F = -dE/dx of the run's model (springs and the scene's effects) "
-                                         "at this state, 0 at pinned points (the final state's max |F| is "
-                                         "the row's `max_force`)"),
+                                         "at this state, 0 at pinned points (the final state's largest "
+                                         "norm is the row's `max_force`)"),
     "kind": ("cell", "", "0 exumbrella triangle, 1 subumbrella triangle, 2 cross spring (line)"),
     "strain": ("cell", "", "elastic strain l/L - 1 against the pre-strained rest length L: the spring's "
                            "(lines), the mean of the three edge springs' (triangles)"),
