@@ -5,10 +5,10 @@ cd "$(dirname "$0")/.."
 bash setup.sh
 . .venv/bin/activate
 # ParaView for tests/check_paraview.py (Debian's; renders under xvfb-run), only if missing
-if ! command -v pvpython >/dev/null || ! command -v xvfb-run >/dev/null; then
+if ! command -v pvpython >/dev/null || ! command -v xvfb-run >/dev/null || ! command -v xauth >/dev/null; then
     SUDO=""; [ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null && SUDO="sudo"
     $SUDO apt-get update -qq
-    $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq paraview xvfb >/dev/null
+    $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq paraview xvfb xauth >/dev/null
 fi
 export MPLBACKEND=Agg
 python -m pytest -q -p no:cacheprovider tests
