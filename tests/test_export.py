@@ -258,6 +258,19 @@ def test_series_write_failure_leaves_nothing(series, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_documented_ply_conversion(exported, tmp_path):
+    """docs/outputs.md: `meshio convert X.final.vtu X.ply` gives the geometry and the scalar point arrays."""
+    meshio.write(tmp_path / "f.vtu", exported["final"])
+    cli = str(Path(sys.executable).with_name("meshio"))
+    p = subprocess.run([cli, "convert", str(tmp_path / "f.vtu"), str(tmp_path / "f.ply")], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    ply = meshio.read(tmp_path / "f.ply")
+    assert np.array_equal(ply.points, exported["final"].points)
+    assert np.array_equal(_cells(ply, "triangle"), _cells(exported["final"], "triangle"))
+    assert np.array_equal(ply.point_data["cut_edge"], exported["final"].point_data["cut_edge"])
+
+
 def test_outputs_md_lists_the_export_arrays():
     text = (ROOT / "docs" / "outputs.md").read_text()
     assert X.markdown_table() in text

@@ -16,8 +16,9 @@ recomputed at each state from the same model the run relaxed
 (:func:`umbrella.run.build_model` with the run's scene and strain), so the
 final state's max |F| is the row's ``max_force``.
 
-PLY is not written: it carries no cross springs and no cell data, and
-``meshio convert X.final.vtu X.ply`` (or .obj, .stl) makes one from the VTU.
+PLY is not written: it carries no cell data, and meshio writes no vector
+arrays to it; ``meshio convert X.final.vtu X.ply`` (or .obj, .stl) makes one
+from the VTU (geometry and the scalar point arrays).
 """
 
 from __future__ import annotations
