@@ -19,9 +19,10 @@ and each would have failed on a module that never existed, because no test ran t
   planned from scratch by a study that a test or CI runs end to end: CI's tiny study
   (config/test.yaml, run by tests/run_all.sh and checked by tests/check_outputs.py) or a
   test's own study (STUDIES; tests/test_documented_studies.py holds those of rules no other
-  test runs).  The rules of the timing studies of the slow ``benchmarks`` target are listed
-  in DRY_RUN_ONLY with the documented command that plans them (dry-run above); an entry there
-  that is not planned by it, or that a study now runs, fails.
+  test runs).  The two rules that cannot be tiny (``bench_study_wall`` times the shipped
+  study, the ``benchmarks`` summary reads it) are listed in DRY_RUN_ONLY with the documented
+  command that plans them (dry-run above); an entry there that is not planned by it, or that
+  a study now runs, fails.
 
 A rule, key or command added without a test fails here with its name and what to add.
 """
@@ -49,15 +50,10 @@ SHELL_STATE = {".", "source", "cd", "export"}
 #: tests that run a study of their own end to end: file -> the module-level config dict it runs
 #: (and, if the module has NAME_TARGETS, the targets it asks for)
 STUDIES = {"tests/test_export.py": "STUDY", "tests/test_workflow.py": "TINY",
-           "tests/test_documented_studies.py": "REFINEMENT"}
-#: rules no test runs end to end, each planned by a documented command (a dry run here)
-_BENCH = ("snakemake", "benchmarks")
-DRY_RUN_ONLY = {
-    **{rule: _BENCH for rule in (
-        "benchmarks", "bench_mesh", "bench_mesh_large", "bench_accuracy", "bench_gather_accuracy",
-        "bench_solve", "bench_solve_large", "bench_resolution", "bench_scaling", "bench_overhead",
-        "bench_study_cost", "bench_study_wall")},
-}
+           "tests/test_documented_studies.py": "STUDY"}
+#: rules no test runs end to end, each planned by a documented command (a dry run here):
+#: bench_study_wall times the shipped study itself (minutes), and the benchmarks summary needs it
+DRY_RUN_ONLY = {"bench_study_wall": ("snakemake", "benchmarks"), "benchmarks": ("snakemake", "benchmarks")}
 #: documented commands that start from another study's output (the docs say which): the files
 #: that must exist first, relative to the study directory, made (empty) for the dry run
 NEEDS = {
@@ -255,8 +251,8 @@ def test_every_config_key_is_read_and_tested():
     word = lambda k, text: re.search(rf"\b{re.escape(k.rsplit('.', 1)[-1])}\b", text)  # noqa: E731
     unread = [k for k in schema_keys() if not word(k, code)]
     assert not unread, f"schema keys no workflow code reads (remove them, or read them): {unread}"
-    # the settings of the benchmarks target's timing studies, whose rules are DRY_RUN_ONLY
-    untested = [k for k in schema_keys() if not k.startswith("benchmarks.") and not word(k, tests)]
+    # benchmarks.targets: read only by the benchmarks summary (DRY_RUN_ONLY)
+    untested = [k for k in schema_keys() if not k.startswith("benchmarks.targets.") and not word(k, tests)]
     assert not untested, (f"schema keys no test or test config names (add a test that sets or checks "
                           f"each): {untested}")
 
