@@ -49,8 +49,8 @@ rule all:
         figure_targets(),
         scene_targets(),
         export_targets(),
-        # evaluated while the DAG is built: rebuild what was made from a deleted file
-        lambda wc: C.force_stale(config, workflow, logger, RUNS),
+        # a deleted row, final state or mesh is rebuilt with what was made from it
+        rebuild_targets(),
     default_target: True
 
 

@@ -281,14 +281,15 @@ RUN0 = "results/runs/baseline/linear_90/mesh0/l0_0.8_lR_0.9_p_1"
 ])
 def test_deleted_intermediate_is_rebuilt(tiny_run, deleted, rebuilt):
     """Snakemake alone keeps runs.parquet when a row is deleted (and the runs of a
-    deleted mesh); the Snakefile forces what was made from the missing file."""
+    deleted mesh); rule all lists rows, final states and meshes, so a missing one is
+    rebuilt with what was made from it."""
     work, cfgfile = tiny_run
     p = _smk(work, cfgfile, "-n")
     assert p.returncode == 0 and "Nothing to be done" in p.stdout + p.stderr, (p.stdout + p.stderr)[-2000:]
     (work / deleted).unlink()
     p = _smk(work, cfgfile, "-n")
     out = p.stdout + p.stderr
-    assert p.returncode == 0 and "is missing" in out and deleted in out, out[-3000:]
+    assert p.returncode == 0 and re.search(rf"Missing output files: .*{re.escape(deleted)}", out), out[-3000:]
     got = _jobs(out)
     assert {k: got.get(k) for k in rebuilt} == rebuilt, out[-3000:]
     p = _smk(work, cfgfile)                               # and the real run rebuilds it
@@ -341,3 +342,118 @@ def test_issue_case_5_deg_at_500_points():
     wide, _ = _resolution(base, 30.0)
     assert narrow["alpha_initial"] > wide["alpha_initial"] - 5      # the symptom: no smaller
     assert narrow["cut_resolved"] is False and wide["cut_resolved"] is True
+
+
+# ----------------------------------------------------------------------------- provenance
+
+def _package_copy(tmp_path):
+    from umbrella import provenance as PV
+
+    dst = tmp_path / "pkg"
+    shutil.copytree(PV.PACKAGE_DIR, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    return PV, dst
+
+
+def test_code_hash_is_of_content_not_mtimes(tmp_path):
+    """A copy (new mtimes) hashes alike; a one-byte edit whose mtime is restored does not;
+    figure and benchmark modules are not covered; the cached hash is this package's."""
+    PV, pkg = _package_copy(tmp_path)
+    assert PV.source_hash(pkg) == PV.source_hash() == PV.code_hash()
+    assert "run.py" in PV.covered_files(pkg) and "solvers.py" in PV.covered_files(pkg)
+    assert not any(f.startswith(("plots/", "bench")) or f == "scene_plots.py" for f in PV.covered_files(pkg))
+    target = pkg / "metrics.py"
+    st = target.stat()
+    target.write_bytes(target.read_bytes().replace(b"import", b"import ", 1))
+    os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert PV.source_hash(pkg) != PV.code_hash()
+    target.write_bytes(target.read_bytes().replace(b"import ", b"import", 1))
+    assert PV.source_hash(pkg) == PV.code_hash()
+    (pkg / "plots" / "draw.py").write_text("# a figure edit\n", encoding="utf-8")
+    assert PV.source_hash(pkg) == PV.code_hash()
+    (pkg / "new_model_part.py").write_text("X = 1\n", encoding="utf-8")   # a new module is covered
+    assert PV.source_hash(pkg) != PV.code_hash()
+
+
+def test_gather_rows_refuses_rows_of_another_config_or_code(tmp_path):
+    """Every row not made by what the study asks for is named (path and both hashes)."""
+    ok = dict(config_hash="c" * 12, code_hash="d" * 12)
+    paths = [_row_at(tmp_path, {"mesh": 0}, **ok), _row_at(tmp_path, {"mesh": 1}, **ok),
+             _row_at(tmp_path, {"mesh": 2}, config_hash="e" * 12, code_hash=ok["code_hash"]),
+             _row_at(tmp_path, {"mesh": 3}, config_hash=ok["config_hash"], code_hash="f" * 12)]
+    expect = dict(config_hash={"baseline": ok["config_hash"]}, code_hash=ok["code_hash"])
+    assert jobs.gather_rows(paths[:2], tmp_path / "runs.parquet", expect=expect) == 2
+    with pytest.raises(ValueError) as err:
+        jobs.gather_rows(paths, tmp_path / "runs2.parquet", expect=expect)
+    msg = str(err.value)
+    assert msg.startswith("2 of 4 run rows were made for another config or code")
+    assert f"mesh2/l0_0.8_lR_0.9_p_1.row.parquet (config_hash {'e' * 12}, asked {'c' * 12})" in msg
+    assert f"mesh3/l0_0.8_lR_0.9_p_1.row.parquet (code_hash {'f' * 12}, asked {'d' * 12})" in msg
+    assert "mesh0" not in msg and "--forcerun relax" in msg
+    assert not (tmp_path / "runs2.parquet").exists()
+    other_scene = dict(config_hash={"other": ok["config_hash"]}, code_hash=ok["code_hash"])
+    with pytest.raises(ValueError, match=r"(?s)4 of 4 run rows.*asked None"):
+        jobs.gather_rows(paths, tmp_path / "runs2.parquet", expect=other_scene)
+
+
+def _edit_tip_z(cfgfile, hi):
+    cfg = yaml.safe_load(cfgfile.read_text())
+    cfg["metrics"]["tip_z"] = [0.02, hi]
+    out = cfgfile.with_name(f"tiny_{hi}.yaml")
+    out.write_text(yaml.safe_dump(cfg))
+    return out
+
+
+@pytest.mark.parametrize("how", ["metadata_lost", "tree_copied"])
+def test_config_edit_reruns_without_snakemake_metadata(tiny_run, tmp_path, how):
+    """Issue 31: with .snakemake/ deleted, or results/ copied to a new directory, a config
+    edit said "Nothing to be done" and runs.parquet kept the old config's rows.  The
+    scene's provenance stamp is named by the config hash: a new file, so Snakemake itself
+    reruns the scene's runs; going back to the first config reruns them again (its stamp
+    was removed), and runs.parquet always holds the rows of the config that asked."""
+    src, cfgfile = tiny_run
+    work = tmp_path / "work"
+    if how == "metadata_lost":                                # the same tree, mtimes kept
+        shutil.copytree(src / "results", work / "results", copy_function=shutil.copy2)
+    else:                                                     # cp -r: new mtimes
+        shutil.copytree(src / "results", work / "results", copy_function=shutil.copy)
+    first = C.run_hash(C.load(ROOT / "config" / "config.yaml", yaml.safe_load(cfgfile.read_text())),
+                       "baseline")
+    for cfg, hi in ((_edit_tip_z(cfgfile, 0.31), 0.31), (cfgfile, 0.3)):
+        p = _smk(work, cfg, "-n")
+        out = p.stdout + p.stderr
+        assert p.returncode == 0 and _jobs(out).get("relax") == 2 and _jobs(out).get("gather_runs") == 1, \
+            out[-3000:]
+        p = _smk(work, cfg)
+        assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+        shutil.rmtree(work / ".snakemake")                    # lost before the next edit
+        runs = pd.read_parquet(work / "results" / "tables" / "runs.parquet")
+        want = C.run_hash(C.load(ROOT / "config" / "config.yaml", yaml.safe_load(cfg.read_text())), "baseline")
+        assert (want == first) == (hi == 0.3)
+        assert list(runs["config_hash"]) == [want, want]
+        assert runs["code_hash"].nunique() == 1
+        assert [f.name for f in (work / "results" / "provenance").iterdir()] == \
+            [f"baseline.{want}-{runs['code_hash'].iloc[0]}.json"]
+    p = _smk(work, cfgfile, "-n")
+    assert p.returncode == 0 and "Nothing to be done" in p.stdout + p.stderr, (p.stdout + p.stderr)[-2000:]
+
+
+def test_row_of_another_config_is_refused(tiny_run, tmp_path):
+    """A row of another config that Snakemake has no reason to rerun (written after the
+    stamp: an orphaned job, a copied file) stops gather_runs, which names it; no
+    runs.parquet is left, and deleting the row as told rebuilds a clean table."""
+    src, cfgfile = tiny_run
+    work = tmp_path / "work"
+    shutil.copytree(src / "results", work / "results")
+    row = work / f"{RUN0}.row.parquet"
+    t = pq.read_table(row).to_pylist()[0]
+    t["config_hash"] = "0" * 12
+    IO.atomic_write_parquet(row_table(t), row)
+    p = _smk(work, cfgfile)
+    out = p.stdout + p.stderr
+    assert p.returncode != 0 and f"{RUN0}.row.parquet (config_hash 000000000000, asked " in out, out[-3000:]
+    assert "1 of 2 run rows were made for another config" in out
+    assert not (work / "results" / "tables" / "runs.parquet").exists()
+    row.unlink()
+    p = _smk(work, cfgfile)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    assert pd.read_parquet(work / "results" / "tables" / "runs.parquet")["config_hash"].nunique() == 1

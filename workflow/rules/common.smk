@@ -9,6 +9,7 @@ import tempfile
 
 from snakemake.settings.types import DeploymentMethod
 from umbrella import paths as PATHS
+from umbrella.provenance import code_hash
 from umbrella.rulefuncs import JOB_RESOURCES, fixed_signature, lighter_gc
 
 RUNS = C.all_runs(config)
@@ -19,6 +20,14 @@ N_REPLICATES = C.max_replicates(config)
 # for every job.  All three parts, though one declared file would plan ~7 % faster
 # (docs/performance.md): a storage plugin stages only declared inputs.
 MESH_INPUT = {part: PATHS.mesh_output(part) for part in PATHS.MESH_PARTS}
+# what each scene's runs are asked with (written by tables.smk's provenance job): a stamp
+# named by the scene's config hash and the package's code hash, an input of each of its
+# runs and a target of `all`, so that a changed config or code reruns the scene's runs by
+# Snakemake's own rules (a new, missing file), even with .snakemake/ lost or results/
+# copied elsewhere (docs/robustness.md)
+CODE_HASH = code_hash()
+CONFIG_HASHES = {scene: C.run_hash(config, scene) for scene in dict.fromkeys(r["scene"] for r in RUNS)}
+PROVENANCE_FILES = {s: PATHS.provenance_file(s, h, CODE_HASH) for s, h in CONFIG_HASHES.items()}
 
 
 wildcard_constraints:
@@ -54,6 +63,16 @@ def relax_params(wc):
     return _RELAX_PARAMS[wc.scene]
 
 
+@fixed_signature  # called for every relaxation job
+def provenance_input(wc):
+    """The provenance stamp of the job's scene."""
+    return PROVENANCE_FILES[wc.scene]
+
+
+# a run's inputs: its cut mesh and its scene's provenance stamp
+RUN_INPUT = {**MESH_INPUT, "provenance": provenance_input}
+
+
 def run_files(kind, runs=None):
     """Output paths of the given runs ('row' or 'positions')."""
     return [PATHS.run_file(r, kind) for r in (RUNS if runs is None else runs)]
@@ -61,6 +80,15 @@ def run_files(kind, runs=None):
 
 def sweep_runs(name):
     return C.runs_of_sweep(config["sweeps"][name])
+
+
+def rebuild_targets():
+    """Every run's row and final state and every cut mesh, as targets of `all` (a
+    deleted one is rebuilt with everything made from it (Snakemake alone keeps
+    runs.parquet when a row it was made from is gone)), and the provenance stamps."""
+    meshes = [PATHS.mesh_files(dict(cut=c, angle=a, mesh=m)).values() for c, a, m in MESHES]
+    return [*run_files("row"), *run_files("positions"), *(f for m in meshes for f in m),
+            *PROVENANCE_FILES.values()]
 
 
 def export_targets():

@@ -7,7 +7,7 @@
 
 rule relax:
     input:
-        **MESH_INPUT,
+        **RUN_INPUT,
     output:
         row=PATHS.run_output("row"),
         positions=PATHS.run_output("positions"),

@@ -18,7 +18,7 @@ if TRAJECTORY_SCENES:
 
     rule relax_trajectory:
         input:
-            **MESH_INPUT,
+            **RUN_INPUT,
         output:
             row=PATHS.run_output("row"),
             positions=PATHS.run_output("positions"),

@@ -2,9 +2,28 @@
 
 
 localrules:
+    provenance,
     gather_runs,
     summary,
     closure_fit,
+
+
+# a scene's provenance stamp (common.smk): written when the scene's config hash or the
+# code hash is new; every run of the scene depends on it
+rule provenance:
+    output:
+        PATHS.provenance_output(),
+    wildcard_constraints:
+        stamp=r"[0-9a-f]{12}-[0-9a-f]{12}",
+    params:
+        config_hash=lambda wc: CONFIG_HASHES[wc.scene],
+        code_hash=CODE_HASH,
+    log:
+        "results/logs/provenance/{scene}.{stamp}.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/provenance.py"
 
 
 rule gather_runs:
@@ -12,6 +31,10 @@ rule gather_runs:
         rows=run_files("row"),
     output:
         "results/tables/runs.parquet",
+    params:
+        # what this invocation asks for: a row of another config or code is refused
+        config_hashes=CONFIG_HASHES,
+        code_hash=CODE_HASH,
     log:
         "results/logs/tables/runs.log",
     benchmark:

@@ -5,5 +5,7 @@ from umbrella.jobs import open_log
 with open_log(snakemake.log[0]) as log:  # noqa: F821
     from umbrella.jobs import gather_rows
 
-    n = gather_rows(snakemake.input.rows, snakemake.output[0])  # noqa: F821
+    n = gather_rows(snakemake.input.rows, snakemake.output[0],  # noqa: F821
+                    expect=dict(config_hash=dict(snakemake.params.config_hashes),  # noqa: F821
+                                code_hash=snakemake.params.code_hash))  # noqa: F821
     log(f"gathered {n} runs")

@@ -13,6 +13,7 @@ import time
 import traceback
 
 from .paths import mesh_prefix_of
+from .provenance import code_hash
 
 
 @contextlib.contextmanager
@@ -75,6 +76,7 @@ def relax_job(smk, log):
                          callback=recorder)
     row.update(key)
     row["config_hash"] = smk.params.config_hash
+    row["code_hash"] = code_hash()  # of the code this process imported
     log(f"{res.solver}: converged={res.success} ({res.message}); energy {res.energy:.6e}, "
         f"max|F| {res.max_force:.3e}, {res.wall_s:.2f}s; alpha ratio {row['alpha_ratio']:.4f}")
     if not res.success:
@@ -92,13 +94,37 @@ def relax_job(smk, log):
     atomic_write_parquet(row_table(row), smk.output.row)
 
 
-def gather_rows(paths, out_path):
+def write_provenance(path, scene, config_hash, code_hash_, log=None):
+    """Write a scene's provenance stamp (results/provenance/SCENE.CONFIG-CODE.json) and
+    remove the scene's older stamps, so that going back to an earlier config or code
+    makes its stamp new again (and reruns the scene's runs)."""
+    import json
+
+    from .meshio import atomic_path
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(json.dumps(dict(scene=scene, config_hash=config_hash, code_hash=code_hash_),
+                                        sort_keys=True) + "\n")
+    for old in path.parent.glob(f"{scene}.*.json"):
+        if old != path and old.name.count(".") == 2:
+            old.unlink(missing_ok=True)
+            if log is not None:
+                log(f"removed the older stamp {old}")
+    if log is not None:
+        log(f"scene {scene}: config hash {config_hash}, code hash {code_hash_}")
+
+
+def gather_rows(paths, out_path, expect=None):
     """Concatenate one-row run tables (same schema) into one Parquet file.
 
     Each file must hold exactly one row following the table contract
     (:func:`umbrella.tables.check_row`); a file whose path follows the run
     template (:func:`umbrella.config.parse_run_path`) must hold the run its path
     names, computed from the mesh now at that run's mesh path (``mesh_hash``).
+    ``expect``: what the study asks for, ``{"config_hash": {scene: hash},
+    "code_hash": hash}``; a row with another config hash for its scene or another
+    code hash is refused (all such rows are named, see :func:`stale_rows_error`).
     Nothing is written unless every row passes.
     """
     import pyarrow as pa
@@ -109,7 +135,7 @@ def gather_rows(paths, out_path):
     from .tables import RUN_KEY, arrow_schema, check_row, row_key
 
     want = arrow_schema()
-    tables, seen = [], {}
+    tables, seen, stale = [], {}, []
     for p in paths:
         try:
             t = pq.read_table(p)
@@ -137,10 +163,39 @@ def gather_rows(paths, out_path):
         if key in seen:
             raise ValueError(f"run tables {seen[key]} and {p} hold the same run {dict(zip(RUN_KEY, key))}")
         seen[key] = p
+        why = _unexpected(row, expect)
+        if why:
+            stale.append((p, why))
         tables.append(t.cast(want))
+    if stale:
+        raise ValueError(stale_rows_error(stale, len(tables)))
     table = pa.concat_tables(tables) if tables else want.empty_table()
     atomic_write_parquet(table, out_path)
     return table.num_rows
+
+
+def _unexpected(row, expect):
+    """Why ``row`` was not made by what ``expect`` asks for ('' when it was)."""
+    if not expect:
+        return ""
+    out = []
+    want = (expect.get("config_hash") or {}).get(row["scene"])
+    if "config_hash" in expect and row["config_hash"] != want:
+        out.append(f"config_hash {row['config_hash']}, asked {want}")
+    if "code_hash" in expect and row["code_hash"] != expect["code_hash"]:
+        out.append(f"code_hash {row['code_hash']}, asked {expect['code_hash']}")
+    return "; ".join(out)
+
+
+def stale_rows_error(stale, n_rows, show=5):
+    """The message naming rows made for another config or code than the study asks."""
+    named = "\n".join(f"  {p} ({why})" for p, why in stale[:show])
+    more = f"\n  ... and {len(stale) - show} more" if len(stale) > show else ""
+    files = " ".join(str(p) for p, _ in stale[:show]) + (" ..." if len(stale) > show else "")
+    return (f"{len(stale)} of {n_rows} run rows were made for another config or code than this study "
+            f"asks for (runs.parquet would mix them):\n{named}{more}\nRerun them: delete them "
+            f"(rm {files}) and run snakemake again, or rerun every relaxation with "
+            "`snakemake --cores 2 --forcerun relax` (add this run's --configfile/--directory)")
 
 
 def _stored_hash(points_path, key):

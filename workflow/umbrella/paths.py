@@ -9,6 +9,7 @@ module imports nothing, so the Snakefile and the relaxation job's client
     results/meshes/base/mesh{mesh}.{part}.parquet             uncut base mesh
     results/meshes/{cut}_{angle}/mesh{mesh}.{part}.parquet    cut mesh
     results/runs/<RUN>.{row,positions,frames}.parquet         one relaxation
+    results/provenance/{scene}.{config_hash}-{code_hash}.json what a scene's runs were asked with
     results/logs/runs/<RUN>.log, results/benchmarks/jobs/runs/<RUN>.tsv
 """
 
@@ -25,6 +26,10 @@ MESH = "{cut}_{angle}/mesh{mesh}"
 BASE_MESH = "base/mesh{mesh}"
 MESH_PARTS = ("points", "springs", "triangles")
 POINTS_SUFFIX = ".points.parquet"
+#: what a scene's runs were asked with, below results/provenance/: the run's config
+#: hash and the code hash (umbrella.provenance), so a changed config or code is a new
+#: file that every run of the scene depends on
+PROVENANCE = "{scene}.{stamp}"
 
 
 # ----------------------------------------------------------------------------- rule templates
@@ -42,6 +47,11 @@ def run_log(section="runs"):
 def run_benchmark():
     """Template of a run job's ``benchmark:`` TSV."""
     return f"{RESULTS}/benchmarks/jobs/runs/{RUN}.tsv"
+
+
+def provenance_output():
+    """Template of a scene's provenance stamp (wildcards scene, stamp)."""
+    return f"{RESULTS}/provenance/{PROVENANCE}.json"
 
 
 def mesh_output(part, base=False):
@@ -64,6 +74,11 @@ def run_file(key, kind):
 def run_log_file(key, section="runs"):
     """results/logs/... log of run ``key``."""
     return run_log(section).format(**key)
+
+
+def provenance_file(scene, config_hash, code_hash):
+    """results/provenance/... stamp of a scene's runs asked with these hashes."""
+    return provenance_output().format(scene=scene, stamp=f"{config_hash}-{code_hash}")
 
 
 def mesh_prefix(key):

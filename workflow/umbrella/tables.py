@@ -64,6 +64,8 @@ RUN_COLUMNS = {
     "alpha_ratio_wide_tips": ("float64", "", "alpha ratio with the tip interval metrics.tip_z_wide (Supp. S2b)"),
     "config_hash": ("string", "", "hash of every config value the run depends on"),
     "mesh_hash": ("string", "", "content hash of the cut mesh the run read (meshio.content_hash)"),
+    "code_hash": ("string", "", "content hash of the package source that computed the row "
+                  "(umbrella.provenance.code_hash)"),
     "version": ("string", "", "umbrella package version"),
 }
 
