@@ -232,3 +232,69 @@ def test_long_yaml_key_is_snakemakes_error(tmp_path):
     before the Snakefile and says 'not valid JSON or YAML' (docs/robustness.md)."""
     rc, out, written, _ = dry(tmp_path, f"sweeps:\n  {'s' * 5000}: {SWEEP}\n")
     assert rc != 0 and "not valid JSON or YAML" in out and written == []
+
+
+# ----------------------------------------------------------------------------- size and names
+
+def _huge_sweep(meshes=100):
+    """310 list values: 100 angles x 100 p x 100 lambda0 x 10 lambdaR x `meshes` (100) replicates."""
+    return {"cut": "linear", "angle": [1.0 + i for i in range(100)], "meshes": meshes,
+            "p": [0.5 + i / 100 for i in range(100)], "lambda0": [0.5 + i / 1000 for i in range(100)],
+            "lambdaR": [0.9 + i / 100 for i in range(10)]}
+
+
+def test_run_count_is_capped_before_expansion(tmp_path):
+    """Issue 31: 310 list values multiplying to 1e9 runs ended in a MemoryError at 2.7 GB;
+    now the product of the list lengths is refused, with the count and its cost, before
+    one run key is built (the allocation peak stays far below what 21,000 keys would take)."""
+    import tracemalloc
+
+    cfg = {"sweeps": {"huge": _huge_sweep()}}
+    assert C.sweep_size(cfg["sweeps"]["huge"]) == 10**9
+    tracemalloc.start()
+    try:
+        with pytest.raises(C.ConfigError) as err:
+            C.load(None, cfg)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20e6, peak
+    msg = str(err.value)
+    assert "1,000,000,000 runs (huge: 1,000,000,000" in msg and "max_runs = 20000" in msg
+    assert f"~{10**9 * C.DRY_RUN_S_PER_RUN / 60:,.0f} min" in msg
+    out = refused(tmp_path, json.dumps(cfg), "sweeps: the sweeps ask for 1,000,000,000 runs",
+                  "accepted: at most max_runs = 20000", name="huge.json")
+    assert "MemoryError" not in out
+
+
+def test_run_count_counts_shared_points_once():
+    """Two copies of one 12,000-run sweep ask for 24,000 grid points but 12,000 runs: accepted
+    (the cap is on runs); a third, disjoint sweep makes 24,000 runs, refused; max_runs raises
+    the cap, to the run."""
+    sw = {**_huge_sweep(meshes=1), "angle": [30.0, 60.0], "p": [1.0, 2.0, 3.0],
+          "lambdaR": [0.9 + i / 1000 for i in range(20)]}
+    assert C.sweep_size(sw) == 12_000
+    cfg = C.load(None, {"sweeps": {"a": dict(sw), "b": dict(sw)}})
+    assert len(C.all_runs(cfg)) == 12_000
+    three = {"sweeps": {"a": dict(sw), "b": dict(sw), "c": {**sw, "angle": [45.0, 75.0]}}}
+    with pytest.raises(C.ConfigError, match=r"36,000 runs \(a: 12,000, b: 12,000, c: 12,000; more than 20,000"):
+        C.load(None, copy_of(three))
+    assert len(C.all_runs(C.load(None, {**copy_of(three), "max_runs": 24_000}))) == 24_000
+    with pytest.raises(C.ConfigError, match="more than 23,999"):
+        C.load(None, {**copy_of(three), "max_runs": 23_999})
+
+
+def copy_of(cfg):
+    return json.loads(json.dumps(cfg))
+
+
+@pytest.mark.parametrize("section", ["sweeps", "scenes"])
+def test_names_are_matched_in_full(tmp_path, section):
+    """A name ending in a newline passed the schema's "^[A-Za-z0-9_]+$" (Python's `$`
+    matches before a final newline); names are now matched in full, as JSON Schema means."""
+    sweep = json.loads(json.dumps(yaml.safe_load(SWEEP)))
+    cfg = ({"sweeps": {"a\n": sweep}} if section == "sweeps"
+           else {"scenes": {"a\n": {}}, "sweeps": {"s": {**sweep, "scene": "a\n"}}})
+    refused(tmp_path, json.dumps(cfg), f"{section}: name 'a\\n' is not accepted", name="nl.json")
+    ok = json.loads(json.dumps(cfg).replace("a\\n", "a_1"))
+    C.load(None, ok)

@@ -301,6 +301,16 @@ properties:
         type: boolean
         default: false
 
+  max_runs:
+    description: >
+      the most relaxations the sweeps may ask for (all sweeps, shared points once); a larger
+      study is refused before anything is expanded, with its size and cost.  A dry run costs
+      Snakemake ~3 ms and ~20 kB per run (40,000 runs: 116 s, 820 MB), so raise it knowingly
+    type: integer
+    minimum: 1
+    maximum: 10000000
+    default: 20000
+
   workdir:
     description: >
       directory (relative to where snakemake is started, or absolute) that holds this study's

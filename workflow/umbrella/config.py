@@ -251,15 +251,32 @@ def _check_finite(node, parts=()):
                           "finite numbers")
 
 
+def _full_pattern(validator, pattern, instance, schema):
+    """``pattern`` as JSON Schema (ECMA-262) means it: a final ``$`` is the end of the
+    string.  Python's ``re.search`` lets ``$`` match before a trailing newline, which let
+    the sweep name 'a\\n' through; here a final ``$`` is ``\\Z``."""
+    import re
+
+    import jsonschema
+
+    if not validator.is_type(instance, "string"):
+        return
+    rx = pattern[:-1] + r"\Z" if pattern.endswith("$") and not pattern.endswith(r"\$") else pattern
+    if not re.search(rx, instance):
+        yield jsonschema.ValidationError(f"{instance!r} does not match {pattern!r}")
+
+
 def _validator_class():
     """Draft 2020-12 with a strict ``integer``: 2000.0 is refused (it would reach
-    ``range()`` and numpy sizes as a float), booleans too."""
+    ``range()`` and numpy sizes as a float), booleans too; ``pattern`` anchored as
+    ECMA-262 anchors it (:func:`_full_pattern`)."""
     import jsonschema
 
     base = jsonschema.Draft202012Validator
     checker = base.TYPE_CHECKER.redefine(
         "integer", lambda _c, x: isinstance(x, int) and not isinstance(x, bool))
-    return jsonschema.validators.extend(base, type_checker=checker)
+    return jsonschema.validators.extend(base, validators={"pattern": _full_pattern},
+                                        type_checker=checker)
 
 
 def _check_path_spelling(cfg):
@@ -324,6 +341,54 @@ def _dedup_sweep_values(cfg, notes):
                     continue
                 kept.append(v)
             sw[key] = kept
+
+
+# what a run costs Snakemake in a dry run (docs/performance.md: 40,000 runs took 116 s, 820 MB)
+DRY_RUN_S_PER_RUN = 3e-3
+DRY_RUN_MB_PER_RUN = 0.02
+
+
+def sweep_size(sw):
+    """Runs of one sweep's grid (an uncut sweep has one angle), before shared points are merged."""
+    cuts = sweep_cuts(sw)
+    angles = sum(1 if c == "none" else len(sw["angle"]) for c in cuts)
+    return angles * sw["meshes"] * len(sw["p"]) * len(sw["lambda0"]) * len(sw["lambdaR"])
+
+
+def _sweep_keys(sw):
+    """Run keys of one sweep as tuples, one at a time (:func:`runs_of_sweep`'s keys)."""
+    ps, l0s, lRs = ([fmt(v) for v in sw[k]] for k in ("p", "lambda0", "lambdaR"))
+    for cut in sweep_cuts(sw):
+        for angle in (["0"] if cut == "none" else [fmt(a) for a in sw["angle"]]):
+            for key in itertools.product(range(sw["meshes"]), ps, l0s, lRs):
+                yield (sw["scene"], cut, angle) + key
+
+
+def _check_run_count(cfg):
+    """Refuse a study of more than ``max_runs`` relaxations before anything is expanded:
+    the grid sizes are products of list lengths; only when their sum passes the cap are
+    the shared points counted, one key at a time, stopping one past the cap."""
+    cap = cfg["max_runs"]
+    sizes = {name: sweep_size(sw) for name, sw in cfg["sweeps"].items()}
+    total = sum(sizes.values())
+    if total <= cap:
+        return
+    seen = set()
+    for sw in cfg["sweeps"].values():
+        for key in _sweep_keys(sw):
+            seen.add(key)
+            if len(seen) > cap:
+                break
+        if len(seen) > cap:
+            break
+    else:
+        return
+    per = ", ".join(f"{name}: {n:,}" for name, n in sorted(sizes.items(), key=lambda kv: -kv[1])[:5])
+    raise ConfigError(
+        f"sweeps: the sweeps ask for {total:,} runs ({per}{', ...' if len(sizes) > 5 else ''}; "
+        f"more than {cap:,} once shared points are merged); a dry run alone would take Snakemake "
+        f"~{total * DRY_RUN_S_PER_RUN / 60:,.0f} min and ~{total * DRY_RUN_MB_PER_RUN / 1024:,.1f} GB; "
+        f"accepted: at most max_runs = {cap} runs (shorten the lists, or raise max_runs)")
 
 
 # the cut each figure section draws (the schema's descriptions): a sweep whose
@@ -430,6 +495,7 @@ def validate(cfg, notes=None):
     _check_path_spelling(cfg)
     _check_names(cfg)
     _dedup_sweep_values(cfg, notes)
+    _check_run_count(cfg)
     _check_figures(cfg)
     _check_outline(cfg["geometry"])
     # a scene carries only the settings of the effects it uses, so that a
