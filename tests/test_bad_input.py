@@ -241,6 +241,70 @@ def test_bad_outline_csv_is_refused(tmp_path, name):
     assert "surface (outer|inner), r, z" in msg
 
 
+def _outline_rows(path, swap=False, z_to=1.0, z_from=0.0, duplicate=False, bom=False):
+    """The Clytia outline (scale 0.5) as CSV, edited the ways of issue 31."""
+    rows = ["surface,r,z"]
+    for s in ("outer", "inner"):
+        pr = clytia_profile(s)
+        label = {"outer": "inner", "inner": "outer"}[s] if swap else s
+        zs = np.linspace(z_from * pr.z_apex, z_to * pr.z_apex, 30)
+        for z in zs:
+            rows.append(f"{label},{0.5 * float(pr.r(z))},{0.5 * z}")
+        if duplicate:
+            rows.append(f"{label},{0.5 * float(pr.r(zs[3])) + 1.0},{0.5 * zs[3]}")
+    path.write_text(("\ufeff" if bom else "") + "\n".join(rows) + "\n", encoding="utf-8")
+    return path
+
+
+_OUT, _IN = clytia_profile("outer"), clytia_profile("inner")
+_HALF_Z = 0.5 * 0.5 * _OUT.z_apex                    # the outer surface's half height (scale 0.5)
+OUTLINE_CASES = {
+    "swapped": (dict(swap=True), f"the inner surface's apex (z = {0.5 * _OUT.z_apex:g}) is above the "
+                                 f"outer one's (z = {0.5 * _IN.z_apex:g})", "are the two swapped?"),
+    "lower_half": (dict(z_to=0.5), f"outer surface: its highest point (z = {_HALF_Z:g}) has "
+                                   f"r = {0.5 * float(_OUT.r(2 * _HALF_Z)):g}", "does not reach the apex"),
+    "upper_half": (dict(z_from=0.5), f"outer surface: its lowest point is at z = {_HALF_Z:g}, 50% of its",
+                   "does not start at the rim (z = 0)"),
+    "duplicate_z": (dict(duplicate=True), "outer surface: z = ", "is given twice (its points 4 and 31",
+                    "one radius per height"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(OUTLINE_CASES))
+def test_outline_shape_is_checked(tmp_path, name):
+    """Issue 31: swapped surfaces were classed proper instead of under, the lower half alone
+    gave NaN metrics or alpha_initial 139.9 deg for a 30 deg cut; duplicate heights passed."""
+    edit, *needles = OUTLINE_CASES[name]
+    refused(_outline_cfg(_outline_rows(tmp_path / f"{name}.csv", **edit)), "geometry.outline", *needles)
+
+
+def test_inner_outside_outer_below_the_apex_is_refused(tmp_path):
+    """Apexes in order, but the inner surface wider than the outer one near the rim."""
+    path = _outline_rows(tmp_path / "wide.csv")
+    text = path.read_text().splitlines()
+    out = [text[0]] + [ln for ln in text[1:] if ln.startswith("outer")]
+    for ln in text[1:]:
+        if ln.startswith("inner"):
+            _, r, z = ln.split(",")
+            out.append(f"inner,{float(r) * 1.2},{z}")
+    path.write_text("\n".join(out) + "\n")
+    refused(_outline_cfg(path), "geometry.outline", "the inner surface (r = ", "is outside the outer one",
+            "are the two swapped?")
+
+
+def test_outline_with_bom_is_read(tmp_path):
+    """A UTF-8 byte-order mark (Excel's CSV) gave "missing columns ['surface']"; it is read,
+    and the fit is the one of the same file without it."""
+    from umbrella.geometry import profiles
+
+    plain = C.validate(_outline_cfg(_outline_rows(tmp_path / "plain.csv")))["geometry"]
+    bom = C.validate(_outline_cfg(_outline_rows(tmp_path / "bom.csv", bom=True)))["geometry"]
+    assert (tmp_path / "bom.csv").read_bytes()[:3] == b"\xef\xbb\xbf"
+    a, b = profiles(plain), profiles(bom)
+    for s in ("outer", "inner"):
+        np.testing.assert_array_equal(a[s].poly.coef, b[s].poly.coef)
+
+
 def test_missing_outline_file_is_refused(tmp_path):
     refused(_outline_cfg(tmp_path / "nope.csv"), "geometry.outline", "not found", "null")
 

@@ -440,14 +440,72 @@ def _check_outline(geometry):
         raise ConfigError(f"geometry.outline: file {path!r} not found; accepted values: null "
                           "(built-in Clytia outline) or a CSV file with columns surface "
                           "(outer|inner), r, z")
-    from .geometry import profiles
+    from .geometry import load_outline, profiles
 
     try:
-        profiles(geometry)
-    except (ValueError, OSError, csv.Error) as err:
+        profs = profiles(geometry)      # counts, signs and the fit first
+        _check_outline_points(load_outline(path), path)
+        _check_enclosure(profs, path)
+    except (ValueError, OSError, csv.Error, UnicodeDecodeError) as err:
         raise ConfigError(f"geometry.outline: {err}; accepted values: null or a CSV file with "
                           "columns surface (outer|inner), r, z and enough points per surface "
                           f"for a degree-{geometry['degree']} fit") from None
+
+
+# how far an outline may miss its own apex and rim (fractions of its widest radius, height)
+OUTLINE_TOL = 0.05
+
+
+def _check_outline_points(pts, path):
+    """Each surface is one meridian r(z) from the rim (z ~ 0) to the apex (r ~ 0 at its
+    highest point): one point per height.  An outline of the lower half only (its top point
+    far from the axis) was fitted as if its top were the apex."""
+    import numpy as np
+
+    for s, rz in pts.items():
+        arr = np.array(rz, dtype=float).reshape(-1, 2)
+        if len(arr) == 0:
+            continue                    # fit_profile says how many points it needs
+        r, z = arr[:, 0], arr[:, 1]
+        where = f"outline {path}, {s} surface"
+        uz, first, counts = np.unique(z, return_index=True, return_counts=True)
+        if (counts > 1).any():
+            dup = uz[counts > 1][0]
+            i, j = np.flatnonzero(z == dup)[:2]
+            raise ValueError(f"{where}: z = {dup:g} is given twice (its points {i + 1} and {j + 1}, "
+                             f"r {r[i]:g} and {r[j]:g}); a meridian has one radius per height")
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(z))):
+            continue                    # fit_profile names it
+        top, r_max = int(np.argmax(z)), float(r.max())
+        if r[top] > OUTLINE_TOL * r_max:
+            raise ValueError(f"{where}: its highest point (z = {z[top]:g}) has r = {r[top]:g}, "
+                             f"{r[top] / r_max:.0%} of its widest radius {r_max:g}: the outline does "
+                             "not reach the apex (r = 0 at the top; e.g. only its lower half is given)")
+        if z.min() > OUTLINE_TOL * z[top]:
+            raise ValueError(f"{where}: its lowest point is at z = {z.min():g}, "
+                             f"{z.min() / z[top]:.0%} of its height: the outline does not start at "
+                             "the rim (z = 0)")
+
+
+def _check_enclosure(profs, path):
+    """The exumbrella (outer) encloses the subumbrella (inner): its apex is higher and its
+    radius at least as large at every height of the inner surface (swapped surfaces were
+    classed proper instead of under)."""
+    import numpy as np
+
+    out, inn = profs["outer"], profs["inner"]
+    tol = 1e-3 * max(out.r_max, inn.r_max)
+    if inn.z_apex > out.z_apex:
+        raise ValueError(f"outline {path}: the inner surface's apex (z = {inn.z_apex:g}) is above the "
+                         f"outer one's (z = {out.z_apex:g}); the outer (exumbrella) surface must "
+                         "enclose the inner (subumbrella) one -- are the two swapped?")
+    z = np.linspace(0.0, inn.z_apex, 2001)
+    gap = out.r(z) - inn.r(z)
+    k = int(np.argmin(gap))
+    if gap[k] < -tol:
+        raise ValueError(f"outline {path}: at z = {z[k]:.4g} the inner surface (r = {inn.r(z[k]):.4g}) "
+                         f"is outside the outer one (r = {out.r(z[k]):.4g}); the outer (exumbrella) "
+                         "surface must enclose the inner (subumbrella) one -- are the two swapped?")
 
 
 def validate(cfg, notes=None):

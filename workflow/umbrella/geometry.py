@@ -170,7 +170,7 @@ def load_outline(path) -> dict[str, Profile]:
     import csv
 
     pts: dict[str, list[tuple[float, float]]] = {s: [] for s in SURFACES}
-    with open(path, newline="") as fh:
+    with open(path, newline="", encoding="utf-8-sig") as fh:  # utf-8-sig: a BOM is no part of 'surface'
         reader = csv.DictReader(fh)
         missing = {"surface", "r", "z"} - set(reader.fieldnames or [])
         if missing:
