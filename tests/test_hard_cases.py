@@ -188,8 +188,9 @@ def test_extreme_cut_angles(base200, cut, alpha0):
         return
     row, res, _ = run_case(mesh, 0.825, 0.975, 1.0, known_nan=RIM_NAN)
     assert res.success, res.message
-    if alpha0 == 330.0:
-        assert row["closure_class"] in ("under", "proper", "over", "undefined")
+    if alpha0 == 330.0:   # 30 deg of material left at 200 points: about the angle bound
+        assert row["closure_class"] in (("under", "proper", "over") if row["cut_resolved"]
+                                        else ("unresolved", "undefined"))
 
 
 @pytest.mark.parametrize("cut,alpha0", [("linear", 340.0), ("spiral", 345.0)])

@@ -457,3 +457,105 @@ def test_row_of_another_config_is_refused(tiny_run, tmp_path):
     p = _smk(work, cfgfile)
     assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
     assert pd.read_parquet(work / "results" / "tables" / "runs.parquet")["config_hash"].nunique() == 1
+
+
+# ----------------------------------------------------------------------------- unresolved cuts
+
+def test_material_left_by_a_wide_cut_must_be_resolved_too():
+    """The bound applies to the wedge left as much as to the wedge cut away."""
+    bound = MX.angle_bound_deg(10.0, 200.0)                      # 11.46 deg
+    assert MX.cut_resolved(360.0 - 1.5 * bound, 360.0 - 1.5 * bound, 10.0, 200.0)
+    assert not MX.cut_resolved(360.0 - 0.5 * bound, 360.0 - 0.5 * bound, 10.0, 200.0)
+    assert MX.cut_resolved(1.5 * bound, 1.5 * bound, 10.0, 200.0)   # symmetric in the two wedges
+    assert not MX.cut_resolved(0.5 * bound, 0.5 * bound, 10.0, 200.0)
+
+
+def test_issue_case_350_deg_at_200_points():
+    """Issue 31: a 350 deg cut at 200 points (exact faces: alpha_initial = alpha0 exactly)
+    leaves 10 deg of material, 62 points, and was marked resolved; it is unresolved and has
+    no closure class now, while 300 deg (60 deg left) keeps its class."""
+    from umbrella.geometry import profiles
+    from umbrella.mesh import build_base_mesh
+
+    P = profiles(None)
+    base = build_base_mesh(P, 200, 20251213, 0)
+    out = {}
+    for angle in (350.0, 300.0):
+        cut = apply_cut(base, "linear", angle, cut_faces="exact", profiles=P)
+        h = MX.mesh_spacing(cut)
+        row = MX.compute(cut["points"], cut["points"][["x", "y", "z"]].to_numpy(), "linear", angle,
+                         R=cut["meta"]["R"], tip_z=(0.02, 0.2), spacing=h)
+        assert row["alpha_initial"] == pytest.approx(angle, abs=1e-6)  # measured = alpha0: only the
+        out[angle] = (row, MX.angle_bound_deg(h, 200.0))              # material term can refuse it
+    (wide, bound), (ok, _) = out[350.0], out[300.0]
+    assert 360.0 - 350.0 < bound < 60.0
+    assert wide["cut_resolved"] is False and wide["closure_class"] == "unresolved"
+    assert ok["cut_resolved"] is True and ok["closure_class"] in ("under", "proper", "over")
+
+
+def _runs_with_unresolved():
+    base = {k: None for k in RUN_COLUMNS}
+    rows = []
+    for mesh, (cls, ratio) in enumerate([("under", 0.30), ("under", 0.50), (MX.UNRESOLVED, 0.90)]):
+        rows.append({**base, **KEY, "mesh": mesh, "solver": "newton", "converged": True,
+                     "closure_class": cls, "cut_resolved": cls != MX.UNRESOLVED, "alpha_ratio": ratio,
+                     "alpha_initial": 30.0, "c1_measured": 1.0, "c2_measured": 2.0})
+    other = {**rows[0], "angle": 90.0, "alpha_initial": 90.0, "closure_class": MX.UNRESOLVED,
+             "cut_resolved": False, "alpha_ratio": 0.7}
+    return pd.DataFrame(rows + [other])
+
+
+def test_unresolved_rows_are_left_out_of_summaries_and_fits():
+    """The unresolved row (alpha ratio 0.9) would move the mean 0.4 -> 0.567; it is left out
+    and counted in n_unresolved; a point with only unresolved rows has no statistics; the
+    closure fit sees only the resolved rows."""
+    from umbrella.fit import series_points
+
+    runs = _runs_with_unresolved()
+    s = summarise(runs).set_index("angle")
+    assert s.loc[30.0, "alpha_ratio_mean"] == pytest.approx(0.4)
+    assert s.loc[30.0, "alpha_ratio_std"] == pytest.approx(np.std([0.3, 0.5], ddof=1))
+    assert (s.loc[30.0, "n"], s.loc[30.0, "n_converged"], s.loc[30.0, "n_unresolved"]) == (3, 3, 1)
+    assert np.isnan(s.loc[90.0, "alpha_ratio_mean"]) and s.loc[90.0, "n_unresolved"] == 1
+    keys = [_key_strings(mesh=m) for m in range(3)] + [_key_strings(angle=90.0)]
+    pts = series_points(runs, keys)
+    assert sorted(pts["alpha_ratio"]) == [0.3, 0.5]
+
+
+def test_unresolved_points_are_marked_in_the_figures(tmp_path):
+    """Phase diagram: the mixed cell shows its resolved mean with a dagger, the all-unresolved
+    cell 'unres.', and the legend says why; the closure-law panel counts what it leaves out."""
+    from umbrella.plots import draw as D
+
+    runs = _runs_with_unresolved()
+    summ = summarise(runs.assign(angle=30.0, lambda0=np.where(runs["angle"] == 90.0, 0.85, 0.8)))
+    fig = D.fig_heatmap(summ, "alpha_ratio", band=(-0.1, 0.1), title="t")
+    texts = [t.get_text() for t in fig.axes[0].texts]
+    assert "unres." in texts and any(t.endswith(D.UNRESOLVED_MARK) and t.startswith("0.4") for t in texts)
+    labels = [t.get_text() for lg in fig.legends for t in lg.get_texts()]
+    assert any("the mesh does not resolve the cut" in lab for lab in labels), labels
+    fig.savefig(tmp_path / "phase.png", dpi=80)
+    law = D.fig_closure_law(runs, None, title="t")
+    assert any("2 run(s) with the cut unresolved: not shown" in t.get_text() for t in law.axes[0].texts)
+    plain = D.fig_heatmap(summarise(runs[runs["closure_class"] != MX.UNRESOLVED]), "alpha_ratio", title="t")
+    assert not any(D.UNRESOLVED_MARK in t.get_text() or t.get_text() == "unres." for t in plain.axes[0].texts)
+
+
+def test_unresolved_cut_is_warned_in_the_job_log(tmp_path, small_base):
+    """A 10 deg cut at 400 points (bound ~29 deg): the job's log says so and the row is unresolved."""
+    from types import SimpleNamespace as NS
+
+    cut = apply_cut(small_base, "linear", 10.0)
+    IO.save_mesh(cut, tmp_path / "mesh0")
+    out = NS(row=str(tmp_path / "r.row.parquet"), positions=str(tmp_path / "r.positions.parquet"))
+    smk = NS(input=NS(points=str(tmp_path / "mesh0.points.parquet")), output=out,
+             wildcards=NS(scene="baseline", cut="linear", angle="10", mesh="0", lambda0="0.9",
+                          lambdaR="0.95", p="1"),
+             params=NS(scene={}, relax={"solver": "newton"}, metrics={"tip_z": [0.02, 0.3]}, config_hash="x"))
+    with jobs.open_log(tmp_path / "job.log") as log:
+        jobs.relax_job(smk, log)
+    row = pd.read_parquet(out.row).iloc[0]
+    assert row["closure_class"] == "unresolved" and not row["cut_resolved"] and row["converged"]
+    text = (tmp_path / "job.log").read_text()
+    assert "WARNING: the mesh does not resolve the cut (alpha0 10 deg" in text
+    assert "closure_class unresolved" in text

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tables import FIT_COLUMNS, RUN_KEY
+from .tables import FIT_COLUMNS, RUN_KEY, usable
 
 
 def closure_law(beta, c1, c2):
@@ -46,7 +46,8 @@ def fit_paper(beta, closure):
 
 
 def series_points(runs, keys):
-    """Rows of ``runs`` belonging to the run keys of a sweep (converged only)."""
+    """Rows of ``runs`` belonging to the run keys of a sweep (converged, the cut resolved:
+    :func:`umbrella.tables.usable`)."""
     import pandas as pd
 
     if not keys:
@@ -56,7 +57,7 @@ def series_points(runs, keys):
         k[c] = k[c].astype(float)
     k["mesh"] = k["mesh"].astype(int)
     merged = runs.merge(k, on=list(RUN_KEY), how="inner")
-    return merged[merged["converged"] & np.isfinite(merged["alpha_ratio"])]
+    return merged[usable(merged) & np.isfinite(merged["alpha_ratio"])]
 
 
 def fit_table(runs, keys):

@@ -81,6 +81,11 @@ def relax_job(smk, log):
         f"max|F| {res.max_force:.3e}, {res.wall_s:.2f}s; alpha ratio {row['alpha_ratio']:.4f}")
     if not res.success:
         log(f"WARNING: not converged: {res.message}")
+    if row.get("cut_resolved") is False:
+        log(f"WARNING: the mesh does not resolve the cut (alpha0 {key['angle']:g} deg, measured "
+            f"alpha_initial {row['alpha_initial']:.1f} deg, {row['n_points']} points; "
+            "umbrella.metrics.cut_resolved): closure_class unresolved, left out of summaries, "
+            "fits and phase diagrams")
     pos = pd.DataFrame({"id": mesh["points"]["id"].to_numpy(), "x": res.x[:, 0], "y": res.x[:, 1],
                         "z": res.x[:, 2]})
     atomic_write_parquet(pos, smk.output.positions)

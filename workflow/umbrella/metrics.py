@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cuts import side_of_bisector
+from .tables import UNRESOLVED
 
 SURFACES = ("outer", "inner")
 
@@ -186,11 +187,13 @@ def angle_bound_deg(spacing, r_tip):
 
 
 def cut_resolved(alpha0_deg, alpha_initial_deg, spacing, r_tip):
-    """The mesh resolves the cut: the cut is wider than :func:`angle_bound_deg` and its
-    measured initial angle is within that bound of alpha0 (a 5 deg cut at 500 points
-    per surface measured 47.9 deg)."""
+    """The mesh resolves the cut: the cut, and the material it leaves (360 - alpha0),
+    are both wider than :func:`angle_bound_deg`, and its measured initial angle is within
+    that bound of alpha0 (a 5 deg cut at 500 points per surface measured 47.9 deg; a 350 deg
+    cut at 200 points leaves 10 deg of material, a few points wide at the tips)."""
     bound = angle_bound_deg(spacing, r_tip)
-    return bool(alpha0_deg > bound and abs(alpha_initial_deg - alpha0_deg) <= bound)
+    return bool(alpha0_deg > bound and 360.0 - alpha0_deg > bound
+                and abs(alpha_initial_deg - alpha0_deg) <= bound)
 
 
 def closure_class(alpha_ratio, proper_band=(-0.1, 0.1)):
@@ -259,6 +262,8 @@ def compute(points, x_final, cut, alpha0_deg, pitch_deg=45.0, core=0.1, R=None,
             tips = np.concatenate([np.r_[sets[s]["left"], sets[s]["right"]] for s in SURFACES])
             r_tip = float(np.mean(np.hypot(x0[tips, 0], x0[tips, 1])))
             row["cut_resolved"] = cut_resolved(alpha0_deg, row["alpha_initial"], spacing, r_tip)
+            if not row["cut_resolved"]:     # its alpha ratio measures the mesh, not the closure
+                row["closure_class"] = UNRESOLVED
     # physical meaning of the closure-law constants: c2 = rho (final rim
     # radius), c1 = k R - rho with k the rim material's circumferential stretch
     rim_r0 = float(np.mean([m0[s]["radius_rim"] for s in SURFACES]))

@@ -392,13 +392,16 @@ def fig_compare_states(mesh, states, rows, labels, pinned=None, title=""):
 
 
 def _grid_mean(rows, value="alpha_ratio"):
-    """Mean over meshes of converged runs per (lambda0, lambdaR): DataFrame for plots.draw_heatmap."""
+    """Mean over meshes of converged runs whose cut is resolved (umbrella.tables.usable) per
+    (lambda0, lambdaR): DataFrame for plots.draw_heatmap."""
     import pandas as pd
+
+    from .tables import usable
 
     if rows is None or not len(rows):
         return pd.DataFrame(columns=["lambda0", "lambdaR", value, "converged"])
     r = rows.copy()
-    r[value] = np.where(r["converged"].astype(bool), r[value].astype(float), np.nan)
+    r[value] = np.where(usable(r), r[value].astype(float), np.nan)
     g = r.groupby(["lambda0", "lambdaR"], as_index=False)[value].mean()
     g["converged"] = np.isfinite(g[value])
     return g

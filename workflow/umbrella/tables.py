@@ -52,10 +52,11 @@ RUN_COLUMNS = {
     "radius_widest_ratio_outer": ("float64", "", "widest radius ratio, exumbrella"),
     "radius_widest_ratio_inner": ("float64", "", "widest radius ratio, subumbrella"),
     "closure_class": ("string", "", "under | proper | over (alpha_ratio vs metrics.proper_band); uncut; "
-                      "undefined (no metrics); unconverged (solver did not converge: no class)"),
-    "cut_resolved": ("bool", "", "the mesh resolves the cut: alpha0 and |alpha_initial - alpha0| within "
-                     "the angle bound 4 h/r_tip deg (h median surface spring length, r_tip mean tip "
-                     "radius); true when uncut"),
+                      "undefined (no metrics); unconverged (solver did not converge: no class); "
+                      "unresolved (cut_resolved false: no class)"),
+    "cut_resolved": ("bool", "", "the mesh resolves the cut: alpha0, the material left 360 - alpha0 and "
+                     "|alpha_initial - alpha0| within the angle bound 4 h/r_tip deg (h median surface "
+                     "spring length, r_tip mean tip radius); true when uncut"),
     "rim_radius_initial": ("float64", "length", "rim radius R before relaxation"),
     "rim_radius_final": ("float64", "length", "rim radius rho after relaxation (c2's meaning)"),
     "rim_stretch": ("float64", "", "circumferential stretch k of the rim material"),
@@ -72,6 +73,17 @@ RUN_COLUMNS = {
 # closure_class of a row whose solver did not converge: its last state is no
 # equilibrium, so it is not classed (and summaries use converged rows only)
 UNCONVERGED = "unconverged"
+# closure_class of a row whose mesh does not resolve its cut (cut_resolved false): its
+# alpha ratio measures the discretisation, so summaries, fits and phase diagrams leave it out
+UNRESOLVED = "unresolved"
+
+
+def usable(runs):
+    """Mask of the rows whose metrics count: converged and the cut resolved (pandas)."""
+    ok = runs["converged"].astype(bool)
+    if "closure_class" in runs:
+        ok = ok & (runs["closure_class"] != UNRESOLVED)
+    return ok
 
 
 def settle_row(row: dict) -> dict:
@@ -130,7 +142,7 @@ def summary_columns():
     cols = list(SUMMARY_KEYS)
     for s in SUMMARY_STATS:
         cols += [f"{s}_mean", f"{s}_std"]
-    return cols + ["n", "n_converged"]
+    return cols + ["n", "n_converged", "n_unresolved"]
 
 
 def _arrow_type(dtype):
@@ -174,21 +186,22 @@ def markdown_table(columns=RUN_COLUMNS):
 def summarise(runs):
     """summary.parquet from runs (pandas): mean, std (ddof=1), n per parameter point.
 
-    Only converged rows enter the statistics; ``n_converged`` and ``n`` say how
-    many rows there were.
+    Only converged rows whose cut the mesh resolves (:func:`usable`) enter the
+    statistics; ``n``, ``n_converged`` and ``n_unresolved`` say how many rows there were.
     """
     import pandas as pd
 
     keys = list(SUMMARY_KEYS)
-    ok = runs[runs["converged"]]
+    ok = runs[usable(runs)]
     g = ok.groupby(keys, dropna=False)
     stats = g[list(SUMMARY_STATS)].agg(["mean", "std"])
     stats.columns = [f"{a}_{b}" for a, b in stats.columns]
-    counts = runs.groupby(keys, dropna=False).agg(n=("converged", "size"),
-                                                  n_converged=("converged", "sum"))
+    unresolved = (runs["closure_class"] == UNRESOLVED) if "closure_class" in runs else False
+    counts = runs.assign(_unresolved=unresolved).groupby(keys, dropna=False).agg(
+        n=("converged", "size"), n_converged=("converged", "sum"), n_unresolved=("_unresolved", "sum"))
     out = counts.join(stats, how="left").reset_index()
-    out["n_converged"] = out["n_converged"].astype("int64")
-    out["n"] = out["n"].astype("int64")
+    for c in ("n", "n_converged", "n_unresolved"):
+        out[c] = out[c].astype("int64")
     return out[summary_columns()].sort_values(keys).reset_index(drop=True) if len(out) else \
         pd.DataFrame(columns=summary_columns())
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import paths
 from ..config import fmt, runs_of_sweep, sweep_cuts
-from ..tables import RUN_KEY
+from ..tables import RUN_KEY, UNRESOLVED, usable
 
 MESH_PARTS = paths.MESH_PARTS
 
@@ -147,11 +147,26 @@ def sweep_summary(runs, keys):
 
 
 def valid(df, col):
-    """Values of ``col`` with non-converged rows set to NaN."""
+    """Values of ``col`` with non-converged rows, and rows whose cut the mesh does not
+    resolve (closure_class unresolved), set to NaN."""
     v = df[col].astype(float).to_numpy().copy()
     if "converged" in df:
-        v[~df["converged"].astype(bool).to_numpy()] = np.nan
+        v[~usable(df).to_numpy()] = np.nan
     return v
+
+
+def missing_reason(row):
+    """Why a run row has no value in a figure: 'cut unresolved', 'not converged' or 'no value'."""
+    if row is None:
+        return "no value"
+    if row.get("closure_class") == UNRESOLVED:
+        return "cut unresolved"
+    return "not converged" if row.get("converged") is not None and not bool(row.get("converged")) else "no value"
+
+
+def n_unresolved(df):
+    """Rows of a runs table whose closure_class is unresolved."""
+    return int((df["closure_class"] == UNRESOLVED).sum()) if "closure_class" in df else 0
 
 
 def grid_table(df, value):
@@ -252,8 +267,9 @@ def spring_strains(mesh, x_final, rest):
 
 
 def closure_points(rows):
-    """(beta [rad], closure 1 - alpha ratio, converged mask) of the rows."""
-    ok = rows["converged"].astype(bool).to_numpy() & np.isfinite(rows["alpha_ratio"].to_numpy(float))
+    """(beta [rad], closure 1 - alpha ratio, mask of the rows shown: converged, the cut
+    resolved) of the rows."""
+    ok = usable(rows).to_numpy() & np.isfinite(rows["alpha_ratio"].to_numpy(float))
     beta = 2 * np.pi - np.radians(rows["alpha_initial"].to_numpy(float))
     return beta[ok], 1.0 - rows["alpha_ratio"].to_numpy(float)[ok], ok
 

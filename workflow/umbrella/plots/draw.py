@@ -37,6 +37,7 @@ from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from ..config import fmt  # noqa: E402
 from .data import (align, bisector_side, closure_points, cut_edge_lines, grid_table,  # noqa: E402
+                   missing_reason, n_unresolved,
                    mesh_xyz, project, spring_strains, springs_of, valid)
 
 # ============================================================================ quantities
@@ -117,6 +118,7 @@ SUMMARY_VALUE = {"alpha_ratio_std": "alpha_ratio_std"}
 
 MISSING = dict(facecolor="0.82", hatch="////", edgecolor="0.45")
 MISSING_LABEL = "no value (run not converged)"
+UNRESOLVED_MARK = "\u2020"   # dagger: a heatmap cell whose mean leaves out runs of an unresolved cut
 HIGHLIGHT = "#ff7f0e"      # cut edges in state views: left of the bisector ...
 EDGE_SIDES = (HIGHLIGHT, "#e7298a")  # ... and right of it (magenta)
 CROSS_COLOR = "#7b2d8e"    # Supp. S2a cross-connections (purple)
@@ -389,10 +391,8 @@ def fig_state_grid(rows, states, quantity, view, title=""):
     w = 1.3
     fig, gs = _grid_figure(nr, nc, w, w * aspect, top=0.85, bottom=0.75)
     ink = _ink([q.rgba(v) for v in Z[np.isfinite(Z)]])
-    conv = {}
-    if "converged" in rows:
-        conv = {(round(float(a), 9), round(float(b), 9)): bool(c) for a, b, c in
-                rows[["lambda0", "lambdaR", "converged"]].itertuples(index=False)}
+    why = {(round(float(r["lambda0"]), 9), round(float(r["lambdaR"]), 9)): missing_reason(r)
+           for r in rows.to_dict("records")} if "converged" in rows else {}
     for r in range(nr):
         for c in range(nc):
             ax = fig.add_subplot(gs[nr - 1 - r, c])  # lambda0 increases upwards
@@ -401,7 +401,7 @@ def fig_state_grid(rows, states, quantity, view, title=""):
             frame(ax, xlim, ylim, facecolor=bg)
             key = (round(float(l0[r]), 9), round(float(lR[c]), 9))
             if not np.isfinite(v):
-                _mark_missing(ax, "not converged" if conv.get(key) is False else "no value")
+                _mark_missing(ax, why.get(key, "no value"))
             if key in aligned:
                 draw_state(ax, states[key][0], aligned[key], view, color=ink, lw=0.2,
                            line_alpha=0.5, edge_lw=0.6)
@@ -461,8 +461,10 @@ def fig_marked_states(states, rows, markers=MARKERS, view="top", title=""):
         if row is not None:
             v = row["alpha_ratio"] if bool(row.get("converged", True)) else np.nan
             cls = row.get("closure_class", "")
+            unres = missing_reason(row) == "cut unresolved"
             txt = (f"$\\lambda_0={fmt(row['lambda0'])}$, $\\lambda_R={fmt(row['lambdaR'])}$\n"
-                   + (f"${ALPHA}={v:.2f}$ ({cls})" if np.isfinite(v) else "not converged"))
+                   + ("cut unresolved" if unres else f"${ALPHA}={v:.2f}$ ({cls})" if np.isfinite(v)
+                      else "not converged"))
             axes[0, k].set_title(txt, fontsize=8)
         axes[0, k].plot([0.09], [0.91], marker=markers[k % len(markers)], transform=axes[0, k].transAxes,
                         ms=10, color="w", markeredgecolor="k", zorder=7)
@@ -505,14 +507,14 @@ def fig_angle_series(rows, states, title=""):
             key = (cut, round(a, 9))
             sub = rows[(rows["cut"] == cut) & np.isclose(rows["angle"].astype(float), a)]
             v = valid(sub, "alpha_ratio")[0] if len(sub) else np.nan
-            failed = len(sub) and not bool(sub["converged"].iloc[0])
+            reason = missing_reason(sub.iloc[0].to_dict()) if len(sub) else "no value"
             for stage in (0, 1):
                 ax = fig.add_subplot(gs[2 * ci + stage, a_i])
                 bg = "white" if stage == 0 else (q.rgba(v) if np.isfinite(v) else MISSING["facecolor"])
                 frame(ax, *lims, facecolor=bg)
                 if stage == 1:
                     if not np.isfinite(v):
-                        _mark_missing(ax, "not converged" if failed else "no value")
+                        _mark_missing(ax, reason)
                     else:
                         ax.text(0.97, 0.03, q.text(v), transform=ax.transAxes, ha="right",
                                 va="bottom", fontsize=6, color=ink, zorder=6)
@@ -581,10 +583,12 @@ def draw_heatmap(ax, df, value, quantity, band=None, marked=None, markers=MARKER
     ax.add_patch(Rectangle((-0.5, -0.5), nc, nr, zorder=0, **MISSING))
     ax.pcolormesh(np.arange(nc + 1) - 0.5, np.arange(nr + 1) - 0.5, np.ma.masked_invalid(Z),
                   cmap=q.colormap(), norm=q.norm(), zorder=1, edgecolors="none")
-    N = NC = None
+    N = NC = U = None
     if "n" in df and "n_converged" in df:
         _, _, N = grid_table(df.assign(converged=True), "n")
         _, _, NC = grid_table(df.assign(converged=True), "n_converged")
+    if "n_unresolved" in df:
+        _, _, U = grid_table(df.assign(converged=True), "n_unresolved")
     cells = set()
     if marked:
         for k, (a, b) in enumerate(marked):
@@ -599,7 +603,10 @@ def draw_heatmap(ax, df, value, quantity, band=None, marked=None, markers=MARKER
             for c in range(nc):
                 v = Z[r, c]
                 star = "*" if N is not None and NC[r, c] < N[r, c] else ""
-                txt = f"{q.text(v)}{star}" if np.isfinite(v) else (missing_text or "")
+                unres = U is not None and U[r, c] > 0       # runs left out: cut not resolved
+                star += UNRESOLVED_MARK if unres else ""
+                txt = f"{q.text(v)}{star}" if np.isfinite(v) else \
+                    ("unres." if unres else (missing_text or ""))
                 col = _contrast(q.rgba(v)) if np.isfinite(v) else "k"
                 y = r - 0.3 if (r, c) in cells else r
                 ax.text(c, y, txt, ha="center", va="center", fontsize=6, color=col, zorder=6)
@@ -624,10 +631,14 @@ def _summary_value(quantity):
 def _notes(fig, summary, grids, missing_label):
     """Legend entries for hatched cells and '*' cells, only when there are any."""
     h = []
+    unres = "n_unresolved" in summary and (summary["n_unresolved"] > 0).any()
     if any(np.isnan(Z).any() for Z in grids):
-        h.append(_missing_patch(missing_label))
+        h.append(_missing_patch(missing_label + (" or cut unresolved" if unres else "")))
     if "n_converged" in summary and (summary["n_converged"] < summary["n"]).any():
         h.append(Patch(color="none", label="*: fewer converged runs than meshes"))
+    if unres:
+        h.append(Patch(color="none", label=f"{UNRESOLVED_MARK}, unres.: runs left out, the mesh does not "
+                                           "resolve the cut"))
     if h:
         fig.legend(handles=h, loc="outside lower left", frameon=False, fontsize=6, ncol=len(h))
 
@@ -710,7 +721,9 @@ def draw_radius(ax, df, fits="ends", err=False):
                     ax.plot(xx, np.polyval(c1, xx), ls, color=cols[k], lw=1.0, zorder=2)
     if missing_x:
         ax.plot(missing_x, np.zeros(len(missing_x)), "x", color="0.45", ms=6, mew=1.2,
-                transform=ax.get_xaxis_transform(), clip_on=False, label="not converged (x only)")
+                transform=ax.get_xaxis_transform(), clip_on=False,
+                label=("not converged or cut unresolved" if n_unresolved(df) else "not converged")
+                + " (x only)")
     ax.set_xlabel(L0)
     ax.set_ylabel(r"$r_\mathrm{final}/r_\mathrm{initial}$")
 
@@ -761,9 +774,12 @@ def fig_closure_law(rows, fit, title=""):
         beta, y, ok = closure_points(sub)
         ymax = max(ymax, float(np.max(y)) if len(y) else 0.0)
         ax.plot(beta, y, "o", color="k", ms=5, label="simulations", zorder=4)
-        nbad = int((~ok).sum())
-        if nbad:
-            ax.text(0.97, 0.03, f"{nbad} run(s) not converged: not shown", transform=ax.transAxes,
+        nunres = n_unresolved(sub)
+        nbad = int((~ok).sum()) - nunres
+        why = ([f"{nbad} run(s) not converged"] if nbad else []) + \
+            ([f"{nunres} run(s) with the cut unresolved"] if nunres else [])
+        if why:
+            ax.text(0.97, 0.03, ", ".join(why) + ": not shown", transform=ax.transAxes,
                     ha="right", fontsize=6, color="0.3")
         bb = np.linspace(0.0, max(beta.max() if len(beta) else 6.0, 1.0) * 1.02, 300)
         f = fit[fit["cut"] == cut] if fit is not None and len(fit) else None
@@ -806,7 +822,7 @@ def fig_tip_intervals(rows, tip_z=(0.02, 0.2), tip_z_wide=(0.02, 0.5), title="")
     bad = ~np.isfinite(old) | ~np.isfinite(new)
     if bad.any():
         ax.plot(a[bad], np.zeros(bad.sum()), "x", color="0.5", transform=ax.get_xaxis_transform(),
-                clip_on=False, label="not converged")
+                clip_on=False, label="not converged or cut unresolved" if n_unresolved(sub) else "not converged")
     ax.set_xlabel(r"cut angle $\alpha_0$ [deg]")
     ax.set_ylabel(rf"${ALPHA}$")
     ax2 = ax.twinx()
