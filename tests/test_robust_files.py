@@ -559,3 +559,32 @@ def test_unresolved_cut_is_warned_in_the_job_log(tmp_path, small_base):
     text = (tmp_path / "job.log").read_text()
     assert "WARNING: the mesh does not resolve the cut (alpha0 10 deg" in text
     assert "closure_class unresolved" in text
+
+
+# ----------------------------------------------------------------------------- no hang near a memory limit
+
+_LIMITED_JOB = r"""
+import resource, sys
+import pyarrow.dataset, pandas          # mapped before the limit; no pyarrow thread started yet
+from umbrella import jobs, meshio as IO
+prefix, row, out = sys.argv[1:4]
+vm = int(next(l for l in open("/proc/self/status") if l.startswith("VmSize")).split()[1]) * 1024
+resource.setrlimit(resource.RLIMIT_AS, (vm + 4 * 2**20,) * 2)   # 4 MB left: no thread stack fits
+try:
+    print("ok", len(IO.load_mesh(prefix)["points"]), jobs.gather_rows([row], out))
+except Exception as e:
+    sys.exit(f"failed: {type(e).__name__}: {e}")
+"""
+
+
+def test_job_reads_fail_or_succeed_under_an_address_space_limit(tmp_path, small_linear30):
+    """Issue 31: under `ulimit -v` a relax job hung in pyarrow's read_table (its dataset
+    scanner waits forever for a pool thread it could not start: "Failed to launch worker
+    thread"). The job's readers use no thread pool (meshio.read_table): with 4 MB of address
+    space left the mesh and the row are read (with pq.read_table the same child hangs)."""
+    IO.save_mesh(small_linear30, tmp_path / "mesh0")
+    row = _row_at(tmp_path)
+    p = subprocess.run([sys.executable, "-c", _LIMITED_JOB, str(tmp_path / "mesh0"), str(row),
+                        str(tmp_path / "runs.parquet")], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert p.stdout.split() == ["ok", str(len(small_linear30["points"])), "1"]

@@ -133,17 +133,16 @@ def gather_rows(paths, out_path, expect=None):
     Nothing is written unless every row passes.
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     from .config import mesh_stem, parse_run_path
-    from .meshio import HASH_KEY, atomic_write_parquet
+    from .meshio import HASH_KEY, atomic_write_parquet, read_table
     from .tables import RUN_KEY, arrow_schema, check_row, row_key
 
     want = arrow_schema()
     tables, seen, stale = [], {}, []
     for p in paths:
         try:
-            t = pq.read_table(p)
+            t = read_table(p)
         except Exception as err:  # noqa: BLE001 - report which file is bad
             raise ValueError(f"run table {p} is missing or corrupt: {err}") from err
         if t.schema.names != want.names:

@@ -100,6 +100,20 @@ def atomic_write_parquet(df, path, metadata: dict | None = None) -> None:
         os.fsync(fh.fileno())
 
 
+def read_table(path, columns=None):
+    """A Parquet file as a pyarrow Table, read in this thread only.
+
+    ``pq.read_table`` (and ``pandas.read_parquet``, which calls it) goes through
+    pyarrow's dataset scanner, which waits for its thread pool; when no thread
+    can be started (``Failed to launch worker thread``: e.g. an address-space
+    limit, ``ulimit -v``, nearly used up by the job) it waits forever -- a
+    relaxation job hung there until killed.  Without threads the same read either
+    succeeds or raises (``ArrowMemoryError``), so the job fails instead.
+    """
+    with pq.ParquetFile(path, pre_buffer=False) as fh:
+        return fh.read(columns=columns, use_threads=False)
+
+
 def read_parquet_checked(path, columns=None) -> tuple[pd.DataFrame, dict]:
     """Read a parquet file, returning ``(df, meta)``.
 
@@ -111,7 +125,7 @@ def read_parquet_checked(path, columns=None) -> tuple[pd.DataFrame, dict]:
     if not path.is_file():
         raise ValueError(f"{path}: file not found")
     try:
-        table = pq.read_table(path)
+        table = read_table(path)
     except Exception as e:  # pyarrow raises several types for corrupt files
         raise ValueError(f"{path}: cannot read parquet file ({type(e).__name__}: {e})") from e
     if columns is not None:
@@ -126,7 +140,7 @@ def read_parquet_checked(path, columns=None) -> tuple[pd.DataFrame, dict]:
             meta[k.decode()] = json.loads(v.decode())
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise ValueError(f"{path}: metadata key {k!r} is not JSON") from e
-    return table.to_pandas(), meta
+    return table.to_pandas(use_threads=False), meta   # no thread pool (read_table)
 
 
 HASH_KEY = "content_hash"   # meta entry: content_hash() of the mesh as written
