@@ -1,5 +1,7 @@
 """Exact (conforming) cut faces: geometry, topology, quality, replicate identity, convergence."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -292,3 +294,21 @@ def test_side_by_side_phase_diagrams_show_each_studys_cell_means():
         shown = sorted(float(t.get_text()) for t in ax.texts)
         want = sorted(round(shift + l0 - lr + 0.1 * p, 2) for l0 in sw["lambda0"] for lr in sw["lambdaR"])
         np.testing.assert_allclose(shown, want, atol=0.006)
+
+
+def test_flat_spiral_failure_names_the_pitch(profs):
+    """Issue 31: at pitch 5 deg exact spiral faces fail, and the error blamed the angle
+    ("alpha0 = 30 deg is too narrow").  Outside the radial core the two faces (log spirals
+    offset by alpha0 in azimuth) lie r alpha0 sin(pitch) apart: the message gives that width
+    and names the pitch; the same cut at pitch 45 deg fits."""
+    base = M.build_base_mesh(profs, 400, 20251213, 0)
+    with pytest.raises(M.MeshError) as err:
+        M.apply_cut(base, "spiral", 30.0, pitch_deg=5.0, cut_faces="exact", profiles=profs)
+    msg = str(err.value)
+    m = re.search(r"the cut is ([0-9.]+) wide across its faces there \(r ([0-9.]+) x 30 deg x "
+                  r"sin\(pitch 5 deg\)\)", msg)
+    assert m, msg
+    width, r = float(m.group(1)), float(m.group(2))
+    assert width == pytest.approx(r * np.deg2rad(30.0) * np.sin(np.deg2rad(5.0)), rel=0.05)
+    assert "spiral_pitch_deg" in msg and "too narrow" not in msg
+    M.apply_cut(base, "spiral", 30.0, pitch_deg=45.0, cut_faces="exact", profiles=profs)

@@ -946,6 +946,25 @@ def sample_face(prof: Profile, cut: str, alpha0_deg: float, side: int, spacing: 
     return face_points(prof, sk, cut, alpha0_deg, side, pitch_deg, core, R), cf
 
 
+def _narrow_wedge(prof, arc, h, cut, alpha0_deg, pitch_deg, core, R):
+    """Why exact faces do not fit at arc ``arc`` from the apex: the narrower of the two
+    wedges there -- the cut (alpha0) or the material left (360 - alpha0) -- measured
+    across its faces.  A spiral's faces are logarithmic spirals offset in azimuth, so
+    outside its radial core they lie r * angle * sin(pitch) apart, not r * angle: at
+    pitch 5 deg a 30 deg cut is 11x thinner across than its angle says."""
+    r = float(prof.r(_z_of_arc(prof, arc)))
+    flat = cut == "spiral" and r > core * R and pitch_deg < 90.0
+    s = float(np.sin(np.deg2rad(pitch_deg))) if flat else 1.0
+    cut_w, left_w = (r * np.deg2rad(a) * s for a in (alpha0_deg, 360.0 - alpha0_deg))
+    what, angle, w = (("the cut", alpha0_deg, cut_w) if cut_w <= left_w
+                      else ("the material left", 360.0 - alpha0_deg, left_w))
+    across = f"r {r:.3g} x {angle:g} deg" + (f" x sin(pitch {pitch_deg:g} deg)" if flat else "")
+    fix = ("raise mesh.spiral_pitch_deg or mesh.points_per_surface" if flat and s < 1 / 3
+           else "raise mesh.points_per_surface, or cut " + ("wider" if what == "the cut" else "narrower"))
+    return (f"{what} is {w:.3g} wide across its faces there ({across}), against a point spacing of "
+            f"{h:.3g}: too thin for exact faces at this spacing ({fix})")
+
+
 def _exact_surface(prof, xyz, h, cut, alpha0_deg, pitch_deg, core, R, min_angle_deg,
                    max_mouth, where):
     """One surface of an exact cut: (points, is_face, kept_index, triangles, report).
@@ -998,10 +1017,10 @@ def _exact_surface(prof, xyz, h, cut, alpha0_deg, pitch_deg, core, R, min_angle_
         lo, hi = np.minimum(chain[:-1], chain[1:]), np.maximum(chain[:-1], chain[1:])
         missing = np.flatnonzero(~np.isin(lo * n + hi, list(have)))
         if len(missing):
+            arc = float(np.linalg.norm(P2[chain[missing[0]]]))
             raise MeshError(f"{where}: {len(missing)} cut-face segments are not Delaunay "
-                            f"edges (first at arc {np.linalg.norm(P2[chain[missing[0]]]):.2f}); "
-                            f"alpha0 = {alpha0_deg} deg is too narrow for exact faces at "
-                            "this spacing")
+                            f"edges (first at arc {arc:.2f}); "
+                            + _narrow_wedge(prof, arc, h, cut, alpha0_deg, pitch_deg, core, R))
     tri, peeled = _peel_hull_slivers(tri, pts, n, min_angle_deg, max_mouth * h, protect=is_face)
     tri, notches = _fill_rim_notches(tri, pts, P2, n, max_mouth * h, min_angle_deg,
                                      protect=is_face)
