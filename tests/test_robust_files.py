@@ -588,3 +588,42 @@ def test_job_reads_fail_or_succeed_under_an_address_space_limit(tmp_path, small_
                         str(tmp_path / "runs.parquet")], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stdout + p.stderr
     assert p.stdout.split() == ["ok", str(len(small_linear30["points"])), "1"]
+
+
+# ----------------------------------------------------------------------------- base meshes of every seed
+
+@pytest.mark.parametrize("seed", [29, 61])
+def test_seeds_that_had_no_base_mesh_get_a_disc(seed):
+    """Issue 31: seeds 29 and 61 at 4,000 points per surface stopped the study ("ball_pivoting
+    triangulation of 4000 points is not a disc: 3 misoriented edges": a hole refilled in the
+    plane folded the same way each round).  The fold is removed with its neighbourhood and the
+    larger hole filled; the result passes the disc and rim checks of every base mesh, drops a
+    handful of points, and takes a cut."""
+    from umbrella.geometry import profiles
+    from umbrella.mesh import build_base_mesh, check_disc, triangulate, sample_surface, replicate_seeds
+
+    P = profiles(None)
+    base = build_base_mesh(P, 4000, seed, 0)                  # raises unless both are rim-bounded discs
+    for s in ("outer", "inner"):
+        pts = base["points"]
+        t = base["triangles"][base["triangles"]["surface"] == s][["a", "b", "c"]].to_numpy()
+        c = check_disc(t - int(pts.index[pts["surface"] == s][0]), int((pts["surface"] == s).sum()))
+        assert c["is_disc"] and c["unreferenced"] == 0
+        assert base["meta"][f"dropped_unreferenced_{s}"] <= 10
+    rng = replicate_seeds(seed, 0)[1]
+    _, rep = triangulate(sample_surface(P["inner"], 4000, rng), P["inner"], return_report=True)
+    assert rep["fold_rings"] >= 1                              # the new step did the repair
+    cut = apply_cut(base, "linear", 30.0)
+    assert len(cut["points"]) > 7000
+
+
+def test_meshes_that_worked_take_no_new_step():
+    """The new step runs only where the rounds left a fold, so a mesh that worked before is
+    built exactly as before (its report has no fold_rings)."""
+    from umbrella.geometry import profiles
+    from umbrella.mesh import replicate_seeds, sample_surface, triangulate
+
+    P = profiles(None)
+    for s, rng in zip(("outer", "inner"), replicate_seeds(20251213, 0)):
+        _, rep = triangulate(sample_surface(P[s], 2000, rng), P[s], return_report=True)
+        assert "fold_rings" not in rep

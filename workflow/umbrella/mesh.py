@@ -497,6 +497,31 @@ def _remove_misoriented(tri, n_points):
     return tri[~bad], int(bad.sum())
 
 
+MAX_FOLD_RINGS = 4
+
+
+def _remove_fold_neighbourhood(tri, n_points, rings):
+    """Remove the triangles on misoriented (folded) interior edges and every triangle
+    within ``rings`` vertex rings of them; returns (tri, n_removed).  The points inside
+    the removed patch end in no triangle (the caller drops them and reports it)."""
+    uk, inv, cnt, de = _edge_table(tri, n_points)
+    occ = np.arange(len(inv))
+    order = np.lexsort((occ, inv))
+    si = inv[order]
+    first = order[np.r_[True, si[1:] != si[:-1]]]
+    firsts = first[cnt[inv[first]] == 2]
+    second = order[np.searchsorted(si, inv[firsts]) + 1]
+    same = de[firsts, 0] == de[second, 0]
+    bad = np.zeros(len(tri), dtype=bool)
+    bad[firsts[same] // 3] = True
+    bad[second[same] // 3] = True
+    for _ in range(rings):
+        touched = np.zeros(n_points, dtype=bool)
+        touched[tri[bad].ravel()] = True
+        bad |= touched[tri].any(axis=1)
+    return tri[~bad], int(bad.sum())
+
+
 def _peel_hull_slivers(tri, xyz, n_points, min_angle_deg, max_edge, protect=None):
     """Remove boundary triangles with one boundary edge and an interior opposite
     vertex whose 3-D minimum angle is below ``min_angle_deg`` or whose boundary
@@ -645,6 +670,27 @@ def repair_disc(triangles, points, prof: Profile, peel: bool = False,
                 break
         if len(tri) == 0:
             break
+        tri, k = _largest_component(tri, n)
+        rep["removed_fragments"] += k
+        tri, k, sizes = _fill_holes(tri, P2, n)
+        rep["holes_filled"] += k
+        rep["hole_sizes"] += sizes
+        tri = _orient_outward(_dedupe(tri), xyz, prof)
+    # a fold the rounds cannot fix: its hole, refilled by ear clipping in the plane, folds
+    # the same way again (seeds 29 and 61 at 4,000 points per surface).  Remove the fold with
+    # a growing neighbourhood (the vertices it touches, then theirs) and fill the larger hole.
+    # Reached only by meshes that failed here before, so the others stay bit-identical.
+    for rings in range(1, MAX_FOLD_RINGS + 1):
+        if len(tri) == 0 or check_disc(tri, n)["is_disc"]:
+            break
+        tri, k = _remove_fold_neighbourhood(tri, n, rings)
+        rep["removed_folded"] += k
+        rep["fold_rings"] = rings
+        for _ in range(20):
+            tri, k = _remove_non_manifold(tri, n)
+            rep["removed_non_manifold"] += k
+            if k == 0:
+                break
         tri, k = _largest_component(tri, n)
         rep["removed_fragments"] += k
         tri, k, sizes = _fill_holes(tri, P2, n)
