@@ -49,8 +49,9 @@ rule all:
         figure_targets(),
         scene_targets(),
         export_targets(),
+        PROVENANCE_FILES.values(),
         # a deleted row, final state or mesh is rebuilt with what was made from it
-        rebuild_targets(),
+        rebuild_target,
     default_target: True
 
 

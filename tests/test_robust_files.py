@@ -290,6 +290,7 @@ def test_deleted_intermediate_is_rebuilt(tiny_run, deleted, rebuilt):
     p = _smk(work, cfgfile, "-n")
     out = p.stdout + p.stderr
     assert p.returncode == 0 and re.search(rf"Missing output files: .*{re.escape(deleted)}", out), out[-3000:]
+    assert f"{deleted} is missing (1 files in all): rebuilding them" in out, out[-3000:]
     got = _jobs(out)
     assert {k: got.get(k) for k in rebuilt} == rebuilt, out[-3000:]
     p = _smk(work, cfgfile)                               # and the real run rebuilds it

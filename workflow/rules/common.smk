@@ -28,6 +28,7 @@ MESH_INPUT = {part: PATHS.mesh_output(part) for part in PATHS.MESH_PARTS}
 CODE_HASH = code_hash()
 CONFIG_HASHES = {scene: C.run_hash(config, scene) for scene in dict.fromkeys(r["scene"] for r in RUNS)}
 PROVENANCE_FILES = {s: PATHS.provenance_file(s, h, CODE_HASH) for s, h in CONFIG_HASHES.items()}
+REBUILD_FLAG = "results/tables/rebuild.flag"
 
 
 wildcard_constraints:
@@ -82,13 +83,40 @@ def sweep_runs(name):
     return C.runs_of_sweep(config["sweeps"][name])
 
 
-def rebuild_targets():
-    """Every run's row and final state and every cut mesh, as targets of `all` (a
-    deleted one is rebuilt with everything made from it (Snakemake alone keeps
-    runs.parquet when a row it was made from is gone)), and the provenance stamps."""
-    meshes = [PATHS.mesh_files(dict(cut=c, angle=a, mesh=m)).values() for c, a, m in MESHES]
-    return [*run_files("row"), *run_files("positions"), *(f for m in meshes for f in m),
-            *PROVENANCE_FILES.values()]
+_MISSING = []
+
+
+def missing_files():
+    """Files of the study that were made once and are gone: rows (when runs.parquet exists),
+    the final states of existing rows and the cut meshes (when runs.parquet exists).
+    Snakemake alone keeps runs.parquet (and what was made from it) when one of them is
+    deleted; they become the inputs of a target (the rebuild job, tables.smk), so they
+    are rebuilt with everything made from them.  Stat calls only, once per invocation."""
+    import os
+
+    if not _MISSING:
+        table = os.path.exists("results/tables/runs.parquet")
+        out = []
+        for row, pos in zip(run_files("row"), run_files("positions")):
+            if os.path.exists(row):
+                if not os.path.exists(pos):
+                    out.append(pos)
+            elif table:
+                out.append(row)
+        if table:
+            for cut, angle, mesh in MESHES:
+                out += [f for f in PATHS.mesh_files(dict(cut=cut, angle=angle, mesh=mesh)).values()
+                        if not os.path.exists(f)]
+        if out:
+            logger.warning(f"{out[0]} is missing ({len(out)} files in all): rebuilding them and "
+                           "what was made from them")
+        _MISSING.append(out)
+    return _MISSING[0]
+
+
+def rebuild_target(wc):
+    """The rebuild job's flag when files of the study are missing (an input of `all`)."""
+    return [REBUILD_FLAG] if missing_files() else []
 
 
 def export_targets():

@@ -3,6 +3,7 @@
 
 localrules:
     provenance,
+    rebuild,
     gather_runs,
     summary,
     closure_fit,
@@ -24,6 +25,21 @@ rule provenance:
         "../envs/umbrella.yaml"
     script:
         "../scripts/provenance.py"
+
+
+# files of the study made once and deleted since (common.smk: missing_files): as the
+# inputs of a target they are rebuilt, with runs.parquet and what was made from them
+rule rebuild:
+    input:
+        missing_files(),
+    output:
+        temp(REBUILD_FLAG),
+    log:
+        "results/logs/tables/rebuild.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/rebuild.py"
 
 
 rule gather_runs:
