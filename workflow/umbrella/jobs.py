@@ -105,12 +105,11 @@ def write_provenance(path, scene, config_hash, code_hash_, log=None):
     makes its stamp new again (and reruns the scene's runs)."""
     import json
 
-    from .meshio import atomic_path
+    from .meshio import atomic_write_str
 
     path = Path(path)
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text(json.dumps(dict(scene=scene, config_hash=config_hash, code_hash=code_hash_),
-                                        sort_keys=True) + "\n")
+    atomic_write_str(json.dumps(dict(scene=scene, config_hash=config_hash, code_hash=code_hash_),
+                                 sort_keys=True) + "\n", path)
     for old in path.parent.glob(f"{scene}.*.json"):
         if old != path and old.name.count(".") == 2:
             old.unlink(missing_ok=True)

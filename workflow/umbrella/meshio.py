@@ -74,6 +74,12 @@ def atomic_path(path):
         raise
 
 
+def atomic_write_str(text: str, path) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically (:func:`atomic_path`)."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
 def atomic_write_parquet(df, path, metadata: dict | None = None) -> None:
     """Write ``df`` (a DataFrame, index dropped, or a pyarrow Table) to ``path`` atomically.
 
