@@ -477,9 +477,9 @@ def _fill_rim_notches(tri, xyz, P2, n_points, max_mouth, min_angle_deg, protect=
     return np.vstack([tri, np.asarray(added, dtype=np.int64)]), len(added)
 
 
-def _remove_misoriented(tri, n_points):
-    """After outward orientation, interior edges traversed twice the same way mark
-    folded / overlapping triangles; remove the triangles on them."""
+def _folded(tri, n_points):
+    """Mask of the triangles on interior edges traversed twice the same way (after
+    outward orientation: folded / overlapping triangles)."""
     uk, inv, cnt, de = _edge_table(tri, n_points)
     occ = np.arange(len(inv))
     interior = cnt[inv] == 2
@@ -494,6 +494,12 @@ def _remove_misoriented(tri, n_points):
     bad = np.zeros(len(tri), dtype=bool)
     bad[firsts[same] // 3] = True
     bad[second[same] // 3] = True
+    return bad
+
+
+def _remove_misoriented(tri, n_points):
+    """Remove the triangles on folded edges (:func:`_folded`)."""
+    bad = _folded(tri, n_points)
     return tri[~bad], int(bad.sum())
 
 
@@ -504,17 +510,7 @@ def _remove_fold_neighbourhood(tri, n_points, rings):
     """Remove the triangles on misoriented (folded) interior edges and every triangle
     within ``rings`` vertex rings of them; returns (tri, n_removed).  The points inside
     the removed patch end in no triangle (the caller drops them and reports it)."""
-    uk, inv, cnt, de = _edge_table(tri, n_points)
-    occ = np.arange(len(inv))
-    order = np.lexsort((occ, inv))
-    si = inv[order]
-    first = order[np.r_[True, si[1:] != si[:-1]]]
-    firsts = first[cnt[inv[first]] == 2]
-    second = order[np.searchsorted(si, inv[firsts]) + 1]
-    same = de[firsts, 0] == de[second, 0]
-    bad = np.zeros(len(tri), dtype=bool)
-    bad[firsts[same] // 3] = True
-    bad[second[same] // 3] = True
+    bad = _folded(tri, n_points)
     for _ in range(rings):
         touched = np.zeros(n_points, dtype=bool)
         touched[tri[bad].ravel()] = True

@@ -12,9 +12,10 @@ the config (the row's ``config_hash``).
 
 Content, not modification times: an edit whose mtime was restored still changes
 the hash, and copying the tree (new mtimes, same bytes) does not.  The hash is
-computed once per process, at the first call -- for a job, when its code was
-imported, so a long-lived process reports the code it runs, not what is on disk
-later.  Reading and hashing the ~0.5 MB of source takes a few milliseconds.
+computed once per process, when this module is imported (``umbrella.jobs``
+imports it), so a long-lived process -- a warm worker forking jobs -- reports
+the code it loaded, not what is on disk later.  Reading and hashing the ~0.4 MB
+of source takes about a millisecond.
 This module imports only the standard library.
 """
 
@@ -29,7 +30,6 @@ NOT_COVERED = ("plots", "scene_plots.py")
 NOT_COVERED_PREFIX = "bench"
 HASH_CHARS = 12
 
-_HASH = None
 
 
 def covered_files(root=PACKAGE_DIR):
@@ -55,9 +55,9 @@ def source_hash(root=PACKAGE_DIR):
     return h.hexdigest()[:HASH_CHARS]
 
 
+_HASH = source_hash()   # at import: the code this process loaded
+
+
 def code_hash():
-    """:func:`source_hash` of this package, computed once per process (cached)."""
-    global _HASH
-    if _HASH is None:
-        _HASH = source_hash()
+    """:func:`source_hash` of this package when this process imported it."""
     return _HASH
