@@ -49,7 +49,7 @@ rule all:
         figure_targets(),
         scene_targets(),
         export_targets(),
-        PROVENANCE_FILES.values(),
+        list(PROVENANCE_FILES.values()),
         # a deleted row, final state or mesh is rebuilt with what was made from it
         rebuild_target,
     default_target: True
