@@ -50,8 +50,9 @@ rule all:
         figure_targets(),
         scene_targets(),
         export_targets(),
-        # evaluated while the DAG is built: rebuild what was made from a deleted file
-        lambda wc: C.force_stale(config, workflow, logger, RUNS),
+        list(PROVENANCE_FILES.values()),
+        # a deleted row, final state or mesh is rebuilt with what was made from it
+        rebuild_target,
     default_target: True
 
 

@@ -9,6 +9,7 @@ import tempfile
 
 from snakemake.settings.types import DeploymentMethod
 from umbrella import paths as PATHS
+from umbrella.provenance import code_hash
 from umbrella.rulefuncs import JOB_RESOURCES, fixed_signature, lighter_gc
 
 RUNS = C.all_runs(config)
@@ -19,6 +20,15 @@ N_REPLICATES = C.max_replicates(config)
 # for every job.  All three parts, though one declared file would plan ~7 % faster
 # (docs/performance.md): a storage plugin stages only declared inputs.
 MESH_INPUT = {part: PATHS.mesh_output(part) for part in PATHS.MESH_PARTS}
+# what each scene's runs are asked with (written by tables.smk's provenance job): a stamp
+# named by the scene's config hash and the package's code hash, an input of each of its
+# runs and a target of `all`, so that a changed config or code reruns the scene's runs by
+# Snakemake's own rules (a new, missing file), even with .snakemake/ lost or results/
+# copied elsewhere (docs/robustness.md)
+CODE_HASH = code_hash()
+CONFIG_HASHES = {scene: C.run_hash(config, scene) for scene in dict.fromkeys(r["scene"] for r in RUNS)}
+PROVENANCE_FILES = {s: PATHS.provenance_file(s, h, CODE_HASH) for s, h in CONFIG_HASHES.items()}
+REBUILD_FLAG = "results/tables/rebuild.flag"
 
 
 wildcard_constraints:
@@ -54,6 +64,16 @@ def relax_params(wc):
     return _RELAX_PARAMS[wc.scene]
 
 
+@fixed_signature  # called for every relaxation job
+def provenance_input(wc):
+    """The provenance stamp of the job's scene."""
+    return PROVENANCE_FILES[wc.scene]
+
+
+# a run's inputs: its cut mesh and its scene's provenance stamp
+RUN_INPUT = {**MESH_INPUT, "provenance": provenance_input}
+
+
 def run_files(kind, runs=None):
     """Output paths of the given runs ('row' or 'positions')."""
     return [PATHS.run_file(r, kind) for r in (RUNS if runs is None else runs)]
@@ -61,6 +81,42 @@ def run_files(kind, runs=None):
 
 def sweep_runs(name):
     return C.runs_of_sweep(config["sweeps"][name])
+
+
+_MISSING = []
+
+
+def missing_files():
+    """Files of the study that were made once and are gone: rows (when runs.parquet exists),
+    the final states of existing rows and the cut meshes (when runs.parquet exists).
+    Snakemake alone keeps runs.parquet (and what was made from it) when one of them is
+    deleted; they become the inputs of a target (the rebuild job, tables.smk), so they
+    are rebuilt with everything made from them.  Stat calls only, once per invocation."""
+    import os
+
+    if not _MISSING:
+        table = os.path.exists("results/tables/runs.parquet")
+        out = []
+        for row, pos in zip(run_files("row"), run_files("positions")):
+            if os.path.exists(row):
+                if not os.path.exists(pos):
+                    out.append(pos)
+            elif table:
+                out.append(row)
+        if table:
+            for cut, angle, mesh in MESHES:
+                out += [f for f in PATHS.mesh_files(dict(cut=cut, angle=angle, mesh=mesh)).values()
+                        if not os.path.exists(f)]
+        if out:
+            logger.warning(f"{out[0]} is missing ({len(out)} files in all): rebuilding them and "
+                           "what was made from them")
+        _MISSING.append(out)
+    return _MISSING[0]
+
+
+def rebuild_target(wc):
+    """The rebuild job's flag when files of the study are missing (an input of `all`)."""
+    return [REBUILD_FLAG] if missing_files() else []
 
 
 def export_targets():

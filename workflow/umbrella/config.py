@@ -251,15 +251,32 @@ def _check_finite(node, parts=()):
                           "finite numbers")
 
 
+def _full_pattern(validator, pattern, instance, schema):
+    """``pattern`` as JSON Schema (ECMA-262) means it: a final ``$`` is the end of the
+    string.  Python's ``re.search`` lets ``$`` match before a trailing newline, which let
+    the sweep name 'a\\n' through; here a final ``$`` is ``\\Z``."""
+    import re
+
+    import jsonschema
+
+    if not validator.is_type(instance, "string"):
+        return
+    rx = pattern[:-1] + r"\Z" if pattern.endswith("$") and not pattern.endswith(r"\$") else pattern
+    if not re.search(rx, instance):
+        yield jsonschema.ValidationError(f"{instance!r} does not match {pattern!r}")
+
+
 def _validator_class():
     """Draft 2020-12 with a strict ``integer``: 2000.0 is refused (it would reach
-    ``range()`` and numpy sizes as a float), booleans too."""
+    ``range()`` and numpy sizes as a float), booleans too; ``pattern`` anchored as
+    ECMA-262 anchors it (:func:`_full_pattern`)."""
     import jsonschema
 
     base = jsonschema.Draft202012Validator
     checker = base.TYPE_CHECKER.redefine(
         "integer", lambda _c, x: isinstance(x, int) and not isinstance(x, bool))
-    return jsonschema.validators.extend(base, type_checker=checker)
+    return jsonschema.validators.extend(base, validators={"pattern": _full_pattern},
+                                        type_checker=checker)
 
 
 def _check_path_spelling(cfg):
@@ -326,6 +343,54 @@ def _dedup_sweep_values(cfg, notes):
             sw[key] = kept
 
 
+# what a run costs Snakemake in a dry run (docs/performance.md: 40,000 runs took 116 s, 820 MB)
+DRY_RUN_S_PER_RUN = 3e-3
+DRY_RUN_MB_PER_RUN = 0.02
+
+
+def sweep_size(sw):
+    """Runs of one sweep's grid (an uncut sweep has one angle), before shared points are merged."""
+    cuts = sweep_cuts(sw)
+    angles = sum(1 if c == "none" else len(sw["angle"]) for c in cuts)
+    return angles * sw["meshes"] * len(sw["p"]) * len(sw["lambda0"]) * len(sw["lambdaR"])
+
+
+def _sweep_keys(sw):
+    """Run keys of one sweep as tuples, one at a time (:func:`runs_of_sweep`'s keys)."""
+    ps, l0s, lRs = ([fmt(v) for v in sw[k]] for k in ("p", "lambda0", "lambdaR"))
+    for cut in sweep_cuts(sw):
+        for angle in (["0"] if cut == "none" else [fmt(a) for a in sw["angle"]]):
+            for key in itertools.product(range(sw["meshes"]), ps, l0s, lRs):
+                yield (sw["scene"], cut, angle) + key
+
+
+def _check_run_count(cfg):
+    """Refuse a study of more than ``max_runs`` relaxations before anything is expanded:
+    the grid sizes are products of list lengths; only when their sum passes the cap are
+    the shared points counted, one key at a time, stopping one past the cap."""
+    cap = cfg["max_runs"]
+    sizes = {name: sweep_size(sw) for name, sw in cfg["sweeps"].items()}
+    total = sum(sizes.values())
+    if total <= cap:
+        return
+    seen = set()
+    for sw in cfg["sweeps"].values():
+        for key in _sweep_keys(sw):
+            seen.add(key)
+            if len(seen) > cap:
+                break
+        if len(seen) > cap:
+            break
+    else:
+        return
+    per = ", ".join(f"{name}: {n:,}" for name, n in sorted(sizes.items(), key=lambda kv: -kv[1])[:5])
+    raise ConfigError(
+        f"sweeps: the sweeps ask for {total:,} runs ({per}{', ...' if len(sizes) > 5 else ''}; "
+        f"more than {cap:,} once shared points are merged); a dry run alone would take Snakemake "
+        f"~{total * DRY_RUN_S_PER_RUN / 60:,.0f} min and ~{total * DRY_RUN_MB_PER_RUN / 1024:,.1f} GB; "
+        f"accepted: at most max_runs = {cap} runs (shorten the lists, or raise max_runs)")
+
+
 # the cut each figure section draws (the schema's descriptions): a sweep whose
 # first cut is another would draw nothing or crash its panels
 FIGURE_CUTS = {"contractile": "linear", "extensile": "linear", "spiral": "spiral",
@@ -375,14 +440,72 @@ def _check_outline(geometry):
         raise ConfigError(f"geometry.outline: file {path!r} not found; accepted values: null "
                           "(built-in Clytia outline) or a CSV file with columns surface "
                           "(outer|inner), r, z")
-    from .geometry import profiles
+    from .geometry import load_outline, profiles
 
     try:
-        profiles(geometry)
-    except (ValueError, OSError, csv.Error) as err:
+        profs = profiles(geometry)      # counts, signs and the fit first
+        _check_outline_points(load_outline(path), path)
+        _check_enclosure(profs, path)
+    except (ValueError, OSError, csv.Error, UnicodeDecodeError) as err:
         raise ConfigError(f"geometry.outline: {err}; accepted values: null or a CSV file with "
                           "columns surface (outer|inner), r, z and enough points per surface "
                           f"for a degree-{geometry['degree']} fit") from None
+
+
+# how far an outline may miss its own apex and rim (fractions of its widest radius, height)
+OUTLINE_TOL = 0.05
+
+
+def _check_outline_points(pts, path):
+    """Each surface is one meridian r(z) from the rim (z ~ 0) to the apex (r ~ 0 at its
+    highest point): one point per height.  An outline of the lower half only (its top point
+    far from the axis) was fitted as if its top were the apex."""
+    import numpy as np
+
+    for s, rz in pts.items():
+        arr = np.array(rz, dtype=float).reshape(-1, 2)
+        if len(arr) == 0:
+            continue                    # fit_profile says how many points it needs
+        r, z = arr[:, 0], arr[:, 1]
+        where = f"outline {path}, {s} surface"
+        uz, first, counts = np.unique(z, return_index=True, return_counts=True)
+        if (counts > 1).any():
+            dup = uz[counts > 1][0]
+            i, j = np.flatnonzero(z == dup)[:2]
+            raise ValueError(f"{where}: z = {dup:g} is given twice (its points {i + 1} and {j + 1}, "
+                             f"r {r[i]:g} and {r[j]:g}); a meridian has one radius per height")
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(z))):
+            continue                    # fit_profile names it
+        top, r_max = int(np.argmax(z)), float(r.max())
+        if r[top] > OUTLINE_TOL * r_max:
+            raise ValueError(f"{where}: its highest point (z = {z[top]:g}) has r = {r[top]:g}, "
+                             f"{r[top] / r_max:.0%} of its widest radius {r_max:g}: the outline does "
+                             "not reach the apex (r = 0 at the top; e.g. only its lower half is given)")
+        if z.min() > OUTLINE_TOL * z[top]:
+            raise ValueError(f"{where}: its lowest point is at z = {z.min():g}, "
+                             f"{z.min() / z[top]:.0%} of its height: the outline does not start at "
+                             "the rim (z = 0)")
+
+
+def _check_enclosure(profs, path):
+    """The exumbrella (outer) encloses the subumbrella (inner): its apex is higher and its
+    radius at least as large at every height of the inner surface (swapped surfaces were
+    classed proper instead of under)."""
+    import numpy as np
+
+    out, inn = profs["outer"], profs["inner"]
+    tol = 1e-3 * max(out.r_max, inn.r_max)
+    if inn.z_apex > out.z_apex:
+        raise ValueError(f"outline {path}: the inner surface's apex (z = {inn.z_apex:g}) is above the "
+                         f"outer one's (z = {out.z_apex:g}); the outer (exumbrella) surface must "
+                         "enclose the inner (subumbrella) one -- are the two swapped?")
+    z = np.linspace(0.0, inn.z_apex, 2001)
+    gap = out.r(z) - inn.r(z)
+    k = int(np.argmin(gap))
+    if gap[k] < -tol:
+        raise ValueError(f"outline {path}: at z = {z[k]:.4g} the inner surface (r = {inn.r(z[k]):.4g}) "
+                         f"is outside the outer one (r = {out.r(z[k]):.4g}); the outer (exumbrella) "
+                         "surface must enclose the inner (subumbrella) one -- are the two swapped?")
 
 
 def validate(cfg, notes=None):
@@ -430,6 +553,7 @@ def validate(cfg, notes=None):
     _check_path_spelling(cfg)
     _check_names(cfg)
     _dedup_sweep_values(cfg, notes)
+    _check_run_count(cfg)
     _check_figures(cfg)
     _check_outline(cfg["geometry"])
     # a scene carries only the settings of the effects it uses, so that a
@@ -576,50 +700,3 @@ def parse_run_path(path):
     d = m.groupdict()
     return d.pop("root") or ".", {k: d[k] for k in ("scene", "cut", "angle", "mesh", "lambda0",
                                                     "lambdaR", "p")}
-
-
-def stale_outputs(cfg, root="results", runs=None):
-    """Outputs Snakemake would keep although an input they were made from is gone.
-
-    Snakemake reruns a job only for a missing output that a job it already
-    reruns needs: a deleted row file leaves runs.parquet (and the tables and
-    figures after it) in place, a deleted mesh leaves its runs.  Returns
-    ``(paths, reasons)``: the run rows whose mesh or final positions are
-    missing, and runs.parquet when a row is missing; forcing these
-    (``--forcerun``) rebuilds exactly what is missing and what depends on it.
-    """
-    import os
-
-    from .paths import MESH_PARTS
-
-    root = str(root)
-    paths, reasons = [], []
-    rows_missing = []
-    for r in all_runs(cfg) if runs is None else runs:
-        stem = f"{root}/runs/{run_stem(r)}"
-        row = f"{stem}.row.parquet"
-        if not os.path.exists(row):
-            rows_missing.append(row)
-            continue
-        mesh = [f"{root}/meshes/{mesh_stem(r)}.{part}.parquet" for part in MESH_PARTS]
-        gone = [p for p in mesh + [f"{stem}.positions.parquet"] if not os.path.exists(p)]
-        if gone:
-            paths.append(row)
-            reasons.append(f"{gone[0]} is missing: rerunning {row}")
-    table = f"{root}/tables/runs.parquet"
-    if rows_missing and os.path.exists(table):
-        paths.append(table)
-        reasons.append(f"{rows_missing[0]} is missing ({len(rows_missing)} rows in all): rebuilding {table}")
-    return paths, reasons
-
-
-def force_stale(cfg, workflow, log, runs=None):
-    """Input function body of rule ``all`` (it runs while Snakemake builds the DAG):
-    force the :func:`stale_outputs`, so a deleted row or mesh is rebuilt with
-    everything made from it; returns no files."""
-    stale, why = stale_outputs(cfg, runs=runs)
-    for note in why:
-        log.warning(note)
-    if stale:
-        workflow.dag.forcefiles.update(stale)
-    return []

@@ -477,9 +477,9 @@ def _fill_rim_notches(tri, xyz, P2, n_points, max_mouth, min_angle_deg, protect=
     return np.vstack([tri, np.asarray(added, dtype=np.int64)]), len(added)
 
 
-def _remove_misoriented(tri, n_points):
-    """After outward orientation, interior edges traversed twice the same way mark
-    folded / overlapping triangles; remove the triangles on them."""
+def _folded(tri, n_points):
+    """Mask of the triangles on interior edges traversed twice the same way (after
+    outward orientation: folded / overlapping triangles)."""
     uk, inv, cnt, de = _edge_table(tri, n_points)
     occ = np.arange(len(inv))
     interior = cnt[inv] == 2
@@ -494,6 +494,27 @@ def _remove_misoriented(tri, n_points):
     bad = np.zeros(len(tri), dtype=bool)
     bad[firsts[same] // 3] = True
     bad[second[same] // 3] = True
+    return bad
+
+
+def _remove_misoriented(tri, n_points):
+    """Remove the triangles on folded edges (:func:`_folded`)."""
+    bad = _folded(tri, n_points)
+    return tri[~bad], int(bad.sum())
+
+
+MAX_FOLD_RINGS = 4
+
+
+def _remove_fold_neighbourhood(tri, n_points, rings):
+    """Remove the triangles on misoriented (folded) interior edges and every triangle
+    within ``rings`` vertex rings of them; returns (tri, n_removed).  The points inside
+    the removed patch end in no triangle (the caller drops them and reports it)."""
+    bad = _folded(tri, n_points)
+    for _ in range(rings):
+        touched = np.zeros(n_points, dtype=bool)
+        touched[tri[bad].ravel()] = True
+        bad |= touched[tri].any(axis=1)
     return tri[~bad], int(bad.sum())
 
 
@@ -645,6 +666,27 @@ def repair_disc(triangles, points, prof: Profile, peel: bool = False,
                 break
         if len(tri) == 0:
             break
+        tri, k = _largest_component(tri, n)
+        rep["removed_fragments"] += k
+        tri, k, sizes = _fill_holes(tri, P2, n)
+        rep["holes_filled"] += k
+        rep["hole_sizes"] += sizes
+        tri = _orient_outward(_dedupe(tri), xyz, prof)
+    # a fold the rounds cannot fix: its hole, refilled by ear clipping in the plane, folds
+    # the same way again (seeds 29 and 61 at 4,000 points per surface).  Remove the fold with
+    # a growing neighbourhood (the vertices it touches, then theirs) and fill the larger hole.
+    # Reached only by meshes that failed here before, so the others stay bit-identical.
+    for rings in range(1, MAX_FOLD_RINGS + 1):
+        if len(tri) == 0 or check_disc(tri, n)["is_disc"]:
+            break
+        tri, k = _remove_fold_neighbourhood(tri, n, rings)
+        rep["removed_folded"] += k
+        rep["fold_rings"] = rings
+        for _ in range(20):
+            tri, k = _remove_non_manifold(tri, n)
+            rep["removed_non_manifold"] += k
+            if k == 0:
+                break
         tri, k = _largest_component(tri, n)
         rep["removed_fragments"] += k
         tri, k, sizes = _fill_holes(tri, P2, n)
@@ -946,6 +988,25 @@ def sample_face(prof: Profile, cut: str, alpha0_deg: float, side: int, spacing: 
     return face_points(prof, sk, cut, alpha0_deg, side, pitch_deg, core, R), cf
 
 
+def _narrow_wedge(prof, arc, h, cut, alpha0_deg, pitch_deg, core, R):
+    """Why exact faces do not fit at arc ``arc`` from the apex: the narrower of the two
+    wedges there -- the cut (alpha0) or the material left (360 - alpha0) -- measured
+    across its faces.  A spiral's faces are logarithmic spirals offset in azimuth, so
+    outside its radial core they lie r * angle * sin(pitch) apart, not r * angle: at
+    pitch 5 deg a 30 deg cut is 11x thinner across than its angle says."""
+    r = float(prof.r(_z_of_arc(prof, arc)))
+    flat = cut == "spiral" and r > core * R and pitch_deg < 90.0
+    s = float(np.sin(np.deg2rad(pitch_deg))) if flat else 1.0
+    cut_w, left_w = (r * np.deg2rad(a) * s for a in (alpha0_deg, 360.0 - alpha0_deg))
+    what, angle, w = (("the cut", alpha0_deg, cut_w) if cut_w <= left_w
+                      else ("the material left", 360.0 - alpha0_deg, left_w))
+    across = f"r {r:.3g} x {angle:g} deg" + (f" x sin(pitch {pitch_deg:g} deg)" if flat else "")
+    fix = ("raise mesh.spiral_pitch_deg or mesh.points_per_surface" if flat and s < 1 / 3
+           else "raise mesh.points_per_surface, or cut " + ("wider" if what == "the cut" else "narrower"))
+    return (f"{what} is {w:.3g} wide across its faces there ({across}), against a point spacing of "
+            f"{h:.3g}: too thin for exact faces at this spacing ({fix})")
+
+
 def _exact_surface(prof, xyz, h, cut, alpha0_deg, pitch_deg, core, R, min_angle_deg,
                    max_mouth, where):
     """One surface of an exact cut: (points, is_face, kept_index, triangles, report).
@@ -998,10 +1059,10 @@ def _exact_surface(prof, xyz, h, cut, alpha0_deg, pitch_deg, core, R, min_angle_
         lo, hi = np.minimum(chain[:-1], chain[1:]), np.maximum(chain[:-1], chain[1:])
         missing = np.flatnonzero(~np.isin(lo * n + hi, list(have)))
         if len(missing):
+            arc = float(np.linalg.norm(P2[chain[missing[0]]]))
             raise MeshError(f"{where}: {len(missing)} cut-face segments are not Delaunay "
-                            f"edges (first at arc {np.linalg.norm(P2[chain[missing[0]]]):.2f}); "
-                            f"alpha0 = {alpha0_deg} deg is too narrow for exact faces at "
-                            "this spacing")
+                            f"edges (first at arc {arc:.2f}); "
+                            + _narrow_wedge(prof, arc, h, cut, alpha0_deg, pitch_deg, core, R))
     tri, peeled = _peel_hull_slivers(tri, pts, n, min_angle_deg, max_mouth * h, protect=is_face)
     tri, notches = _fill_rim_notches(tri, pts, P2, n, max_mouth * h, min_angle_deg,
                                      protect=is_face)

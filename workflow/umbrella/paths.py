@@ -11,6 +11,7 @@ module imports nothing, so the Snakefile and the relaxation job's client
     results/runs/<RUN>.{row,positions,frames}.parquet         one relaxation
     results/runs/<RUN>.{initial,final}.vtu                     its states for ParaView (export)
     results/runs/<RUN>.trajectory.pvd, <RUN>.trajectory/       its relaxation path (export)
+    results/provenance/{scene}.{config_hash}-{code_hash}.json what a scene's runs were asked with
     results/logs/runs/<RUN>.log, results/benchmarks/jobs/runs/<RUN>.tsv
 """
 
@@ -27,6 +28,10 @@ MESH = "{cut}_{angle}/mesh{mesh}"
 BASE_MESH = "base/mesh{mesh}"
 MESH_PARTS = ("points", "springs", "triangles")
 POINTS_SUFFIX = ".points.parquet"
+#: what a scene's runs were asked with, below results/provenance/: the run's config
+#: hash and the code hash (umbrella.provenance), so a changed config or code is a new
+#: file that every run of the scene depends on
+PROVENANCE = "{scene}.{stamp}"
 
 
 # ----------------------------------------------------------------------------- rule templates
@@ -61,6 +66,11 @@ def run_benchmark():
     return f"{RESULTS}/benchmarks/jobs/runs/{RUN}.tsv"
 
 
+def provenance_output():
+    """Template of a scene's provenance stamp (wildcards scene, stamp)."""
+    return f"{RESULTS}/provenance/{PROVENANCE}.json"
+
+
 def mesh_output(part, base=False):
     """Template of a mesh file (part points, springs, triangles)."""
     return f"{RESULTS}/meshes/{BASE_MESH if base else MESH}.{part}.parquet"
@@ -91,6 +101,11 @@ def export_series_file(key):
 def run_log_file(key, section="runs"):
     """results/logs/... log of run ``key``."""
     return run_log(section).format(**key)
+
+
+def provenance_file(scene, config_hash, code_hash):
+    """results/provenance/... stamp of a scene's runs asked with these hashes."""
+    return provenance_output().format(scene=scene, stamp=f"{config_hash}-{code_hash}")
 
 
 def mesh_prefix(key):
