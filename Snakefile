@@ -54,6 +54,19 @@ rule all:
     default_target: True
 
 
+# the warm worker of the relaxations lives as long as this run (common.smk, umbrella.relax_cli)
+onstart:
+    relax_worker_start()
+
+
+onsuccess:
+    relax_worker_stop()
+
+
+onerror:
+    relax_worker_stop()
+
+
 # Snakemake's process: the parsed workflow frozen, full garbage collections 10x rarer
 # (a 4,000-relaxation dry run spent 1.2 s of ~7 s in them: umbrella.rulefuncs)
 lighter_gc()

@@ -173,8 +173,6 @@ def test_only_atomic_writers():
     """Outside meshio's atomic helper (and job logs) nothing in the package or scripts
     writes a file directly.  (Figures: see test_figure_save_is_atomic.)"""
     allowed = {("jobs.py", 'open(path, "w")'),     # job logs are streamed on purpose
-               # the warm worker's lock (its pid) and stderr, beside its socket in /tmp
-               ("relax_cli.py", 'open(path + ".lock", "a+")'), ("relax_cli.py", 'open(path + ".log", "ab")'),
                ("bench_overhead.py", "cfgfile.write_text("),   # a config in a TemporaryDirectory
                ("bench_overhead.py", "floor_snakefile.write_text(")}   # a Snakefile in one
     hits = []
@@ -310,38 +308,32 @@ def json_dumps(d):
 
 def _worker_env(tmp_path, warm):
     # one BLAS thread, as Snakemake sets for a threads: 1 job (threaded BLAS rounds differently)
-    env = dict(os.environ, UMBRELLA_WARM="1" if warm else "0", UMBRELLA_WARM_DIR=str(tmp_path),
-               OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    from umbrella.relax_cli import ENV, THREAD_VARS
+
+    env = dict(os.environ, UMBRELLA_WARM="1" if warm else "0", **{v: "1" for v in THREAD_VARS})
     env.pop("SLURM_JOB_ID", None)
+    env.pop(ENV, None)
     return env
 
 
+_WORKERS = []
+
+
 def _stop_worker(env):
-    from umbrella.relax_cli import worker_key
-
-    lock = Path(worker_key(env) + ".lock")
-    if lock.is_file() and lock.read_text().strip():
-        try:
-            os.kill(int(lock.read_text()), signal.SIGTERM)
-        except ProcessLookupError:
-            pass
-
-
-def _wait_for_worker(env, timeout=120):
-    from umbrella.relax_cli import worker_key
-
-    sock, t0 = worker_key(env), time.monotonic()
-    while not os.path.exists(sock):
-        assert time.monotonic() - t0 < timeout, f"no warm worker at {sock} after {timeout} s"
-        time.sleep(0.1)
+    while _WORKERS:
+        _WORKERS.pop().stop()
 
 
 def _start_worker(env, root, mesh):
-    """A first job of ``mesh`` in ``root`` (in-process; it starts the warm worker), and the
-    worker up: ``(root, the job's command)``."""
+    """A warm worker (as the Snakefile's onstart starts one), listening, its address in ``env``:
+    ``(root, the job's command)``."""
+    from umbrella.relax_cli import Worker
+
     cmd = _command_setup(root, mesh)
-    subprocess.run(cmd, cwd=root, env=env, capture_output=True, timeout=300)
-    _wait_for_worker(env)
+    worker = Worker(env=env)
+    _WORKERS.append(worker)
+    env.update(worker.start())
+    assert worker.wait_ready(120), "the warm worker did not start"
     return root, cmd
 
 
@@ -355,18 +347,21 @@ def _job_outputs(root):
 
 
 def test_relax_command_same_outputs_in_process_and_warm(tmp_path, small_linear30):
-    """The command run in-process (UMBRELLA_WARM=0), by its first warm call (no worker yet: in
-    process, and a worker is started) and by the warm worker's forked child writes identical
-    rows (timings aside) and bit-identical final positions; each log says which process ran it."""
+    """The command run in-process (UMBRELLA_WARM=0), warm but with no worker (in-process: the
+    first jobs of a run, before the worker listens) and by the warm worker's forked child writes
+    identical rows (timings aside) and bit-identical final positions; each log says which
+    process ran it."""
     results = {}
     env = _worker_env(tmp_path, True)
     try:
         for mode, warm in (("cold", False), ("first", True), ("forked", True)):
             root = tmp_path / mode
             cmd = _command_setup(root, small_linear30)
+            run_env = _worker_env(tmp_path, warm)
             if mode == "forked":
-                _wait_for_worker(env)
-            p = subprocess.run(cmd, cwd=root, env=_worker_env(tmp_path, warm), capture_output=True,
+                _start_worker(env, root, small_linear30)
+                run_env = env
+            p = subprocess.run(cmd, cwd=root, env=run_env, capture_output=True,
                                text=True, timeout=300)
             assert p.returncode == 0, p.stdout + p.stderr
             results[mode] = _job_outputs(root)

@@ -9,6 +9,7 @@ import tempfile
 
 from snakemake.settings.types import DeploymentMethod
 from umbrella import paths as PATHS
+from umbrella.relax_cli import ENV as RELAX_WORKER_ENV, Worker as RelaxWorker
 from umbrella.rulefuncs import JOB_RESOURCES, fixed_signature, lighter_gc
 
 RUNS = C.all_runs(config)
@@ -39,6 +40,35 @@ RELAX_CMD = f"{PYTHON} -m umbrella.relax_cli {{params.job:q}} {{output.row:q}}"
 # relax_trajectory: the same command, also writing the relaxation path
 RELAX_TRAJECTORY_CMD = f"{RELAX_CMD} {{output.frames:q}}"
 SYSTEM_TMPDIR = tempfile.gettempdir()
+_RELAX_WORKERS = []
+
+
+def relax_worker_start():
+    """onstart (Snakefile): this run's warm worker for RELAX_CMD (umbrella.relax_cli.Worker),
+    its address put into the environment the jobs inherit.  Only where the jobs run on this
+    host in this interpreter: local execution, no conda or container deployment."""
+    import os
+
+    methods = workflow.deployment_settings.deployment_method
+    if (os.environ.get("UMBRELLA_WARM", "1") == "0" or not workflow.local_exec or workflow.touch
+            or DeploymentMethod.CONDA in methods or DeploymentMethod.APPTAINER in methods):
+        return
+    worker = RelaxWorker(warn=logger.warning)
+    try:
+        os.environ.update(worker.start())
+    except (OSError, ValueError) as err:
+        logger.warning(f"umbrella: no warm relax worker ({err}); relaxations run in-process")
+        return
+    _RELAX_WORKERS.append(worker)
+
+
+def relax_worker_stop():
+    """onsuccess / onerror (Snakefile): the worker and its jobs stopped, its directory removed."""
+    import os
+
+    while _RELAX_WORKERS:
+        _RELAX_WORKERS.pop().stop()
+    os.environ.pop(RELAX_WORKER_ENV, None)
 _RELAX_PARAMS = {}
 
 

@@ -116,7 +116,7 @@ def command_overhead(points, workdir, relax_cfg=None, metrics_cfg=None, repeats=
     """Table (one row per call) of the relaxation command's cost in each mode; see the module doc."""
     import pandas as pd
 
-    from .relax_cli import worker_key
+    from .relax_cli import ENV, THREAD_VARS, Worker
 
     workdir = Path(workdir)
     prefix = paths.mesh_prefix_of(str(points))
@@ -128,20 +128,18 @@ def command_overhead(points, workdir, relax_cfg=None, metrics_cfg=None, repeats=
     params = dict(scene={}, relax=dict(relax_cfg or {"solver": "newton", "force_tol": 1e-6}),
                   metrics=dict(metrics_cfg or {}), config_hash="bench")
     cmd = [sys.executable, "-m", "umbrella.relax_cli", json.dumps(params), paths.run_file(RUN_KEY, "row")]
-    base_env = dict(os.environ, UMBRELLA_WARM_DIR=str(workdir), OMP_NUM_THREADS="1",
-                    OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    base_env = dict(os.environ, **{v: "1" for v in THREAD_VARS})  # what a threads: 1 job gets
     base_env.pop("SLURM_JOB_ID", None)
+    base_env.pop(ENV, None)
     rows = []
     worker = None
     try:
         for mode in ("in-process", "warm"):
             env = dict(base_env, UMBRELLA_WARM="0" if mode == "in-process" else "1")
-            if mode == "warm":
-                subprocess.run(cmd, cwd=workdir, env=env, check=True, capture_output=True)  # starts it
-                worker = worker_key(env)
-                t0 = time.monotonic()
-                while not os.path.exists(worker) and time.monotonic() - t0 < idle_wait_s:
-                    time.sleep(0.1)
+            if mode == "warm":  # a worker as the Snakefile's onstart starts one
+                worker = Worker(env=env)
+                env.update(worker.start())
+                worker.wait_ready(idle_wait_s)
             for i in range(int(repeats)):
                 c0, w0 = _children_cpu(), time.perf_counter()
                 subprocess.run(cmd, cwd=workdir, env=env, check=True, capture_output=True)
@@ -158,18 +156,8 @@ def command_overhead(points, workdir, relax_cfg=None, metrics_cfg=None, repeats=
                                  n_points=int(row["n_points"].iloc[0]), load_1min=os.getloadavg()[0]))
     finally:
         if worker is not None:
-            _stop_worker(worker)
+            worker.stop()
     return pd.DataFrame(rows)
-
-
-def _stop_worker(sock):
-    import signal
-
-    try:
-        pid = int(Path(sock + ".lock").read_text().strip())
-        os.kill(pid, signal.SIGTERM)
-    except (OSError, ValueError):
-        pass
 
 
 def big_sweep_config(n_jobs):

@@ -1,4 +1,4 @@
-"""The relaxation job as a command, run by a warm worker when one is up.
+"""The relaxation job as a command, run by the run's warm worker when it has one.
 
     python -m umbrella.relax_cli PARAMS_JSON results/runs/<RUN>.row.parquet [FRAMES_FILE]
 
@@ -6,32 +6,58 @@ does exactly what the ``script:`` job did (:func:`umbrella.jobs.relax_job`):
 the row file names the run, and its mesh, positions file and log are the
 templates of :mod:`umbrella.paths`, as in the rule.  PARAMS_JSON holds the
 scene, relax and metrics settings and the config hash.
+
 Why a command and a worker: a fresh Python that imports numpy, scipy.sparse
 and pyarrow costs >= 0.5 s CPU here before any work (pandas another 0.4 s),
-which was 60 % of the shipped study's job time.  So the command first asks a
-*warm worker* -- a process of the same interpreter that has imported
-everything once -- to ``fork()`` a child that runs the job with the
-command's working directory, environment and stdin/stdout/stderr (passed
-over a Unix socket), and exits with the child's exit status.  The command
-itself imports only the standard library (~30 ms).
+which was 60 % of the shipped study's job time.  So the command first asks the
+run's *warm worker* -- a process of the same interpreter that has imported
+everything once -- to ``fork()`` a child that runs the job, and exits with the
+child's exit status.  The command itself imports only the standard library
+(~30 ms).
 
-* No worker yet (the first job of a run): the command starts one in the
-  background and runs its own job in-process, as before.  Several starting
-  at once is harmless: a worker holds an ``flock`` for its socket, the
-  others exit.
-* One worker per (interpreter, umbrella source directory, newest mtime of
-  its ``.py`` files, BLAS thread settings): editing the code starts a new
-  worker for new jobs; the old one leaves after ``IDLE_S`` seconds idle.
-* The command dies (Snakemake cancels the job, Ctrl-C): the worker sees the
-  socket close and SIGKILLs the child; outputs are written atomically, so
-  nothing half-written is left.
+The worker belongs to one Snakemake invocation (:class:`Worker`):
+
+* Started by the Snakefile's ``onstart`` hook (Snakemake calls it in its main
+  process only, when jobs are to run: not in a dry run, not in the Snakemake
+  processes of cluster or group jobs, which get ``--no-hooks``) and only for
+  local execution without conda/containers; stopped by ``onsuccess`` /
+  ``onerror`` (and when Snakemake's process ends any other way: the worker has
+  ``PR_SET_PDEATHSIG``).  So it runs the run's interpreter and code, umask,
+  limits and mount namespace.  Its stderr goes to Snakemake's log (start-up
+  errors included); nothing of it is written anywhere else.
+* Its socket is the only file: ``s`` in a fresh directory made by ``mkdtemp``
+  (mode 0700, its owner and mode checked) in ``$XDG_RUNTIME_DIR`` when that is
+  private to the user, else in the system temporary directory; the directory
+  is removed with the worker.  The worker binds it by a relative name (from
+  inside the directory) and the command connects through
+  ``/proc/self/fd/N/s`` when the path is long, so the 107-byte limit of
+  AF_UNIX paths never applies.
+* Jobs find it through :data:`ENV` (socket path, the worker's pid, its
+  interpreter, source directory, BLAS thread settings and SLURM job), which
+  ``onstart`` puts into Snakemake's environment.  A command whose interpreter,
+  code, thread settings or SLURM job differ runs in-process.
+* Before it sends anything, the command checks the listening process with
+  ``SO_PEERCRED``: same uid, and the pid of the worker this run started;
+  anything else gets nothing (the job runs in-process, with a warning).  The
+  worker in turn serves only connections of its own uid.
+* The command hands over its stdin/stdout/stderr and working directory as file
+  descriptors (the child ``fchdir``s: no path is looked up in the worker's
+  file system), its environment, umask, resource limits, nice value and CPU
+  affinity; the forked child takes them all, so it is the process a fresh
+  command would have been.
+* The child dies with the worker (``PR_SET_PDEATHSIG`` SIGKILL, set right after
+  ``fork``, then ``getppid`` checked).  It writes its outputs under staged
+  names beside the final ones (``.<name>.<tag>.tmp``); only the command, once
+  the child exited 0, renames them into place (row last).  So a job that
+  Snakemake reports failed -- the command killed or cancelled, the worker
+  killed, OOM -- never leaves a row, however the race goes: the worker SIGKILLs
+  the child of a command that went away and removes its staged files.
 * Before forking a job, the worker reads the job's mesh and builds its Hessian
   pattern and Cholesky analysis, once per mesh (:mod:`umbrella.structure_cache`,
   keyed by the mesh files' identity and the arrays' content); the child inherits
   them, which saves a 2,000-point job ~0.1 s of its ~0.7 s.
-* In-process always when ``UMBRELLA_WARM=0`` or inside a SLURM job (the
-  allocation ends when its job does, so a worker there would die under the
-  next job).
+* In-process always with ``UMBRELLA_WARM=0``, and whenever :data:`ENV` is unset
+  (the first jobs, before the worker listens; tests; jobs of a SLURM group job).
 
 The job's CPU time and peak RSS are written to its log (a forked child is
 not a descendant of the command, so the ``benchmark:`` TSV's cpu_time and
@@ -46,9 +72,13 @@ import socket
 import struct
 import sys
 
-IDLE_S = 30.0
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+#: the environment variable naming the run's worker (JSON, set by :meth:`Worker.start`)
+ENV = "UMBRELLA_WORKER"
+THREAD_VARS = ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+SOCKET_NAME = "s"
+MAX_REQUEST = 16 << 20  # bytes: a job's argv and environment
+PR_SET_PDEATHSIG = 1
 USAGE = "usage: python -m umbrella.relax_cli PARAMS_JSON RUN_ROW_FILE [FRAMES_FILE]"
 
 
@@ -89,13 +119,28 @@ def job_spec(argv):
                params=_NS(scene=scene, relax=relax, metrics=metrics, config_hash=config_hash))
 
 
-def run_job(argv, warm=False):
-    """Run the job in this process; its log ends with the process's CPU time and peak RSS."""
+def staged(path, tag):
+    """Where a forked job writes the output ``path`` (renamed into place by the command)."""
+    head, name = os.path.split(path)
+    return os.path.join(head, f".{name}.{tag}.tmp")
+
+
+def _outputs(argv):
+    """``[(staged name, final name)]`` of the job's outputs, the row last (it says the run is done)."""
+    out = vars(job_spec(argv).output)
+    return [out[k] for k in sorted(out, key=lambda k: k == "row")]
+
+
+def run_job(argv, warm=False, tag=None):
+    """Run the job in this process; its log ends with the process's CPU time and peak RSS.
+    With ``tag`` the outputs go to their :func:`staged` names."""
     import resource
     import time
 
     t0 = time.process_time()
     smk = job_spec(argv)
+    if tag is not None:
+        smk.output = _NS(**{k: staged(v, tag) for k, v in vars(smk.output).items()})
     from . import structure_cache
     from .jobs import open_log
 
@@ -115,29 +160,51 @@ def run_job(argv, warm=False):
     return 0
 
 
-# ----------------------------------------------------------------------------- worker identity
+# ----------------------------------------------------------------------------- what a worker must match
 
 def _source_dir():
     return os.path.dirname(os.path.abspath(__file__))
 
 
-def worker_key(env=None):
-    """Socket path of the worker that may run jobs for this interpreter, code and thread settings."""
-    import hashlib
+def _threads(env):
+    return {v: env.get(v) for v in THREAD_VARS}
 
+
+def worker_address(env=None):
+    """``(socket path, worker pid)`` of the run's worker that may run this command's job, or
+    None: no worker, or one of another interpreter, code, BLAS thread settings or SLURM job."""
     env = os.environ if env is None else env
-    src = _source_dir()
-    stamp = max((e.stat().st_mtime_ns for e in os.scandir(src) if e.name.endswith(".py")), default=0)
-    ident = json.dumps([sys.executable, src, stamp, [env.get(v) for v in THREAD_VARS],
-                        env.get("PYTHONPATH")])
-    digest = hashlib.sha1(ident.encode()).hexdigest()[:16]
-    base = env.get("UMBRELLA_WARM_DIR") or "/tmp"
-    return os.path.join(base, f"umbrella-relax-{os.getuid()}-{digest}.sock")
+    raw = env.get(ENV)
+    if not raw or env.get("UMBRELLA_WARM", "1") == "0":
+        return None
+    try:
+        w = json.loads(raw)
+        sock, pid = str(w["sock"]), int(w["pid"])
+        same = (w["python"] == sys.executable and w["src"] == _source_dir()
+                and w["threads"] == _threads(env) and w["slurm"] == env.get("SLURM_JOB_ID"))
+    except (ValueError, KeyError, TypeError):
+        print(f"umbrella.relax_cli: ignoring a malformed {ENV}: {raw!r}", file=sys.stderr)
+        return None
+    return (sock, pid) if same else None
 
 
-def warm_enabled(env=None):
-    env = os.environ if env is None else env
-    return env.get("UMBRELLA_WARM", "1") != "0" and "SLURM_JOB_ID" not in env
+def peer(sock):
+    """``(pid, uid, gid)`` of the process at the other end of a connected Unix socket."""
+    fmt = "3i"
+    return struct.unpack(fmt, sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize(fmt)))
+
+
+def _connect(sock, path):
+    """Connect to ``path``, through ``/proc/self/fd`` when it is longer than AF_UNIX allows."""
+    if len(os.fsencode(path)) < 100:
+        sock.connect(path)
+        return
+    head, name = os.path.split(path)
+    fd = os.open(head or ".", os.O_PATH | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        sock.connect(f"/proc/self/fd/{fd}/{name}")
+    finally:
+        os.close(fd)
 
 
 # ----------------------------------------------------------------------------- client
@@ -150,87 +217,293 @@ def _send(sock, payload, fds):
         sock.sendall(msg[65536:])
 
 
-def _spawn_worker(path):
-    import subprocess
+def _process_state():
+    """What a fresh process of this command would run with, beyond its environment."""
+    import resource
 
-    err = open(path + ".log", "ab")
-    subprocess.Popen([sys.executable, "-m", "umbrella.relax_cli", "--serve", path],
-                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
-                     start_new_session=True, close_fds=True, cwd="/")
-    err.close()
+    umask = os.umask(0o22)
+    os.umask(umask)
+    limits = {}
+    for name in dir(resource):
+        if name.startswith("RLIMIT_"):
+            try:
+                limits[name] = resource.getrlimit(getattr(resource, name))
+            except (ValueError, OSError):
+                pass
+    return dict(umask=umask, rlimits=limits, nice=os.getpriority(os.PRIO_PROCESS, 0),
+                affinity=sorted(os.sched_getaffinity(0)))
 
 
-def via_worker(argv, path=None):
-    """Exit status of the job run by the warm worker, or None when there is none (one is started)."""
-    path = path or worker_key()
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+def _discard(names):
+    for name in names:
+        try:
+            os.unlink(name)
+        except FileNotFoundError:
+            pass
+
+
+def via_worker(argv, address):
+    """Exit status of the job run by the worker at ``address`` (:func:`worker_address`), or
+    None when the job must run in-process (nothing listens, or a process that is not the
+    run's worker: then nothing was sent)."""
+    path, worker_pid = address
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
     try:
-        s.connect(path)
+        _connect(s, path)
     except OSError:
         s.close()
-        _spawn_worker(path)
-        return None
+        return None  # not listening (yet, or any more): in-process
     with s:
-        _send(s, dict(argv=list(argv), cwd=os.getcwd(), env=dict(os.environ)), [0, 1, 2])
+        pid, uid, _gid = peer(s)
+        if uid != os.getuid() or pid != worker_pid:
+            print(f"umbrella.relax_cli: {path} is served by pid {pid} (uid {uid}), not this run's worker "
+                  f"(pid {worker_pid}, uid {os.getuid()}): nothing sent, the job runs in-process",
+                  file=sys.stderr)
+            return None
+        tag = f"w{os.getpid()}-{os.urandom(6).hex()}"
+        cwd = os.open(".", os.O_PATH | os.O_DIRECTORY | os.O_CLOEXEC)
+        try:
+            _send(s, dict(argv=list(argv), env=dict(os.environ), tag=tag, **_process_state()), [0, 1, 2, cwd])
+        finally:
+            os.close(cwd)
         reply = b""
         while chunk := s.recv(4096):
             reply += chunk
     try:
-        return int(json.loads(reply)["code"])
+        code = int(json.loads(reply)["code"])
     except (ValueError, KeyError, TypeError):
-        print("umbrella.relax_cli: the warm worker ended without an exit status", file=sys.stderr)
-        return 1
+        print("umbrella.relax_cli: the warm worker ended without the job's exit status "
+              "(worker stopped or killed): the job failed", file=sys.stderr)
+        code = 1
+    try:
+        outputs = _outputs(argv)
+    except SystemExit:
+        return code or 1  # a malformed command line: the child said so
+    if code != 0:
+        _discard(staged(p, tag) for p in outputs)
+        return code
+    for p in outputs:  # the commit: only this process, which Snakemake waits for, renames
+        try:
+            os.replace(staged(p, tag), p)
+        except OSError as err:
+            print(f"umbrella.relax_cli: the job exited 0 but its output {p} is missing: {err}", file=sys.stderr)
+            _discard(staged(q, tag) for q in outputs)
+            return 1
+    return 0
 
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["--serve"] and len(argv) == 2:
-        return serve(argv[1])
-    if warm_enabled():
-        code = via_worker(argv)
+    if argv[:1] == ["--serve"] and len(argv) == 3:
+        return serve(argv[1], int(argv[2]))
+    address = worker_address()
+    if address is not None:
+        code = via_worker(argv, address)
         if code is not None:
             return code
     return run_job(argv)
 
 
+# ----------------------------------------------------------------------------- the run's side
+
+def _pdeathsig(sig):
+    """``prctl(PR_SET_PDEATHSIG, sig)``: ``sig`` comes when the parent (thread) ends."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG)")
+
+
+def private_dir(path):
+    """``path`` if it is a real directory of this user that nobody else may enter, else
+    ValueError saying why."""
+    import stat
+
+    st = os.lstat(path)
+    if not stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"{path} is not a directory (a symlink?)")
+    if st.st_uid != os.getuid():
+        raise ValueError(f"{path} belongs to uid {st.st_uid}, not {os.getuid()}")
+    if st.st_mode & 0o077:
+        raise ValueError(f"{path} has mode {stat.S_IMODE(st.st_mode):o}: others may enter it")
+    return path
+
+
+def _socket_base(env):
+    """Where the worker's private directory is made: ``$XDG_RUNTIME_DIR`` when it is the
+    user's own and private, else the system temporary directory (``mkdtemp`` makes a fresh
+    0700 directory there, never reusing a name)."""
+    import tempfile
+
+    xdg = env.get("XDG_RUNTIME_DIR")
+    if xdg:
+        try:
+            return private_dir(xdg)
+        except (OSError, ValueError):
+            pass
+    return tempfile.gettempdir()
+
+
+class Worker:
+    """The warm worker of one run: :meth:`start` it, put :meth:`start`'s variables into
+    the jobs' environment, :meth:`stop` it.  ``env``: the worker's environment (default
+    this process's); ``warn``: where its stderr lines and problems go (Snakemake's logger)."""
+
+    def __init__(self, env=None, warn=None):
+        self.env = dict(os.environ if env is None else env)
+        for v in THREAD_VARS:  # what Snakemake gives a threads: 1 job; fixed before numpy loads
+            self.env.setdefault(v, "1")
+        self.warn = warn or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.proc = self.dir = None
+        self._stopping = False
+
+    def start(self):
+        """Start the worker (it imports in the background; jobs run in-process until it
+        listens).  Returns ``{ENV: ...}`` for the jobs' environment."""
+        import atexit
+        import subprocess
+        import tempfile
+        import threading
+
+        self.dir = private_dir(tempfile.mkdtemp(prefix="umbrella-", dir=_socket_base(self.env)))
+        self.ready = threading.Event()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "umbrella.relax_cli", "--serve", self.dir, str(os.getpid())],
+            env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            close_fds=True, start_new_session=True)
+        threading.Thread(target=self._watch, daemon=True, name="umbrella-worker-stdout").start()
+        self._errors = threading.Thread(target=self._forward, daemon=True, name="umbrella-worker-stderr")
+        self._errors.start()
+        atexit.register(self.stop)
+        return {ENV: json.dumps(dict(sock=os.path.join(self.dir, SOCKET_NAME), pid=self.proc.pid,
+                                     python=sys.executable, src=_source_dir(), threads=_threads(self.env),
+                                     slurm=self.env.get("SLURM_JOB_ID")))}
+
+    def _watch(self):
+        for line in self.proc.stdout:
+            if line.strip() == b"ready":
+                self.ready.set()
+
+    def _forward(self):
+        for line in self.proc.stderr:
+            self.warn(f"umbrella relax worker (pid {self.proc.pid}): {line.decode(errors='replace').rstrip()}")
+        code = self.proc.wait()
+        if not self._stopping:
+            self.warn(f"umbrella relax worker (pid {self.proc.pid}) ended with status {code}; "
+                      "the next relaxations run in-process")
+
+    def wait_ready(self, timeout=120):
+        """True once the worker listens (False: it ended or ``timeout`` s passed)."""
+        return self.ready.wait(timeout)
+
+    def stop(self, timeout=10):
+        """SIGTERM the worker (its children with it), wait, remove its directory."""
+        import shutil
+        import subprocess
+
+        if self.proc is None:
+            return
+        self._stopping = True
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._errors.join(timeout)
+        try:
+            shutil.rmtree(private_dir(self.dir))
+        except (OSError, ValueError):
+            pass
+        self.proc = None
+
+
 # ----------------------------------------------------------------------------- worker
 
 def _recv_request(conn):
-    msg, fds, _flags, _addr = socket.recv_fds(conn, 65536, 3)
-    if len(msg) < 8:
-        raise ConnectionError("short request")
-    (n,) = struct.unpack("!Q", msg[:8])
-    data = msg[8:]
-    while len(data) < n:
-        chunk = conn.recv(n - len(data))
-        if not chunk:
-            raise ConnectionError("request cut short")
-        data += chunk
-    return json.loads(data), fds
+    msg, fds, _flags, _addr = socket.recv_fds(conn, 65536, 4)
+    try:
+        if len(msg) < 8 or len(fds) != 4:
+            raise ConnectionError("short request")
+        (n,) = struct.unpack("!Q", msg[:8])
+        if n > MAX_REQUEST:
+            raise ConnectionError(f"request of {n} bytes")
+        data = msg[8:]
+        while len(data) < n:
+            chunk = conn.recv(n - len(data))
+            if not chunk:
+                raise ConnectionError("request cut short")
+            data += chunk
+        return json.loads(data), fds
+    except BaseException:
+        for fd in fds:
+            os.close(fd)
+        raise
 
 
-def _child(req, fds, close):
+def _take_process_state(req):
+    """In the child: the command's umask, limits, nice value and CPU affinity (what cannot be
+    taken -- a limit above the worker's hard limit, a lower nice value -- stays the tighter
+    worker's)."""
+    import resource
+
+    inf = resource.RLIM_INFINITY
+
+    def lower(a, b):
+        return b if a == inf else a if b == inf else min(a, b)
+
+    os.umask(int(req["umask"]))
+    for name, (soft, hard) in req["rlimits"].items():
+        which = getattr(resource, name, None)
+        if which is None:
+            continue
+        try:
+            resource.setrlimit(which, (soft, hard))
+        except (ValueError, OSError):
+            try:  # a hard limit we may not raise: keep ours, the soft one as low as asked
+                cur_hard = resource.getrlimit(which)[1]
+                resource.setrlimit(which, (lower(soft, cur_hard), cur_hard))
+            except (ValueError, OSError):
+                pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, int(req["nice"]))
+    except OSError:
+        pass
+    try:
+        os.sched_setaffinity(0, req["affinity"])
+    except OSError:
+        pass
+
+
+def _child(req, fds, close, worker_pid):
     """In the forked child: become the command's process and run its job."""
     import signal
     import traceback
 
     code = 1
     try:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the worker's handler (exit 0)
+        _pdeathsig(signal.SIGKILL)  # never outlive the worker ...
+        if os.getppid() != worker_pid:  # ... which may have died before the line above
+            os._exit(1)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         for fd in close:
             os.close(fd)
         for i, fd in enumerate(fds[:3]):
             os.dup2(fd, i)
             os.close(fd)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        os.chdir(req["cwd"])
+        os.fchdir(fds[3])  # the command's directory itself, not a path looked up here
+        os.close(fds[3])
+        _take_process_state(req)
         os.environ.clear()
         os.environ.update(req["env"])
         sys.argv = [__file__, *req["argv"]]
         from . import structure_cache
 
         structure_cache.freeze()  # the worker's copy is found; this one job adds nothing to it
-        code = run_job(req["argv"], warm=True)
+        code = run_job(req["argv"], warm=True, tag=req["tag"])
     except SystemExit as err:
         if not isinstance(err.code, int):
             print(err.code, file=sys.stderr)
@@ -249,6 +522,9 @@ def _child(req, fds, close):
 def _preload():
     """What the worker imports once: everything a relaxation job loads (static imports:
     no module name comes from outside)."""
+    import ctypes  # noqa: F401
+    import resource  # noqa: F401
+
     import numpy  # noqa: F401
     import pandas  # noqa: F401
     import pyarrow.parquet  # noqa: F401
@@ -261,7 +537,7 @@ def _preload():
     from . import cholesky, effects, jobs, meshio, metrics, run, solvers, structure_cache, tables  # noqa: F401
 
 
-def _prime(req):
+def _prime(req, cwd):
     """Before a job is forked: read its mesh and build what its runs compute from the mesh
     alone, once per mesh (:func:`umbrella.run.prime_structure`); the forked job inherits them.
     Any problem is left to the job, which reports it in its own log."""
@@ -274,99 +550,129 @@ def _prime(req):
         from .meshio import load_mesh_kept
         from .run import prime_structure
 
-        prime_structure(load_mesh_kept(os.path.join(req["cwd"], mesh_prefix(smk.input.points))),
-                        smk.params.scene)
+        os.fchdir(cwd)  # the command's directory, as the job will see it
+        prime_structure(load_mesh_kept(mesh_prefix(smk.input.points)), smk.params.scene)
     except Exception as err:  # noqa: BLE001 - the job meets the same error and reports it
-        # (the worker's stderr is SOCK.log: a priming bug shows there, not as a slower job only)
+        # (the worker's stderr is Snakemake's log: a priming bug shows there, not as a slower job only)
         print(f"umbrella.relax_cli worker: priming {req['argv'][1:2]} failed: {type(err).__name__}: {err}",
               file=sys.stderr, flush=True)
+    finally:
+        os.chdir("/")
 
 
 def _stop(*_):
     raise SystemExit(0)
 
 
-def serve(path):
-    """The warm worker: import once, fork a child per job, leave after IDLE_S idle seconds."""
+def serve(directory, parent_pid):
+    """The warm worker: import once, fork a child per job, until SIGTERM or its run ends."""
     import contextlib
-    import fcntl
     import selectors
     import signal
 
-    if path != worker_key():
-        return 0  # this interpreter would not run the code the command asked for
-    lock = open(path + ".lock", "a+")  # not "w": that would blank the holder's pid
+    _pdeathsig(signal.SIGTERM)  # the run's Snakemake ends: so does this worker
+    if os.getppid() != parent_pid:
+        return 1
+    signal.signal(signal.SIGTERM, _stop)
     try:
-        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        return 0  # another worker has this socket
-    lock.truncate(0)
-    lock.write(f"{os.getpid()}\n")  # who serves this socket (tests stop it by this pid)
-    lock.flush()
-    for v in THREAD_VARS:  # before numpy loads: the BLAS thread pool is sized once
-        os.environ.setdefault(v, "1")
+        private_dir(directory)
+        os.chdir(directory)  # bind by a short relative name, whatever the directory's length
+    except (OSError, ValueError) as err:
+        print(f"not serving: {err}", file=sys.stderr, flush=True)
+        return 2
     _preload()
     from . import structure_cache
 
     structure_cache.enable()  # meshes, Hessian patterns, Cholesky analyses: once per mesh
-    with contextlib.suppress(FileNotFoundError):
-        os.unlink(path)
-    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    listener.bind(path)
-    os.chmod(path, 0o600)  # only this user's commands may hand it jobs
+    me = os.getpid()
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
+    os.umask(0o077)
+    listener.bind(SOCKET_NAME)
     listener.listen(64)
-    signal.signal(signal.SIGTERM, _stop)
+    os.chdir("/")
     sel = selectors.DefaultSelector()
     sel.register(listener, selectors.EVENT_READ, ("accept", None))
-    jobs = {}  # pid -> (conn, pidfd)
+    jobs = {}  # pid -> dict(conn, pidfd, cwd, req, gone)
+    print("ready", flush=True)
 
     def forget(f):
         with contextlib.suppress(KeyError, ValueError):
             sel.unregister(f)
 
+    def finish(pid, job, status):
+        """The child ended: tell its command, or, if that went away, remove what it staged."""
+        forget(job["pidfd"])
+        forget(job["conn"])
+        os.close(job["pidfd"])
+        delivered = False
+        if not job["gone"]:
+            try:
+                job["conn"].sendall(json.dumps(dict(code=os.waitstatus_to_exitcode(status))).encode())
+                delivered = True
+            except OSError:
+                pass
+        if not delivered:
+            with contextlib.suppress(SystemExit):
+                for p in _outputs(job["req"]["argv"]):
+                    with contextlib.suppress(FileNotFoundError):
+                        os.unlink(staged(p, job["req"]["tag"]), dir_fd=job["cwd"])
+        job["conn"].close()
+        os.close(job["cwd"])
+
     try:
         while True:
-            events = sel.select(timeout=IDLE_S)
-            if not events and not jobs:
-                break
+            events = sel.select(timeout=5.0)
+            if os.getppid() != parent_pid:
+                break  # the run's Snakemake is gone (and PR_SET_PDEATHSIG missed it)
             for key, _ in events:
                 what, pid = key.data
                 if what == "accept":
                     conn, _ = listener.accept()
-                    try:
-                        req, fds = _recv_request(conn)
-                    except (OSError, ValueError, ConnectionError):
+                    _pid, uid, _gid = peer(conn)
+                    if uid != os.getuid():
+                        print(f"refused a connection of uid {uid} (pid {_pid})", file=sys.stderr, flush=True)
                         conn.close()
                         continue
-                    _prime(req)
+                    try:
+                        conn.settimeout(30)
+                        req, fds = _recv_request(conn)
+                        conn.settimeout(None)
+                    except (OSError, ValueError, ConnectionError) as err:
+                        print(f"dropped a request: {type(err).__name__}: {err}", file=sys.stderr, flush=True)
+                        conn.close()
+                        continue
+                    _prime(req, fds[3])
                     pid = os.fork()
                     if pid == 0:
-                        _child(req, fds, [listener.fileno(), conn.fileno(), lock.fileno(),
-                                          *(c.fileno() for c, _ in jobs.values()),
-                                          *(p for _, p in jobs.values())])
-                    for fd in fds:
+                        _child(req, fds, [listener.fileno(), conn.fileno(), sel.fileno(),
+                                          *(fd for j in jobs.values() for fd in (j["conn"].fileno(), j["pidfd"],
+                                                                                  j["cwd"]))], me)
+                    for fd in fds[:3]:
                         os.close(fd)
                     pidfd = os.pidfd_open(pid)
-                    jobs[pid] = (conn, pidfd)
+                    jobs[pid] = dict(conn=conn, pidfd=pidfd, cwd=fds[3], req=req, gone=False)
                     sel.register(pidfd, selectors.EVENT_READ, ("exit", pid))
                     sel.register(conn, selectors.EVENT_READ, ("hangup", pid))
                 elif what == "exit":
-                    conn, pidfd = jobs.pop(pid)
                     _, status, _ = os.wait4(pid, 0)
-                    forget(pidfd)
-                    forget(conn)
-                    os.close(pidfd)
-                    with contextlib.suppress(OSError):
-                        conn.sendall(json.dumps(dict(code=os.waitstatus_to_exitcode(status))).encode())
-                    conn.close()
+                    finish(pid, jobs.pop(pid), status)
                 elif what == "hangup" and pid in jobs:
                     # the command went away (job cancelled): its child must not run on
                     with contextlib.suppress(ProcessLookupError):
                         os.kill(pid, signal.SIGKILL)
-                    forget(jobs[pid][0])
+                    jobs[pid]["gone"] = True
+                    forget(jobs[pid]["conn"])
     finally:
+        for pid, job in jobs.items():  # stopped: no job of this worker runs on
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        for pid, job in list(jobs.items()):
+            with contextlib.suppress(ChildProcessError):
+                _, status, _ = os.wait4(pid, 0)
+                job["gone"] = True
+                finish(pid, job, status)
         with contextlib.suppress(FileNotFoundError):
-            os.unlink(path)
+            os.unlink(os.path.join(directory, SOCKET_NAME))
         listener.close()
     return 0
 
