@@ -41,6 +41,7 @@ RELAX_CMD = f"{PYTHON} -m umbrella.relax_cli {{params.job:q}} {{output.row:q}}"
 RELAX_TRAJECTORY_CMD = f"{RELAX_CMD} {{output.frames:q}}"
 SYSTEM_TMPDIR = tempfile.gettempdir()
 _RELAX_WORKERS = []
+RELAX_RULES = ("relax", "relax_trajectory")  # the rules that run RELAX_CMD
 
 
 def relax_worker_start():
@@ -53,6 +54,11 @@ def relax_worker_start():
     if (os.environ.get("UMBRELLA_WARM", "1") == "0" or not workflow.local_exec or workflow.touch
             or DeploymentMethod.CONDA in methods or DeploymentMethod.APPTAINER in methods):
         return
+    try:  # no relaxation to run (tables, figures only): no worker
+        if not any(job.rule.name in RELAX_RULES for job in workflow.dag.needrun_jobs()):
+            return
+    except AttributeError:  # another Snakemake's DAG: start one
+        pass
     worker = RelaxWorker(warn=logger.warning)
     try:
         os.environ.update(worker.start())

@@ -56,8 +56,10 @@ The worker belongs to one Snakemake invocation (:class:`Worker`):
   pattern and Cholesky analysis, once per mesh (:mod:`umbrella.structure_cache`,
   keyed by the mesh files' identity and the arrays' content); the child inherits
   them, which saves a 2,000-point job ~0.1 s of its ~0.7 s.
-* In-process always with ``UMBRELLA_WARM=0``, and whenever :data:`ENV` is unset
-  (the first jobs, before the worker listens; tests; jobs of a SLURM group job).
+* A job that starts while the worker still imports (~2 s) waits for it, so every
+  relaxation of a run is forked alike; if the worker has ended (killed, failed to
+  start), the job runs in-process.  In-process always with ``UMBRELLA_WARM=0``, and
+  whenever :data:`ENV` is unset (tests, jobs of a SLURM group job).
 
 The job's CPU time and peak RSS are written to its log (a forked child is
 not a descendant of the command, so the ``benchmark:`` TSV's cpu_time and
@@ -77,6 +79,7 @@ ENV = "UMBRELLA_WORKER"
 THREAD_VARS = ("OMP_NUM_THREADS", "GOTO_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 SOCKET_NAME = "s"
+START_WAIT_S = 60.0  # how long a job waits for the run's worker to finish importing
 MAX_REQUEST = 16 << 20  # bytes: a job's argv and environment
 PR_SET_PDEATHSIG = 1
 USAGE = "usage: python -m umbrella.relax_cli PARAMS_JSON RUN_ROW_FILE [FRAMES_FILE]"
@@ -242,17 +245,45 @@ def _discard(names):
             pass
 
 
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # someone's: the peer check decides
+    return True
+
+
+def _connect_when_up(path, worker_pid):
+    """A socket connected to ``path``; while the worker is still importing (nothing listens
+    yet, its process lives) wait up to :data:`START_WAIT_S`; None when nothing will listen."""
+    import time
+
+    deadline = time.monotonic() + START_WAIT_S
+    while True:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
+        try:
+            _connect(s, path)
+            return s
+        except (FileNotFoundError, ConnectionRefusedError):
+            s.close()
+            if time.monotonic() > deadline or not _alive(worker_pid):
+                return None  # it ended (killed, failed to start): in-process
+            time.sleep(0.05)
+        except OSError:
+            s.close()
+            return None
+
+
 def via_worker(argv, address):
     """Exit status of the job run by the worker at ``address`` (:func:`worker_address`), or
-    None when the job must run in-process (nothing listens, or a process that is not the
-    run's worker: then nothing was sent)."""
+    None when the job must run in-process (the worker ended, or the process listening is not
+    the run's worker: then nothing was sent)."""
     path, worker_pid = address
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-    try:
-        _connect(s, path)
-    except OSError:
-        s.close()
-        return None  # not listening (yet, or any more): in-process
+    s = _connect_when_up(path, worker_pid)
+    if s is None:
+        return None
     with s:
         pid, uid, _gid = peer(s)
         if uid != os.getuid() or pid != worker_pid:
@@ -332,8 +363,8 @@ def private_dir(path):
 
 def _socket_base(env):
     """Where the worker's private directory is made: ``$XDG_RUNTIME_DIR`` when it is the
-    user's own and private, else the system temporary directory (``mkdtemp`` makes a fresh
-    0700 directory there, never reusing a name)."""
+    user's own and private, else ``$TMPDIR`` or the system temporary directory (``mkdtemp``
+    makes a fresh 0700 directory there, never reusing a name)."""
     import tempfile
 
     xdg = env.get("XDG_RUNTIME_DIR")
@@ -342,7 +373,8 @@ def _socket_base(env):
             return private_dir(xdg)
         except (OSError, ValueError):
             pass
-    return tempfile.gettempdir()
+    tmp = env.get("TMPDIR")
+    return tmp if tmp and os.path.isdir(tmp) else tempfile.gettempdir()
 
 
 class Worker:
