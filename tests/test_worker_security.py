@@ -337,7 +337,7 @@ def test_worker_serves_only_its_own_user(other_user, shared, tmp_path):
     assert not Path(worker.dir).exists()
 
 
-@pytest.mark.parametrize("umask", [0o077, 0o027])
+@pytest.mark.parametrize("umask", [0o077, 0o027], ids=["077", "027"])
 def test_forked_job_takes_the_commands_umask(umask, shared, tmp_path, small_linear30):
     """A job forked by a worker started under umask 022 writes its outputs with the mode a
     fresh process under the command's umask gives them (0666 & ~umask), and is forked."""

@@ -1,0 +1,130 @@
+"""The run's warm worker killed mid-job, through real Snakemake (issue 31): SIGKILL (as the
+OOM killer does) and SIGTERM of the worker while it runs a relaxation.  No process of the
+run survives, the job fails, its row never lands (not later either), and the next run's
+runs.parquet equals a clean run's."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+from umbrella import paths
+from umbrella.relax_cli import ENV
+from umbrella.tables import TIMING_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+ONE_RUN = {
+    "mesh": {"points_per_surface": 200},
+    "sweeps": {"one": {"cut": "linear", "angle": [60], "p": [1.0], "lambda0": [0.8], "lambdaR": [0.95]}},
+    "figures": {k: None for k in ("contractile", "extensile", "spiral", "linear15", "linear45", "angles")},
+}
+# the same run, relaxed by an overdamped flow that takes hours: killed mid-job for sure
+SLOW = dict(ONE_RUN, relax={"solver": "overdamped", "dt": 1.0e-7, "tol": 1.0e-30, "max_steps": 1000000000, "force_tol": 1.0e-12,
+                            "log_every": 1000000000})
+KEY = dict(scene="baseline", cut="linear", angle="60", mesh="0", lambda0="0.8", lambdaR="0.95", p="1")
+
+
+def _env():
+    env = dict(os.environ)
+    for v in (ENV, "UMBRELLA_WARM", "SLURM_JOB_ID"):
+        env.pop(v, None)
+    return env
+
+
+def _cmd(work, cfg):
+    return [SNAKEMAKE, "--cores", "1", "--configfile", str(cfg), "--directory", str(work)]
+
+
+def _table(work):
+    return pd.read_parquet(Path(work) / "results" / "tables" / "runs.parquet").drop(columns=list(TIMING_COLUMNS))
+
+
+@pytest.fixture(scope="module")
+def configs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cfg")
+    (d / "one.yaml").write_text(yaml.safe_dump(ONE_RUN))
+    (d / "slow.yaml").write_text(yaml.safe_dump(SLOW))
+    return d / "one.yaml", d / "slow.yaml"
+
+
+@pytest.fixture(scope="module")
+def clean_table(tmp_path_factory, configs):
+    work = tmp_path_factory.mktemp("clean") / "work"
+    p = subprocess.run(_cmd(work, configs[0]), cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    return _table(work)
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+
+
+def _in(work):
+    """Pids of processes whose working directory is in ``work``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cwd = os.readlink(d / "cwd")
+            except OSError:
+                continue
+            if cwd == str(work) or cwd.startswith(str(work) + "/"):
+                out.append(int(d.name))
+    return out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_worker_killed_mid_job(sig, tmp_path, configs, clean_table):
+    work = tmp_path / "work"
+    log = work / paths.run_log_file(KEY)
+    row = work / paths.run_file(KEY, "row")
+    smk = subprocess.Popen(_cmd(work, configs[1]), cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while not (log.is_file() and "job process" in log.read_text()):
+            assert time.monotonic() - t0 < 300 and smk.poll() is None, "the relaxation did not start"
+            time.sleep(0.05)
+        m = re.search(r"job process (\d+) \((forked by the warm worker|in-process)\)", log.read_text())
+        assert m and m.group(2) == "forked by the warm worker", log.read_text()
+        child = int(m.group(1))
+        worker = int(re.search(r"^PPid:\s+(\d+)", Path(f"/proc/{child}/status").read_text(), re.M).group(1))
+        assert "umbrella.relax_cli" in Path(f"/proc/{worker}/cmdline").read_text()
+        time.sleep(0.5)  # well inside the solve
+        os.kill(worker, sig)
+        out, _ = smk.communicate(timeout=120)
+    finally:
+        if smk.poll() is None:
+            smk.kill()
+            smk.wait()
+    assert smk.returncode != 0, out[-3000:]
+    t0 = time.monotonic()
+    try:
+        while _alive(child) or _alive(worker):
+            assert time.monotonic() - t0 < 10, f"child {child} or worker {worker} survived the {sig.name}"
+            time.sleep(0.05)
+    finally:  # a failing test leaves no runaway solve behind
+        for pid in (child, worker):
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    assert _in(work) == [], "a process of the run is still running in its directory"
+    time.sleep(1.0)  # a row that would land late
+    assert not row.exists(), "the failed job left a row"
+    assert not list(row.parent.glob(f".{row.name}*")), "the failed job left a staged row"
+    p = subprocess.run(_cmd(work, configs[0]), cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    pd.testing.assert_frame_equal(_table(work), clean_table, check_exact=True)
