@@ -388,7 +388,7 @@ class Worker:
             self.env.setdefault(v, "1")
         self.warn = warn or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.proc = self.dir = None
-        self._stopping = False
+        self._stopping = self.listening = False
 
     def start(self):
         """Start the worker (it imports in the background; jobs run in-process until it
@@ -415,7 +415,9 @@ class Worker:
     def _watch(self):
         for line in self.proc.stdout:
             if line.strip() == b"ready":
+                self.listening = True
                 self.ready.set()
+        self.ready.set()  # it ended: nothing to wait for
 
     def _forward(self):
         for line in self.proc.stderr:
@@ -427,7 +429,8 @@ class Worker:
 
     def wait_ready(self, timeout=120):
         """True once the worker listens (False: it ended or ``timeout`` s passed)."""
-        return self.ready.wait(timeout)
+        self.ready.wait(timeout)
+        return self.listening
 
     def stop(self, timeout=10):
         """SIGTERM the worker (its children with it), wait, remove its directory."""

@@ -1,0 +1,89 @@
+"""When the run's warm worker exists (issue 31): only while a Snakemake run executes
+relaxations (``onstart`` .. ``onsuccess``/``onerror``), never for a dry run or with
+``UMBRELLA_WARM=0``; its start-up errors reach the run's log; stopping it removes its
+directory."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from umbrella.relax_cli import ENV, THREAD_VARS, Worker
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+TINY = {
+    "mesh": {"points_per_surface": 200},
+    "sweeps": {"tiny": {"cut": "linear", "angle": [60], "p": [1.0], "lambda0": [0.8], "lambdaR": [0.95]}},
+    "figures": {k: None for k in ("contractile", "extensile", "spiral", "linear15", "linear45", "angles")},
+}
+
+
+def _env(tmpdir, **extra):
+    env = dict(os.environ, TMPDIR=str(tmpdir), **extra)
+    for v in (ENV, "XDG_RUNTIME_DIR", "SLURM_JOB_ID"):
+        env.pop(v, None)
+    return env
+
+
+def _workers(tmpdir):
+    return sorted(p.name for p in Path(tmpdir).iterdir() if p.name.startswith("umbrella-"))
+
+
+@pytest.fixture
+def cfg(tmp_path):
+    p = tmp_path / "tiny.yaml"
+    p.write_text(yaml.safe_dump(TINY))
+    return p
+
+
+def test_dry_run_and_warm_off_start_no_worker(tmp_path, cfg):
+    """``snakemake -n`` (Snakemake calls no onstart hook in a dry run) leaves no trace of a
+    worker in TMPDIR; a real run with ``UMBRELLA_WARM=0`` runs its relaxation in-process."""
+    tmpdir = tmp_path / "tmp"
+    tmpdir.mkdir()
+    work = tmp_path / "work"
+    base = [SNAKEMAKE, "--cores", "1", "--configfile", str(cfg), "--directory", str(work)]
+    p = subprocess.run([*base, "-n"], cwd=ROOT, env=_env(tmpdir), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    assert "relax" in p.stdout and _workers(tmpdir) == []
+    p = subprocess.run(base, cwd=ROOT, env=_env(tmpdir, UMBRELLA_WARM="0"), capture_output=True, text=True,
+                       timeout=400)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    logs = list((work / "results" / "logs" / "runs").rglob("*.log"))
+    assert len(logs) == 1 and "(in-process)" in logs[0].read_text()
+    assert _workers(tmpdir) == []
+
+
+def test_start_up_error_is_reported_and_stop_cleans_up(tmp_path):
+    """A worker that cannot start (here: its numpy import fails) says why through ``warn``
+    (Snakemake's logger in a run, so the run's log has it) and that relaxations run
+    in-process; a worker that did start is gone with its directory after ``stop``."""
+    broken = tmp_path / "broken"
+    (broken / "numpy").mkdir(parents=True)
+    (broken / "numpy" / "__init__.py").write_text("raise ImportError('numpy is broken here')\n")
+    said = []
+    env = _env(tmp_path, PYTHONPATH=str(broken), **{v: "1" for v in THREAD_VARS})
+    w = Worker(env=env, warn=said.append)
+    w.start()
+    assert not w.wait_ready(60)
+    w._errors.join(30)
+    text = "\n".join(said)
+    assert "ImportError: numpy is broken here" in text and "run in-process" in text, text
+    w.stop()
+    assert _workers(tmp_path) == []
+
+    w = Worker(env=_env(tmp_path, **{v: "1" for v in THREAD_VARS}))
+    w.start()
+    assert w.wait_ready(120)
+    pid, d = w.proc.pid, w.dir
+    assert Path(d, "s").is_socket() and _workers(tmp_path) == [Path(d).name]
+    w.stop()
+    assert not Path(d).exists() and _workers(tmp_path) == []
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
