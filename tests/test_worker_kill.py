@@ -9,60 +9,34 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
-import yaml
+from worker_common import ROOT, env_without_worker, runs_table, snakemake_cmd, study, write_config
 
 from umbrella import paths
-from umbrella.relax_cli import ENV
-from umbrella.tables import TIMING_COLUMNS
 
-ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
-ONE_RUN = {
-    "mesh": {"points_per_surface": 200},
-    "sweeps": {"one": {"cut": "linear", "angle": [60], "p": [1.0], "lambda0": [0.8], "lambdaR": [0.95]}},
-    "figures": {k: None for k in ("contractile", "extensile", "spiral", "linear15", "linear45", "angles")},
-}
 # the same run, relaxed by an overdamped flow that takes hours: killed mid-job for sure
-SLOW = dict(ONE_RUN, relax={"solver": "overdamped", "dt": 1.0e-7, "tol": 1.0e-30, "max_steps": 1000000000, "force_tol": 1.0e-12,
-                            "log_every": 1000000000})
+ONE_RUN = study()
+SLOW = study(relax={"solver": "overdamped", "dt": 1.0e-7, "tol": 1.0e-30, "max_steps": 1000000000,
+                    "force_tol": 1.0e-12, "log_every": 1000000000})
 KEY = dict(scene="baseline", cut="linear", angle="60", mesh="0", lambda0="0.8", lambdaR="0.95", p="1")
-
-
-def _env():
-    env = dict(os.environ)
-    for v in (ENV, "UMBRELLA_WARM", "SLURM_JOB_ID"):
-        env.pop(v, None)
-    return env
-
-
-def _cmd(work, cfg):
-    return [SNAKEMAKE, "--cores", "1", "--configfile", str(cfg), "--directory", str(work)]
-
-
-def _table(work):
-    return pd.read_parquet(Path(work) / "results" / "tables" / "runs.parquet").drop(columns=list(TIMING_COLUMNS))
 
 
 @pytest.fixture(scope="module")
 def configs(tmp_path_factory):
     d = tmp_path_factory.mktemp("cfg")
-    (d / "one.yaml").write_text(yaml.safe_dump(ONE_RUN))
-    (d / "slow.yaml").write_text(yaml.safe_dump(SLOW))
-    return d / "one.yaml", d / "slow.yaml"
+    return write_config(d / "one.yaml", ONE_RUN), write_config(d / "slow.yaml", SLOW)
 
 
 @pytest.fixture(scope="module")
 def clean_table(tmp_path_factory, configs):
     work = tmp_path_factory.mktemp("clean") / "work"
-    p = subprocess.run(_cmd(work, configs[0]), cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=400)
+    p = subprocess.run(snakemake_cmd(work, configs[0]), cwd=ROOT, env=env_without_worker(), capture_output=True, text=True, timeout=400)
     assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
-    return _table(work)
+    return runs_table(work)
 
 
 def _alive(pid):
@@ -92,7 +66,7 @@ def test_worker_killed_mid_job(sig, tmp_path, configs, clean_table):
     work = tmp_path / "work"
     log = work / paths.run_log_file(KEY)
     row = work / paths.run_file(KEY, "row")
-    smk = subprocess.Popen(_cmd(work, configs[1]), cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
+    smk = subprocess.Popen(snakemake_cmd(work, configs[1]), cwd=ROOT, env=env_without_worker(), stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
     try:
         t0 = time.monotonic()
@@ -125,6 +99,6 @@ def test_worker_killed_mid_job(sig, tmp_path, configs, clean_table):
     time.sleep(1.0)  # a row that would land late
     assert not row.exists(), "the failed job left a row"
     assert not list(row.parent.glob(f".{row.name}*")), "the failed job left a staged row"
-    p = subprocess.run(_cmd(work, configs[0]), cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=400)
+    p = subprocess.run(snakemake_cmd(work, configs[0]), cwd=ROOT, env=env_without_worker(), capture_output=True, text=True, timeout=400)
     assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
-    pd.testing.assert_frame_equal(_table(work), clean_table, check_exact=True)
+    pd.testing.assert_frame_equal(runs_table(work), clean_table, check_exact=True)

@@ -7,28 +7,17 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-import yaml
+from worker_common import ROOT, env_without_worker, snakemake_cmd, study, write_config
 
-from umbrella.relax_cli import ENV, THREAD_VARS, Worker
+from umbrella.relax_cli import THREAD_VARS, Worker
 
-ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
-TINY = {
-    "mesh": {"points_per_surface": 200},
-    "sweeps": {"tiny": {"cut": "linear", "angle": [60], "p": [1.0], "lambda0": [0.8], "lambdaR": [0.95]}},
-    "figures": {k: None for k in ("contractile", "extensile", "spiral", "linear15", "linear45", "angles")},
-}
 
 
 def _env(tmpdir, **extra):
-    env = dict(os.environ, TMPDIR=str(tmpdir), **extra)
-    for v in (ENV, "XDG_RUNTIME_DIR", "SLURM_JOB_ID"):
-        env.pop(v, None)
-    return env
+    return env_without_worker(TMPDIR=str(tmpdir), **extra)
 
 
 def _workers(tmpdir):
@@ -37,9 +26,7 @@ def _workers(tmpdir):
 
 @pytest.fixture
 def cfg(tmp_path):
-    p = tmp_path / "tiny.yaml"
-    p.write_text(yaml.safe_dump(TINY))
-    return p
+    return write_config(tmp_path / "tiny.yaml", study())
 
 
 def test_dry_run_and_warm_off_start_no_worker(tmp_path, cfg):
@@ -48,7 +35,7 @@ def test_dry_run_and_warm_off_start_no_worker(tmp_path, cfg):
     tmpdir = tmp_path / "tmp"
     tmpdir.mkdir()
     work = tmp_path / "work"
-    base = [SNAKEMAKE, "--cores", "1", "--configfile", str(cfg), "--directory", str(work)]
+    base = snakemake_cmd(work, cfg)
     p = subprocess.run([*base, "-n"], cwd=ROOT, env=_env(tmpdir), capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
     assert "relax" in p.stdout and _workers(tmpdir) == []

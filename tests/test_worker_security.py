@@ -12,35 +12,25 @@ import json
 import os
 import pwd
 import shutil
-import socket
 import stat
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
-import yaml
+from worker_common import ROOT, env_without_worker, runs_table, snakemake_cmd, study, write_config
 
 from umbrella import meshio as IO
 from umbrella import paths
 from umbrella.relax_cli import ENV, THREAD_VARS, Worker, _source_dir
-from umbrella.tables import TIMING_COLUMNS
 
-ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
 OTHER = "umbrella-other"
 SYSTEM_PYTHON = "/usr/bin/python3"
 SECRET = "s3cr3t-of-the-victim"
 RUN_KEY = dict(scene="baseline", cut="linear", angle="30", mesh="0", lambda0="0.8", lambdaR="0.95", p="1")
-TINY = {
-    "mesh": {"points_per_surface": 200},
-    "sweeps": {"tiny": {"cut": "linear", "angle": [60], "p": [1.0], "lambda0": [0.8, 0.85], "lambdaR": [0.95]}},
-    "figures": {k: None for k in ("contractile", "extensile", "spiral", "linear15", "linear45", "angles")},
-}
 
 pytestmark = pytest.mark.skipif(os.getuid() != 0 or not shutil.which("useradd") or not os.path.exists(SYSTEM_PYTHON),
                                 reason="needs root (creates a second local user) and /usr/bin/python3")
@@ -74,39 +64,24 @@ def _as_other(user, args, cwd, **kw):
                             env={"PATH": "/usr/bin:/bin"}, **kw)
 
 
-def _victim_env(shared_dir):
-    env = dict(os.environ, TMPDIR=str(shared_dir), UMBRELLA_SECRET=SECRET)
-    for v in ("XDG_RUNTIME_DIR", ENV, "SLURM_JOB_ID", "UMBRELLA_WARM"):
-        env.pop(v, None)
-    return env
-
-
-def _snakemake(work, cfg, env, cores=2):
-    p = subprocess.run([SNAKEMAKE, "--cores", str(cores), "--configfile", str(cfg), "--directory", str(work)],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
+def _snakemake(work, cfg, env):
+    p = subprocess.run(snakemake_cmd(work, cfg, cores=2), cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=400)
     assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
     return p
 
 
-def _table(work):
-    return pd.read_parquet(Path(work) / "results" / "tables" / "runs.parquet").drop(columns=list(TIMING_COLUMNS))
-
-
 @pytest.fixture(scope="module")
 def tiny_cfg(tmp_path_factory):
-    p = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
-    p.write_text(yaml.safe_dump(TINY))
-    return p
+    return write_config(tmp_path_factory.mktemp("cfg") / "tiny.yaml", study(lambda0=(0.8, 0.85)))
 
 
 @pytest.fixture(scope="module")
 def clean_run(tmp_path_factory, tiny_cfg):
     """The tiny study, nobody else around: the reference table."""
     work = tmp_path_factory.mktemp("clean") / "work"
-    env = dict(os.environ)
-    env.pop(ENV, None)
-    _snakemake(work, tiny_cfg, env)
-    return _table(work)
+    _snakemake(work, tiny_cfg, env_without_worker())
+    return runs_table(work)
 
 
 # The second user during the victim's run: every 5 ms it looks at the shared directory;
@@ -177,7 +152,7 @@ def test_second_user_can_neither_reach_nor_squat_nor_redirect_a_run(other_user, 
     time.sleep(1.0)  # squatted and planted before the run starts
     work = tmp_path / "work"
     try:
-        _snakemake(work, tiny_cfg, _victim_env(shared))
+        _snakemake(work, tiny_cfg, env_without_worker(TMPDIR=str(shared), UMBRELLA_SECRET=SECRET))
     finally:
         (shared / "stop").touch()
         watcher.wait(timeout=60)
@@ -195,7 +170,7 @@ def test_second_user_can_neither_reach_nor_squat_nor_redirect_a_run(other_user, 
     assert canary.read_text() == "the victim's own file\n"
     left = sorted(p.name for p in shared.iterdir() if p.lstat().st_uid == os.getuid() and p.name.startswith("umbrella"))
     assert left == [], f"the run left {left} in TMPDIR"
-    pd.testing.assert_frame_equal(_table(work), clean_run, check_exact=True)
+    pd.testing.assert_frame_equal(runs_table(work), clean_run, check_exact=True)
 
 
 # A listener that is not the run's worker: it accepts one connection and counts what it is sent.
@@ -230,10 +205,7 @@ def _command(root, mesh):
 
 
 def _job_env(**extra):
-    env = dict(os.environ, UMBRELLA_SECRET=SECRET, **{v: "1" for v in THREAD_VARS})
-    env.pop("SLURM_JOB_ID", None)
-    env.pop(ENV, None)
-    return dict(env, **extra)
+    return env_without_worker(UMBRELLA_SECRET=SECRET, **{v: "1" for v in THREAD_VARS}, **extra)
 
 
 def _address(sock, pid):
