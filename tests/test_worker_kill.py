@@ -61,12 +61,21 @@ def _in(work):
     return out
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
-def test_worker_killed_mid_job(sig, tmp_path, configs, clean_table):
+@pytest.mark.parametrize("victim, sig", [("worker", signal.SIGKILL), ("worker", signal.SIGTERM),
+                                         ("snakemake", signal.SIGKILL)],
+                         ids=["worker SIGKILL", "worker SIGTERM", "snakemake SIGKILL"])
+def test_worker_killed_mid_job(victim, sig, tmp_path, configs, clean_table):
+    """Killing the worker (or Snakemake itself, which takes its worker along) mid-job: the
+    forked job and the worker are gone within seconds, nothing runs on in the run's
+    directory, no row lands, TMPDIR holds nothing of the run, and the next run (after
+    ``--unlock`` where Snakemake was killed) gives a clean run's table."""
     work = tmp_path / "work"
+    tmpdir = tmp_path / "tmp"
+    tmpdir.mkdir()
+    env = env_without_worker(TMPDIR=str(tmpdir))
     log = work / paths.run_log_file(KEY)
     row = work / paths.run_file(KEY, "row")
-    smk = subprocess.Popen(snakemake_cmd(work, configs[1]), cwd=ROOT, env=env_without_worker(), stdout=subprocess.PIPE,
+    smk = subprocess.Popen(snakemake_cmd(work, configs[1]), cwd=ROOT, env=env, stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)
     try:
         t0 = time.monotonic()
@@ -79,7 +88,7 @@ def test_worker_killed_mid_job(sig, tmp_path, configs, clean_table):
         worker = int(re.search(r"^PPid:\s+(\d+)", Path(f"/proc/{child}/status").read_text(), re.M).group(1))
         assert "umbrella.relax_cli" in Path(f"/proc/{worker}/cmdline").read_text()
         time.sleep(0.5)  # well inside the solve
-        os.kill(worker, sig)
+        os.kill(worker if victim == "worker" else smk.pid, sig)
         out, _ = smk.communicate(timeout=120)
     finally:
         if smk.poll() is None:
@@ -95,10 +104,16 @@ def test_worker_killed_mid_job(sig, tmp_path, configs, clean_table):
         for pid in (child, worker):
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
-    assert _in(work) == [], "a process of the run is still running in its directory"
+    while _in(work):  # (the job's command, when Snakemake itself was killed, ends on the worker's EOF)
+        assert time.monotonic() - t0 < 20, f"processes {_in(work)} of the run still run in its directory"
+        time.sleep(0.05)
     time.sleep(1.0)  # a row that would land late
     assert not row.exists(), "the failed job left a row"
     assert not list(row.parent.glob(f".{row.name}*")), "the failed job left a staged row"
-    p = subprocess.run(snakemake_cmd(work, configs[0]), cwd=ROOT, env=env_without_worker(), capture_output=True, text=True, timeout=400)
+    assert not list(tmpdir.glob("umbrella-*")), "the run left its worker's directory in TMPDIR"
+    again = snakemake_cmd(work, configs[0])
+    if victim == "snakemake":
+        assert subprocess.run([*again, "--unlock"], cwd=ROOT, env=env, capture_output=True).returncode == 0
+    p = subprocess.run(again, cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
     assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
     pd.testing.assert_frame_equal(runs_table(work), clean_table, check_exact=True)

@@ -708,6 +708,8 @@ def serve(directory, parent_pid):
                 finish(pid, job, status)
         with contextlib.suppress(FileNotFoundError):
             os.unlink(os.path.join(directory, SOCKET_NAME))
+        with contextlib.suppress(OSError):  # (also when Snakemake was killed and cannot)
+            os.rmdir(directory)
         listener.close()
     return 0
 
