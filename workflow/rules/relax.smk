@@ -1,7 +1,8 @@
 # Relaxation: one job per (scene, mesh, lambda0, lambdaR, p); sweeps that ask for
 # the same point share it.  The job is a command (umbrella.relax_cli), not a
-# `script:`: it hands its work to a warm worker process that has imported
-# numpy/scipy/pyarrow once and forks one child per job (docs/performance.md);
+# `script:`: it hands its work to the run's warm worker (started by the
+# Snakefile's onstart hook), a process that has imported numpy/scipy/pyarrow
+# once and forks one child per job (docs/performance.md, docs/robustness.md);
 # one thread per job, so two cores run two jobs.
 
 
