@@ -332,3 +332,39 @@ def test_forked_job_takes_the_commands_umask(umask, shared, tmp_path, small_line
     for kind in ("row", "positions"):
         mode = stat.S_IMODE(os.stat(root / paths.run_file(RUN_KEY, kind)).st_mode)
         assert mode == 0o666 & ~umask, (kind, oct(mode))
+
+
+def test_worker_in_a_long_temporary_directory(tmp_path, small_linear30):
+    """A TMPDIR so deep that the socket's path exceeds AF_UNIX's 107 bytes: the worker binds
+    from inside its directory, the command connects through /proc/self/fd, the job is forked."""
+    deep = tmp_path / ("d" * 60) / ("e" * 60)
+    deep.mkdir(parents=True)
+    worker = Worker(env=_job_env(TMPDIR=str(deep)))
+    env = _job_env(**worker.start())
+    root = tmp_path / "job"
+    cmd = _command(root, small_linear30)
+    try:
+        assert len(os.fsencode(os.path.join(worker.dir, "s"))) > 107
+        assert worker.wait_ready(120)
+        p = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    finally:
+        worker.stop()
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "(forked by the warm worker)" in (root / paths.run_log_file(RUN_KEY)).read_text()
+
+
+def test_a_job_of_other_thread_settings_runs_in_process_and_says_why(tmp_path, small_linear30):
+    """The worker's BLAS pools are sized for one thread (what a threads: 1 job gets): a command
+    with OMP_NUM_THREADS=2 is not forked by it (its numbers could differ), and says so."""
+    worker = Worker(env=_job_env(TMPDIR=str(tmp_path)))
+    env = dict(_job_env(**worker.start()), OMP_NUM_THREADS="2")
+    root = tmp_path / "job"
+    cmd = _command(root, small_linear30)
+    try:
+        assert worker.wait_ready(120)
+        p = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    finally:
+        worker.stop()
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "another threads than this job" in p.stderr
+    assert "(in-process)" in (root / paths.run_log_file(RUN_KEY)).read_text()

@@ -183,12 +183,16 @@ def worker_address(env=None):
     try:
         w = json.loads(raw)
         sock, pid = str(w["sock"]), int(w["pid"])
-        same = (w["python"] == sys.executable and w["src"] == _source_dir()
-                and w["threads"] == _threads(env) and w["slurm"] == env.get("SLURM_JOB_ID"))
+        mine = dict(python=sys.executable, src=_source_dir(), threads=_threads(env), slurm=env.get("SLURM_JOB_ID"))
+        differ = [k for k, v in mine.items() if w[k] != v]
     except (ValueError, KeyError, TypeError):
         print(f"umbrella.relax_cli: ignoring a malformed {ENV}: {raw!r}", file=sys.stderr)
         return None
-    return (sock, pid) if same else None
+    if differ:
+        print(f"umbrella.relax_cli: the run's worker has another {', '.join(differ)} than this job: "
+              "the job runs in-process", file=sys.stderr)
+        return None
+    return sock, pid
 
 
 def peer(sock):
@@ -385,7 +389,7 @@ class Worker:
     def __init__(self, env=None, warn=None):
         self.env = dict(os.environ if env is None else env)
         for v in THREAD_VARS:  # what Snakemake gives a threads: 1 job; fixed before numpy loads
-            self.env.setdefault(v, "1")
+            self.env[v] = "1"
         self.warn = warn or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.proc = self.dir = None
         self._stopping = self.listening = False
