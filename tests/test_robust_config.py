@@ -298,3 +298,13 @@ def test_names_are_matched_in_full(tmp_path, section):
     refused(tmp_path, json.dumps(cfg), f"{section}: name 'a\\n' is not accepted", name="nl.json")
     ok = json.loads(json.dumps(cfg).replace("a\\n", "a_1"))
     C.load(None, ok)
+
+
+def test_conda_deployment_is_refused_before_any_job(tmp_path):
+    """workflow/envs/umbrella.yaml is for --lint only (it does not install this package):
+    --sdm conda would run jobs that cannot import umbrella, so it is refused up front."""
+    text = f"sweeps: {{s: {SWEEP}}}\n"
+    rc, out, written, _ = dry(tmp_path, text, "--sdm", "conda")
+    assert rc != 0, out
+    assert "--software-deployment-method conda is not supported" in out, out[-3000:]
+    assert written == []

@@ -42,8 +42,15 @@ wildcard_constraints:
     p=C.NUMBER_RE,
 
 
-# the relaxation command: the workflow's interpreter, or the conda env's with --sdm conda
-PYTHON = "python" if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method else shlex.quote(sys.executable)
+# the relaxation command runs the workflow's own interpreter (setup.sh's .venv).  The rules'
+# `conda:` file is there for `snakemake --lint` only: it does not install this package, so
+# `--sdm conda` would run jobs that cannot import it; refused here, before any job.
+if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method:
+    raise WorkflowError(
+        "--software-deployment-method conda is not supported: workflow/envs/umbrella.yaml "
+        "exists for `snakemake --lint` only; install with `bash setup.sh` and run without --sdm"
+    )
+PYTHON = shlex.quote(sys.executable)
 # (few fields: formatting the command is paid per job, also in a dry run; the row
 # file names the run, its mesh, positions and log follow from umbrella.paths)
 RELAX_CMD = f"{PYTHON} -m umbrella.relax_cli {{params.job:q}} {{output.row:q}}"
