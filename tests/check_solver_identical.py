@@ -60,7 +60,7 @@ def cases():
     from umbrella.solvers import relax
 
     m = _meshes()
-    contact = {"effects": ["contact"], "contact": {"distance": 0.25, "stiffness": 10.0}}
+    contact = {"effects": ["contact"], "contact": {"distance": 0.25, "stiffness": 10.0, "method": "penalty"}}
     pin = {"effects": ["pin"], "pin": {"apex_fraction": 0.15}}
     direct = [  # (name, mesh, scene, (l0, lR, p), solver options)
         ("linear_default", "lin30", {}, (0.85, 0.95, 1.0), dict(force_tol=1e-8)),

@@ -23,7 +23,8 @@ PIPELINE = dict(solver="newton", force_tol=1e-6, path_rtol=0.1)   # the shipped 
 OVER = dict(lambda0=0.75, lambdaR=0.9, p=1.0)     # strongly over-closing without contact
 UNDER = dict(lambda0=0.9, lambdaR=1.0, p=1.0)     # under-closing: the faces never meet
 PROPER = dict(lambda0=0.825, lambdaR=0.975, p=1.0)
-CONTACT = {"effects": ["contact"], "contact": {"distance": 0.25, "stiffness": 10.0}}
+# the penalty contact (the barrier's tests: tests/test_contact.py)
+CONTACT = {"effects": ["contact"], "contact": {"distance": 0.25, "stiffness": 10.0, "method": "penalty"}}
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,7 @@ def mesh(base):
 @pytest.fixture(scope="module")
 def contact(mesh):
     R = mesh["meta"]["R"]
-    return fx.contact_term(mesh, spring_term(mesh, strain_field({}, **OVER), R), distance=0.25)
+    return fx.contact_term(mesh, spring_term(mesh, strain_field({}, **OVER), R), distance=0.25, method="penalty")
 
 
 @pytest.fixture(scope="module")
@@ -141,12 +142,13 @@ def test_contact_prevents_over_closure(mesh, over_runs):
 def test_contact_on_uncut_and_spiral_meshes(base):
     none = M.apply_cut(base, "none", 30.0)
     sp = spring_term(none, strain_field({}, **PROPER), none["meta"]["R"])
-    t = fx.contact_term(none, sp)
+    t = fx.contact_term(none, sp, method="penalty")
     x = positions(none)
     assert t.n_pairs == 0 and t.energy(x) == 0.0 and not t.gradient(x).any()
     assert t.hessian(x).nnz == 0
     spiral = M.apply_cut(base, "spiral", 30.0)
-    t = fx.contact_term(spiral, spring_term(spiral, strain_field({}, **PROPER), spiral["meta"]["R"]))
+    t = fx.contact_term(spiral, spring_term(spiral, strain_field({}, **PROPER), spiral["meta"]["R"]),
+                        method="penalty")
     assert t.n_pairs > 30 and np.all(t.separation(positions(spiral)) > t.reach)
 
 

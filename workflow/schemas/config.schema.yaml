@@ -171,25 +171,39 @@ properties:
           items: {enum: [contact, pin, trajectory]}
         contact:
           description: >
-            the cut faces cannot pass through each other: penalty
-            k l/(3 delta^2) (delta - s)^3 on the signed separation s of a face
-            point from the opposite face's plane (umbrella.effects)
+            the cut faces cannot pass through each other. method barrier (default): each face's
+            wall (the strip between its outer and inner cut-edge curves) repels the points and
+            edges of the opposite wall with the IPC barrier kappa/l^2 sum b(d^2, dhat^2), and
+            continuous collision detection caps every solver step, so no face point ever
+            crosses the opposite wall (umbrella.contact). method penalty: the earlier cubic
+            penalty on the separation from the opposite face's plane (umbrella.effects), whose
+            answer follows distance
           type: object
           additionalProperties: false
           default: {}
           properties:
+            method:
+              description: >
+                barrier (IPC barrier + CCD, converges as distance -> 0) or penalty (kept to
+                compare with)
+              enum: [barrier, penalty]
+              default: barrier
             distance:
               description: >
-                contact range delta as a fraction of the mean spring length l
-                (the faces stop about this far apart; smaller is closer to hard contact)
+                contact range as a fraction of the mean spring length l: barrier -- the
+                activation distance dhat (pairs closer than dhat l repel; the faces stop
+                between 0 and dhat l apart, and the answer tends to hard contact as it is
+                halved, docs/benchmarks.md); penalty -- its range delta (the faces stop
+                about this far apart)
               type: number
               exclusiveMinimum: 0
               maximum: 2
               default: 0.25
             stiffness:
               description: >
-                k, in units of the spring stiffness: a face point touching the
-                opposite face (s = 0) is pushed back with force k l
+                barrier -- kappa, the barrier's stiffness in units of the spring stiffness
+                (smaller lets the faces come closer than dhat); penalty -- k, a face point
+                touching the opposite face (s = 0) is pushed back with force k l
               type: number
               exclusiveMinimum: 0
               default: 10.0

@@ -89,6 +89,9 @@ def _skew(v):
                      np.stack([-v[:, 1], v[:, 0], z], -1)], axis=1)
 
 
+CONTACT_METHODS = ("barrier", "penalty")
+
+
 def _dot(a, b):
     return np.einsum("ij,ij->i", a, b)
 
@@ -299,9 +302,17 @@ def cut_faces(mesh, R=None):
     return out
 
 
-def contact_term(mesh, springs_term, distance=0.25, stiffness=10.0, carriers=3,
+def contact_term(mesh, springs_term, distance=0.25, stiffness=10.0, method="barrier", carriers=3,
                  tangent_span=2.0, pair_span=2.0, R=None):
-    """The :class:`Contact` term of a cut mesh (see the module docstring).
+    """The contact term of a cut mesh.
+
+    ``method='barrier'`` (default): :class:`umbrella.contact.BarrierContact`,
+    the IPC barrier between the cut's two walls with CCD-capped steps
+    (``distance`` its activation distance in ``ell``, ``stiffness`` its
+    kappa; see :mod:`umbrella.contact`).  ``method='penalty'``: the
+    :class:`Contact` penalty of the module docstring (kept to compare with;
+    its answer follows ``distance``), with the walls attached as ``.walls``
+    for :func:`umbrella.contact.contact_state`.
 
     Parameters
     ----------
@@ -316,6 +327,12 @@ def contact_term(mesh, springs_term, distance=0.25, stiffness=10.0, carriers=3,
     """
     from scipy.spatial import cKDTree
 
+    if method not in CONTACT_METHODS:
+        raise ValueError(f"contact: method must be one of {CONTACT_METHODS}, got {method!r}")
+    if method == "barrier":
+        from .contact import barrier_term
+
+        return barrier_term(mesh, springs_term, distance, stiffness, R)
     if not distance > 0 or not stiffness > 0:
         raise ValueError(f"contact: distance and stiffness must be > 0, got {distance}, {stiffness}")
     x0 = _positions(mesh)
@@ -401,8 +418,12 @@ def contact_term(mesh, springs_term, distance=0.25, stiffness=10.0, carriers=3,
     else:
         idx = np.zeros((0, 5), np.int64)
         sign = rch = wt = np.zeros(0)
-    return Contact(idx=idx, sign=sign.astype(float), reach=rch, weight=wt, n=n, delta=delta,
+    term = Contact(idx=idx, sign=sign.astype(float), reach=rch, weight=wt, n=n, delta=delta,
                    stiffness=float(stiffness), ell=ell)
+    from .contact import Walls
+
+    object.__setattr__(term, "walls", Walls.of(mesh, R))   # for contact_state only
+    return term
 
 
 def opposite_face_gap(mesh, x, R=None):

@@ -332,5 +332,15 @@ class Model:
         vals = [t.max_relative_step(x, d) for t in self.terms if hasattr(t, "max_relative_step")]
         return max(vals) if vals else 0.0
 
+    @property
+    def step_limit(self):
+        """``limit(x, d)``: the largest fraction of step ``d`` from ``x`` that the terms allow
+        (continuous collision detection of a barrier contact), or None when no term caps steps
+        -- the solvers then run exactly as without it."""
+        caps = [t.max_step for t in self.terms if hasattr(t, "max_step")]
+        if not caps:
+            return None
+        return lambda x, d: min(float(c(x, d)) for c in caps)
+
     def term_names(self):
         return [type(t).__name__ for t in self.terms]

@@ -154,7 +154,9 @@ def relax_overdamped(model, x0, dt=0.01, tol=1e-6, max_steps=1_000_000, check_ev
     dt, tol : the paper's time step (0.01) and mean-displacement tolerance (1e-6).
     max_steps : step cap; hitting it gives ``success=False``.
     check_every : energy is compared every this many steps; a rise rolls back
-        and halves dt (reported in ``message``).
+        and halves dt (reported in ``message``).  A model whose ``step_limit``
+        is not None (barrier contact) shortens each step to its collision-free
+        fraction.
     log : callable(str) for progress lines every ``log_every`` steps.
     record_every : store (iteration, wall_s, cpu_s, energy, max_force,
         mean_step) this often; ``callback(step, x)`` is also called then
@@ -173,9 +175,12 @@ def relax_overdamped(model, x0, dt=0.01, tol=1e-6, max_steps=1_000_000, check_ev
     mean_step = np.inf
     step = 0
     status = None
+    limit = getattr(model, "step_limit", None)  # None unless a term caps steps (contact CCD)
     while step < max_steps:
         g = model.gradient(x)
         dx = -dt * g
+        if limit is not None:
+            dx = min(1.0, limit(x, dx)) * dx   # stop short of a collision
         x = x + dx
         step += 1
         mean_step = float(np.mean(np.linalg.norm(dx, axis=1)))
@@ -360,14 +365,15 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     return (solve(-s.g) if solve is not None else None), solve, how, reused
 
 
-def _line_search(model, s, d, timer):
+def _line_search(model, s, d, timer, t_max=1.0):
     """Step 2: ``(t, x + t d, dE)`` for the first ``t`` in 1, 1/2, ... (30 tries) meeting
     Armijo's condition ``dE <= 1e-4 t g.d``, or None (not a descent direction, or no ``t``
-    passed).  ``dE`` comes from ``model.energy_change`` (no cancellation)."""
+    passed).  ``dE`` comes from ``model.energy_change`` (no cancellation).  ``t_max`` < 1
+    (a contact's collision-free fraction of the step) starts the tries there instead."""
     slope = float(np.dot(s.g.ravel(), d.ravel()))
     if not slope < 0:
         return None
-    t = 1.0
+    t = t_max
     for _ in range(30):
         xt = s.x + t * d
         with timer.phase("line_search"):
@@ -468,6 +474,11 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     quadratic convergence near the minimum).
     ``log(str)`` gets a line per iteration, ``callback(it, x)`` every
     accepted state, ``timer`` the phases (:mod:`umbrella.linalg`).
+    A model whose ``step_limit`` is not None (a barrier contact,
+    :mod:`umbrella.contact`) caps every step: the line search starts at
+    the collision-free fraction ``min(1, step_limit(x, d))`` of the step
+    (a capped step is not a full one: h does not grow); without it the
+    iteration runs exactly the operations it runs without contact.
     Stops with ``success=True`` when max|F| <= force_tol.
     """
     clock = Clock()
@@ -489,6 +500,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
         with timer.phase("gradient"):
             g = model.gradient(x)
         s = NewtonState(x=x, E=E, g=g, h=h0, g0=float(np.linalg.norm(g)) or 1.0)
+        limit = getattr(model, "step_limit", None)  # None unless a term caps steps (contact CCD)
         hist: dict = {}
         while True:
             fmax = max_force(s.g)
@@ -509,7 +521,11 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
                 eta = model.max_relative_step(s.x, d)
                 if not eta > max_rel_step:
                     eta = 0.0  # short enough
-            trial = _line_search(model, s, d, timer) if d is not None and not eta else None
+            t_max = 1.0
+            if limit is not None and d is not None and not eta:
+                with timer.phase("line_search"):
+                    t_max = min(1.0, limit(s.x, d))   # continuous collision detection
+            trial = _line_search(model, s, d, timer, t_max) if d is not None and not eta and t_max > 0 else None
             s.it += 1
             full = trial is not None and trial[0] == 1.0
             if trial is not None:

@@ -1,0 +1,309 @@
+"""Tests of the barrier contact (umbrella.contact): exact derivatives, invariance, CCD against an
+exact time of impact, no crossing at any accepted iterate, and two cases with a known answer."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from umbrella import contact as C
+from umbrella import mesh as M
+from umbrella.energy import Model, Springs
+from umbrella.geometry import profiles
+from umbrella.run import build_model, positions, relax_run, strain_field
+from umbrella.solvers import relax_newton
+
+RELAX = dict(solver="newton", force_tol=1e-6)
+UNDER = dict(lambda0=1.05, lambdaR=0.95, p=1.0)  # opens the cut: the faces never come within dhat
+
+
+def _scene(distance=0.25, stiffness=1.0):
+    return {"effects": ["contact"], "contact": {"distance": distance, "stiffness": stiffness}}
+
+
+@pytest.fixture(scope="module")
+def prof():
+    return profiles(None)
+
+
+@pytest.fixture(scope="module")
+def exact_mesh(prof):
+    base = M.build_base_mesh(prof, 300, 3, 0, method="delaunay")
+    return M.apply_cut(base, "linear", 30.0, cut_faces="exact", profiles=prof)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def _strips(k=5, gap=2.0, width=1.0):
+    """Two mirror-image walls, planes y = +gap/2 (side +1) and y = -gap/2 (side -1): each a strip
+    of k x 2 points (z = 0 and z = width) zipped into triangles; mirror[i] is i's image."""
+    xs = np.arange(k, dtype=float)
+    pts, side, tri, tside = [], [], [], []
+    for sd in (1, -1):
+        o = len(pts)
+        for z in (width, 0.0):
+            for x in xs:
+                pts.append((x, sd * gap / 2, z))
+                side.append(sd)
+        a, b = np.arange(o, o + k), np.arange(o + k, o + 2 * k)
+        t = C._zip_strip(a, b, np.array(pts)[a], np.array(pts)[b])
+        tri += t
+        tside += [sd] * len(t)
+    n = len(pts)
+    mirror = np.concatenate([np.arange(2 * k, 4 * k), np.arange(0, 2 * k)])
+    walls = C.Walls(np.arange(n), np.array(side), np.array(tri), np.array(tside), n)
+    return np.array(pts), walls, mirror
+
+
+def _cubic_roots(f, lo=0.0, hi=1.0):
+    """Real roots in [lo, hi] of the cubic t -> f(t) (vectorised over its leading axis)."""
+    ts = np.array([0.0, 1 / 3, 2 / 3, 1.0])
+    vals = np.stack([f(t) for t in ts], axis=-1)               # (m, 4)
+    coef = np.linalg.solve(np.vander(ts, 4), vals.T).T          # highest power first
+    out = []
+    for c in coef:
+        c = np.trim_zeros(c, "f") if np.any(c) else c
+        r = np.roots(c) if len(c) > 1 else np.array([])
+        r = r.real[(np.abs(r.imag) < 1e-9) & (r.real >= lo - 1e-12) & (r.real <= hi + 1e-12)]
+        out.append(np.sort(r))
+    return out
+
+
+def _det(a, b, c):
+    return np.einsum("ij,ij->i", np.cross(a, b), c)
+
+
+def exact_toi(x0, x1, P, T, E1=None, E2=None):
+    """Earliest time in [0, 1] at which a point of P meets a triangle of T, or an edge of E1 one of
+    E2, along x0 + t (x1 - x0) -- brute force: the roots of each pair's coplanarity cubic, kept where
+    the point is inside the triangle (the segments cross).  inf when nothing meets."""
+    d = x1 - x0
+    at = lambda i, t: x0[i] + t * d[i]    # noqa: E731
+    best = np.inf
+    pi, ti = np.repeat(P, len(T)), np.tile(np.arange(len(T)), len(P))
+    a, b, c = T[ti, 0], T[ti, 1], T[ti, 2]
+    roots = _cubic_roots(lambda t: _det(at(b, t) - at(a, t), at(c, t) - at(a, t), at(pi, t) - at(a, t)))
+    for k, rs in enumerate(roots):
+        for t in rs:
+            A, B, Cc, p = (x0[i] + t * d[i] for i in (a[k], b[k], c[k], pi[k]))
+            n = np.cross(B - A, Cc - A)
+            w = [np.dot(np.cross(V2 - V1, p - V1), n) for V1, V2 in ((A, B), (B, Cc), (Cc, A))]
+            if min(w) >= -1e-12 * np.dot(n, n):
+                best = min(best, t)
+                break
+    if E1 is not None:
+        e, f = np.repeat(np.arange(len(E1)), len(E2)), np.tile(np.arange(len(E2)), len(E1))
+        p0, p1, q0, q1 = E1[e, 0], E1[e, 1], E2[f, 0], E2[f, 1]
+        roots = _cubic_roots(lambda t: _det(at(p1, t) - at(p0, t), at(q1, t) - at(q0, t), at(q0, t) - at(p0, t)))
+        for k, rs in enumerate(roots):
+            for t in rs:
+                A, B, Q0, Q1 = (x0[i] + t * d[i] for i in (p0[k], p1[k], q0[k], q1[k]))
+                u, v, w0 = B - A, Q1 - Q0, A - Q0
+                den = np.dot(u, u) * np.dot(v, v) - np.dot(u, v) ** 2
+                if den <= 1e-14 * np.dot(u, u) * np.dot(v, v):
+                    continue
+                s = (np.dot(u, v) * np.dot(v, w0) - np.dot(v, v) * np.dot(u, w0)) / den
+                r = (np.dot(u, u) * np.dot(v, w0) - np.dot(u, v) * np.dot(u, w0)) / den
+                if -1e-12 <= s <= 1 + 1e-12 and -1e-12 <= r <= 1 + 1e-12:
+                    best = min(best, t)
+                    break
+    return best
+
+
+def _edges(tri):
+    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    return np.unique(e, axis=0)
+
+
+# ----------------------------------------------------------------------------- derivatives
+
+def test_point_triangle_distance_against_sampling():
+    rng = np.random.default_rng(1)
+    p, a, b, c = (rng.normal(size=(300, 3)) for _ in range(4))
+    d = C.point_triangle_distance(p, a, b, c)
+    u, v = np.meshgrid(np.linspace(0, 1, 201), np.linspace(0, 1, 201))
+    ok = (u + v) <= 1
+    u, v = u[ok], v[ok]
+    for k in range(0, 300, 30):
+        q = a[k] + u[:, None] * (b[k] - a[k]) + v[:, None] * (c[k] - a[k])
+        sampled = np.linalg.norm(q - p[k], axis=1).min()
+        assert d[k] <= sampled + 1e-12 and d[k] >= sampled - 0.01 * np.linalg.norm(b[k] - a[k])
+
+
+@pytest.fixture(scope="module")
+def close_strips():
+    """Strips built apart (no pair active), evaluated pushed together with noise: many active
+    point-triangle and edge-edge pairs, none at zero distance."""
+    x0, walls, mirror = _strips(gap=4.0)
+    term = C.BarrierContact(walls, x0, dhat=1.0, kappa=3.0, ell=1.0)
+    x = x0.copy()
+    x[:, 1] *= 0.3 / 4.0 * 2
+    x += np.random.default_rng(0).normal(scale=0.05, size=x.shape)
+    return term, x0, x
+
+
+def test_barrier_derivatives_match_finite_differences(close_strips):
+    term, _, x = close_strips
+    _, col = term._collisions(x)
+    assert len(col) > 10 and term.energy(x) > 0
+    g, H = term.gradient(x), term.hessian(x).toarray()
+    eps = 1e-6
+    fd_g, fd_H = np.zeros(x.size), np.zeros((x.size, x.size))
+    for k in range(x.size):
+        xp, xm = x.copy().ravel(), x.copy().ravel()
+        xp[k] += eps
+        xm[k] -= eps
+        xp, xm = xp.reshape(x.shape), xm.reshape(x.shape)
+        fd_g[k] = (term.energy(xp) - term.energy(xm)) / (2 * eps)
+        fd_H[:, k] = (term.gradient(xp) - term.gradient(xm)).ravel() / (2 * eps)
+    assert np.allclose(g.ravel(), fd_g, rtol=1e-5, atol=1e-7 * np.abs(fd_g).max())
+    assert np.allclose(H, fd_H, rtol=1e-4, atol=1e-6 * np.abs(fd_H).max())
+    assert np.allclose(H, H.T, atol=1e-12 * np.abs(H).max())
+    # projected: positive semi-definite; energy_change is the difference of energies
+    assert np.linalg.eigvalsh(term.hessian(x, projected=True).toarray()).min() > -1e-9 * np.abs(H).max()
+    x1 = x + 1e-3
+    assert term.energy_change(x, x1) == pytest.approx(term.energy(x1) - term.energy(x), rel=1e-12)
+
+
+def test_barrier_is_rigid_invariant(close_strips):
+    term, _, x = close_strips
+    rng = np.random.default_rng(2)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    y = x @ Q.T + rng.normal(size=3) * 10
+    assert term.energy(y) == pytest.approx(term.energy(x), rel=1e-10)
+    g = term.gradient(x)
+    assert np.allclose(term.gradient(y), g @ Q.T, atol=1e-9 * np.abs(g).max())
+    assert np.allclose(g.sum(axis=0), 0, atol=1e-9 * np.abs(g).max())                 # no net force
+    assert np.allclose(np.cross(x, g).sum(axis=0), 0, atol=1e-8 * np.abs(g).max() * np.abs(x).max())
+
+
+def test_contact_state_contract(close_strips):
+    term, _, x = close_strips
+    s = C.contact_state(term, x)
+    assert s["force"].shape == x.shape and s["in_contact"].dtype == bool
+    assert np.array_equal(s["force"], -term.gradient(x))
+    d = s["distance"]
+    assert np.all(np.isfinite(d)) and np.all(d > 0)
+    # against the distances of an independent brute force over the opposite strip's triangles
+    for i in (0, 3, 7, 12, 17):
+        T = term.walls.tri[term.walls.tside == -term.walls.side[i]]
+        ref = C.point_triangle_distance(np.repeat(x[i][None], len(T), 0), x[T[:, 0]], x[T[:, 1]], x[T[:, 2]]).min()
+        assert d[i] == pytest.approx(ref, rel=1e-12)
+    assert np.array_equal(s["in_contact"], d < term.dhat) and s["in_contact"].any()
+
+
+# ----------------------------------------------------------------------------- CCD
+
+def test_ccd_never_passes_the_exact_time_of_impact():
+    """Two random triangles (one per wall) on random straight motions: the CCD step is never
+    past the brute-force time of impact, and not far short of it; 1 when nothing meets."""
+    rng = np.random.default_rng(3)
+    walls = C.Walls(np.arange(6), np.array([1, 1, 1, -1, -1, -1]), np.array([[0, 1, 2], [3, 4, 5]]),
+                    np.array([1, -1]), 6)
+    E1, E2 = np.array([[0, 1], [1, 2], [0, 2]]), np.array([[3, 4], [4, 5], [3, 5]])
+    hits = 0
+    for _ in range(150):
+        x0 = rng.normal(size=(6, 3))
+        x0[:, 2] = rng.uniform(-0.3, 0.3, 6) + np.repeat([0.0, 2.0], 3)   # the second above the first
+        term = C.BarrierContact(walls, x0, dhat=1e-3, kappa=1.0, ell=1.0)
+        d = rng.normal(size=(6, 3))
+        d[3:, 2] -= rng.uniform(0, 5)             # falling onto it, mostly
+        t_ccd = term.max_step(x0, d)
+        t_exact = exact_toi(x0, x0 + d, np.arange(3, 6), np.array([[0, 1, 2]]), E1, E2)
+        t_exact = min(t_exact, exact_toi(x0, x0 + d, np.arange(3), np.array([[3, 4, 5]])))
+        if np.isfinite(t_exact):
+            hits += 1
+            assert t_ccd <= t_exact and t_ccd >= 0.5 * t_exact
+        else:
+            assert t_ccd == 1.0
+    assert 30 < hits < 140
+
+
+# ----------------------------------------------------------------------------- solves
+
+def _spring_model(x0, walls, mirror, contact):
+    """Springs inside each strip (rest = initial length) and between mirror partners (rest 0,
+    pulling the walls together), plus the contact."""
+    tri = walls.tri
+    e = _edges(tri)
+    pairs = np.concatenate([e, np.stack([np.arange(len(x0)), mirror], 1)[np.arange(len(x0)) < mirror]])
+    rest = np.concatenate([np.linalg.norm(x0[e[:, 0]] - x0[e[:, 1]], axis=1), np.zeros(len(pairs) - len(e))])
+    k = np.concatenate([np.full(len(e), 10.0), np.full(len(pairs) - len(e), 0.1)])
+    sp_ = Springs.create(pairs[:, 0], pairs[:, 1], rest, k, len(x0))
+    return Model(terms=[sp_, contact], n=len(x0))
+
+
+def test_symmetric_closing_stays_mirror_symmetric():
+    x0, walls, mirror = _strips(k=6, gap=4.0)
+    term = C.BarrierContact(walls, x0, dhat=0.5, kappa=1.0, ell=1.0)
+    model = _spring_model(x0, walls, mirror, term)
+    x_init = x0 + np.random.default_rng(4).normal(scale=0.02, size=x0.shape) * [1, 0, 1]
+    up = np.flatnonzero(walls.side > 0)
+    x_init[mirror[up]] = x_init[up] * [1, -1, 1]                   # a mirror-symmetric start
+    res = relax_newton(model, x_init, force_tol=1e-8, max_iter=300)
+    assert res.success, res.message
+    x = res.x
+    assert np.allclose(x[mirror], x * [1, -1, 1], atol=1e-7)
+    gap = term.distances(x)
+    assert gap.min() > 0 and gap.max() < term.dhat                 # pressed together, never through
+    assert np.all(x[walls.side > 0, 1] > 0)
+
+
+def test_faces_that_never_meet_give_exactly_the_baseline(exact_mesh):
+    row_b, res_b = relax_run(exact_mesh, {}, dict(UNDER, cut="linear", angle=30.0), RELAX, {})
+    row_c, res_c = relax_run(exact_mesh, _scene(), dict(UNDER, cut="linear", angle=30.0), RELAX, {})
+    model = build_model(exact_mesh, _scene(), strain_field({}, **UNDER), exact_mesh["meta"]["R"])
+    term = model.terms[1]
+    assert term.n_pairs > 20 and term.energy(res_c.x) == 0.0
+    assert np.array_equal(res_b.x, res_c.x) and res_b.nit == res_c.nit
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 50), lambda0=st.floats(0.6, 0.85), lambdaR=st.floats(0.85, 1.0),
+       p=st.sampled_from([0.5, 1.0, 2.0]), distance=st.sampled_from([0.25, 0.1]))
+def test_no_face_point_crosses_at_any_accepted_iterate(prof, seed, lambda0, lambdaR, p, distance):
+    """Random exact-faced meshes and over-closing strain fields: between consecutive accepted
+    iterates (straight segments of the solver's path) no point of a wall meets a triangle of the
+    opposite one (exact brute-force time of impact), and every iterate has all its point--wall
+    distances > 0."""
+    base = M.build_base_mesh(prof, 300, seed, 0, method="delaunay")
+    mesh = M.apply_cut(base, "linear", 30.0, cut_faces="exact", profiles=prof)
+    scene = _scene(distance)
+    model = build_model(mesh, scene, strain_field(scene, lambda0, lambdaR, p), mesh["meta"]["R"])
+    term = model.terms[1]
+    tri = term.verts[term.faces]
+    tside = term.side[term.faces[:, 0]]
+    states = [positions(mesh)]
+    res = relax_newton(model, states[0], force_tol=1e-6, max_iter=200,
+                       callback=lambda it, x: states.append(np.array(x)))
+    assert len(states) > 3
+    for xa, xb in zip(states[:-1], states[1:]):
+        for sd in (1, -1):
+            P = np.unique(tri[tside == sd])
+            assert exact_toi(xa, xb, P, tri[tside == -sd]) == np.inf
+        d = term.distances(xb)
+        assert d[np.isfinite(d)].min() > 0
+    assert res.success, res.message
+
+
+def test_barrier_on_jagged_and_spiral_cuts(prof):
+    """The shipped (jagged) faces: the over-closing point closes instead (faces apart, alpha >= 0
+    up to the measurement's noise) where the paper's model over-closes; uncut meshes have no wall."""
+    base = M.build_base_mesh(prof, 600, 7, 0, method="delaunay")
+    mesh = M.apply_cut(base, "linear", 30.0)
+    over = dict(lambda0=0.75, lambdaR=0.9, p=1.0)
+    free, _ = relax_run(mesh, {}, over, RELAX, {})
+    row, res = relax_run(mesh, _scene(), over, RELAX, {})
+    term = build_model(mesh, _scene(), strain_field({}, **over), mesh["meta"]["R"]).terms[1]
+    assert free["alpha_ratio"] < -0.1
+    assert row["converged"], row["message"]
+    d = term.distances(res.x)
+    assert term.n_pairs > 30 and d[np.isfinite(d)].min() > 0 and row["alpha_ratio"] >= -0.02
+    none = M.apply_cut(base, "none", 30.0)
+    t = build_model(none, _scene(), strain_field({}, **over), none["meta"]["R"]).terms[1]
+    x = positions(none)
+    assert t.n_pairs == 0 and t.energy(x) == 0.0 and not t.gradient(x).any() and t.hessian(x).nnz == 0
+    assert t.max_step(x, x) == 1.0
+    spiral = M.apply_cut(base, "spiral", 30.0)
+    t = build_model(spiral, _scene(), strain_field({}, **over), spiral["meta"]["R"]).terms[1]
+    assert t.n_pairs > 30 and t.energy(positions(spiral)) == 0.0
