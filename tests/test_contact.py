@@ -146,7 +146,7 @@ def test_barrier_derivatives_match_finite_differences(close_strips):
     term, _, x = close_strips
     _, col = term._collisions(x)
     assert len(col) > 10 and term.energy(x) > 0
-    g, H = term.gradient(x), term.hessian(x).toarray()
+    g, H = term.gradient(x), term.exact_hessian(x).toarray()
     eps = 1e-6
     fd_g, fd_H = np.zeros(x.size), np.zeros((x.size, x.size))
     for k in range(x.size):
@@ -159,8 +159,12 @@ def test_barrier_derivatives_match_finite_differences(close_strips):
     assert np.allclose(g.ravel(), fd_g, rtol=1e-5, atol=1e-7 * np.abs(fd_g).max())
     assert np.allclose(H, fd_H, rtol=1e-4, atol=1e-6 * np.abs(fd_H).max())
     assert np.allclose(H, H.T, atol=1e-12 * np.abs(H).max())
-    # projected: positive semi-definite; energy_change is the difference of energies
-    assert np.linalg.eigvalsh(term.hessian(x, projected=True).toarray()).min() > -1e-9 * np.abs(H).max()
+    # what the solvers get: pair blocks clamped, positive semi-definite, the exact one where that
+    # is (it is not everywhere here); energy_change is the difference of energies
+    Hp = term.hessian(x).toarray()
+    assert np.linalg.eigvalsh(Hp).min() > -1e-9 * np.abs(H).max()
+    assert np.linalg.eigvalsh(H).min() < -1e-6 * np.abs(H).max()
+    assert np.array_equal(Hp, term.hessian(x, projected=True).toarray())
     x1 = x + 1e-3
     assert term.energy_change(x, x1) == pytest.approx(term.energy(x1) - term.energy(x), rel=1e-12)
 

@@ -320,3 +320,50 @@ rule bench_study_wall:
         "../envs/umbrella.yaml"
     script:
         "../scripts/bench_study_wall.py"
+
+
+# Contact convergence (issue 28): exact faces, barrier contact at every range x resolution x point,
+# each job with its no-contact baseline (docs/benchmarks.md "Contact convergence"); not in `benchmarks`:
+#   snakemake --cores 2 bench_contact
+BENCH_CONTACT = BENCH["contact"]
+
+
+rule bench_contact:
+    input:
+        expand(
+            "results/benchmarks/contact/n{npts}/{point}.parquet",
+            npts=BENCH_CONTACT["points_per_surface"],
+            point=list(BENCH_CONTACT["points"]),
+        ),
+    output:
+        runs="results/benchmarks/contact/runs.parquet",
+        table="results/benchmarks/contact/limit.parquet",
+        figure="results/benchmarks/contact/convergence.png",
+    log:
+        "results/logs/benchmarks/contact/gather.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_contact.py"
+
+
+rule bench_contact_point:
+    output:
+        "results/benchmarks/contact/n{npts}/{point}.parquet",
+    wildcard_constraints:
+        npts=r"[0-9]+",
+        point="|".join(BENCH_CONTACT["points"]),
+    params:
+        contact=BENCH_CONTACT,
+        point=lambda wc: BENCH_CONTACT["points"][wc.point],
+        mesh=config["mesh"],
+        geometry=config["geometry"],
+        relax=config["relax"],
+        metrics=config["metrics"],
+    threads: 1
+    log:
+        "results/logs/benchmarks/contact/n{npts}/{point}.log",
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/bench_contact.py"

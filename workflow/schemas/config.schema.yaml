@@ -474,6 +474,46 @@ properties:
           repeats_large: {type: integer, default: 2}
           cpu_cap_s: {type: number, default: 1500.0}
         additionalProperties: false
+      contact:
+        description: >
+          contact convergence study (issue 28; `snakemake --cores 2 bench_contact`, docs/benchmarks.md
+          *Contact convergence*): exact cut faces, barrier contact at every range x resolution x point,
+          each with its no-contact baseline (the solver-time ratio)
+        type: object
+        default: {}
+        properties:
+          points_per_surface:
+            type: array
+            minItems: 1
+            items: {type: integer, minimum: 100, maximum: 200000}
+            default: [1000, 2000, 4000, 8000, 16000]
+            description: resolutions (one mesh each, the study's mesh.seed)
+          distances:
+            type: array
+            minItems: 2
+            items: {type: number, exclusiveMinimum: 0, maximum: 2}
+            default: [0.25, 0.125, 0.0625, 0.03125]
+            description: contact ranges dhat in mean spring lengths (the limit is extrapolated from the two smallest)
+          stiffness: {type: number, exclusiveMinimum: 0, default: 1.0, description: barrier kappa of every run}
+          points:
+            type: object
+            description: the study's parameter points (name -> cut, angle, lambda0, lambdaR, p)
+            default:
+              example: {cut: linear, angle: 30.0, p: 1.0, lambda0: 0.825, lambdaR: 0.975}
+              l0_0.8: {cut: linear, angle: 30.0, p: 1.0, lambda0: 0.8, lambdaR: 0.975}
+              open: {cut: linear, angle: 30.0, p: 1.0, lambda0: 1.05, lambdaR: 0.95}
+              cut15: {cut: linear, angle: 15.0, p: 1.0, lambda0: 0.825, lambdaR: 0.975}
+            additionalProperties:
+              type: object
+              required: [cut, angle, p, lambda0, lambdaR]
+              additionalProperties: false
+              properties:
+                cut: {enum: [linear, spiral]}
+                angle: {type: number, exclusiveMinimum: 0, maximum: 360}
+                p: {type: number, exclusiveMinimum: 0}
+                lambda0: {type: number, exclusiveMinimum: 0}
+                lambdaR: {type: number, exclusiveMinimum: 0}
+        additionalProperties: false
       overhead:
         type: object
         default: {}

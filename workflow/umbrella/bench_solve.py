@@ -207,3 +207,90 @@ def scaling_table(rows, fit_from=2000):
             fits.append(dict(quantity=col, exponent=float(b), prefactor=float(np.exp(a)),
                              n_min=int(x[ok].min()), n_max=int(x[ok].max()), points=int(ok.sum())))
     return df, pd.DataFrame(fits)
+
+
+# ----------------------------------------------------------------------------- contact convergence
+
+def contact_study(mesh, point, distances, stiffness, relax_cfg, metrics_cfg, log=None):
+    """Issue 28's contact convergence study at one (mesh, point): the baseline (no contact) and
+    the barrier contact at every range in ``distances`` (mean spring lengths), timed.
+
+    Rows: ``distance`` (NaN for the baseline), ``stiffness``, ``alpha_ratio``, ``converged``,
+    ``iterations``, ``solver_cpu_s`` (process CPU seconds of the solve), ``min_gap`` (smallest
+    face point--opposite wall distance at the end, in mean spring lengths; the baseline's may be
+    0 where the faces crossed), ``contact_points`` (face points within the range), the message.
+    """
+    from .contact import Walls, contact_state
+    from .run import build_model, relax_run, strain_field
+
+    key = dict(cut=point["cut"], angle=float(point["angle"]),
+               **{k: float(point[k]) for k in ("lambda0", "lambdaR", "p")})
+    walls = Walls.of(mesh)
+    rows = []
+    for dist in [None, *distances]:
+        scene = {} if dist is None else {"effects": ["contact"],
+                                         "contact": {"method": "barrier", "distance": float(dist),
+                                                     "stiffness": float(stiffness)}}
+        cpu0 = time.process_time()
+        row, res = relax_run(mesh, scene, key, relax_cfg, metrics_cfg)
+        cpu = time.process_time() - cpu0
+        model = build_model(mesh, scene or {"effects": ["contact"], "contact": {"distance": 0.25}},
+                            strain_field(scene, key["lambda0"], key["lambdaR"], key["p"]), mesh["meta"]["R"])
+        term = model.terms[1]
+        d = (contact_state(term, res.x)["distance"] if dist is not None else walls.distances(res.x))
+        fin = np.isfinite(d)
+        rows.append(dict(distance=float("nan") if dist is None else float(dist), stiffness=float(stiffness),
+                         alpha_ratio=float(row["alpha_ratio"]), converged=bool(row["converged"]),
+                         iterations=int(row["iterations"]), solver_cpu_s=float(res.cpu_s), job_cpu_s=cpu,
+                         min_gap=float(d[fin].min() / term.ell) if fin.any() else float("nan"),
+                         contact_points=int((d < term.dhat).sum()) if dist is not None else 0,
+                         message=row["message"]))
+        if log is not None:
+            log(f"{'baseline' if dist is None else f'range {dist:g}'}: alpha ratio {row['alpha_ratio']:.4f}, "
+                f"{row['iterations']} iterations, {res.cpu_s:.2f} s CPU, converged {row['converged']}")
+    return pd.DataFrame(rows)
+
+
+def contact_limit_table(df):
+    """Per (point, resolution): the limit of the alpha ratio as the range -> 0, by Richardson
+    extrapolation of the two smallest ranges (the error is linear in the range: the faces stop
+    between 0 and dhat apart), and every range's distance from it; per resolution the solver-time
+    ratio contact / baseline."""
+    out = []
+    for (pt, n), g in df.groupby(["point", "points_per_surface"]):
+        base = g[g["distance"].isna()].iloc[0]
+        c = g[g["distance"].notna()].sort_values("distance")
+        lim = 2.0 * c["alpha_ratio"].iloc[0] - c["alpha_ratio"].iloc[1] if len(c) >= 2 else float("nan")
+        for _, r in c.iterrows():
+            out.append(dict(point=pt, points_per_surface=int(n), distance=r["distance"],
+                            alpha_ratio=r["alpha_ratio"], limit=lim, error=r["alpha_ratio"] - lim,
+                            baseline_alpha_ratio=base["alpha_ratio"], time_ratio=r["solver_cpu_s"] / base["solver_cpu_s"],
+                            converged=r["converged"], min_gap=r["min_gap"]))
+    return pd.DataFrame(out)
+
+
+def contact_figure(table, path):
+    """Alpha ratio against the contact range, one panel per point, one line per resolution,
+    with the extrapolated limit (dotted) of the finest resolution."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = list(dict.fromkeys(table["point"]))
+    fig, axes = plt.subplots(1, len(pts), figsize=(3.2 * len(pts), 3.0), squeeze=False)
+    for ax, pt in zip(axes[0], pts):
+        g = table[table["point"] == pt]
+        for n, h in g.groupby("points_per_surface"):
+            h = h.sort_values("distance")
+            ax.plot(h["distance"], h["alpha_ratio"], "o-", ms=3, label=f"{n:,}")
+        fin = g[g["points_per_surface"] == g["points_per_surface"].max()]
+        ax.axhline(fin["limit"].iloc[0], ls=":", c="k", lw=0.8)
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("contact range d̂ (mean spring lengths)")
+        ax.set_title(f"{pt} (no contact: {g['baseline_alpha_ratio'].iloc[0]:.2f})", fontsize=8)
+    axes[0][0].set_ylabel("α ratio")
+    axes[0][-1].legend(title="points/surface", fontsize=6, title_fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

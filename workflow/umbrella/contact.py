@@ -30,9 +30,10 @@ than ``dhat``::
 is C2 at ``dhat`` and grows without bound as ``d -> 0``; pairs of the same
 wall, and pairs with an apex point, never interact.  Edge--edge pairs are
 mollified near parallel edges (IPC's mollifier).  The energy depends on
-distances only: it is exactly invariant under rigid motions.  Its Hessian is
-ipctk's exact one, or with ``projected=True`` each pair's block clamped to
-positive semi-definite.
+distances only: it is exactly invariant under rigid motions.  The solvers get
+its Hessian with each pair's block clamped to positive semi-definite (projected
+Newton on the contact, as IPC does); :meth:`BarrierContact.exact_hessian` is
+the exact one.
 
 Continuous collision detection
 ------------------------------
@@ -292,13 +293,23 @@ class BarrierContact:
         return g
 
     def hessian(self, x, projected=False):
+        """The barrier's Hessian with each pair's block clamped to positive semi-definite, whatever
+        ``projected`` says (projected Newton on the contact, as in IPC: its exact Hessian is
+        indefinite near edge-edge and point-edge contact, which would send every step to the
+        fully projected Hessian); :meth:`exact_hessian` is the unprojected one."""
+        return self._hessian(x, self._ipc.PSDProjectionMethod.CLAMP)
+
+    def exact_hessian(self, x):
+        """ipctk's exact Hessian of the barrier energy (3n x 3n)."""
+        return self._hessian(x, self._ipc.PSDProjectionMethod.NONE)
+
+    def _hessian(self, x, how):
         N3 = 3 * self.n
         if not self.n_pairs:
             return sp.csr_matrix((N3, N3))
         V, c = self._collisions(x)
         if not len(c):
             return sp.csr_matrix((N3, N3))
-        how = self._ipc.PSDProjectionMethod.CLAMP if projected else self._ipc.PSDProjectionMethod.NONE
         Hc = self.potential.hessian(c, self.mesh, V, how).tocoo()
         dof = (3 * self.verts[:, None] + np.arange(3)[None]).ravel()
         return sp.csr_matrix((Hc.data, (dof[Hc.row], dof[Hc.col])), shape=(N3, N3))

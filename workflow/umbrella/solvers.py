@@ -527,7 +527,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
                     t_max = min(1.0, limit(s.x, d))   # continuous collision detection
             trial = _line_search(model, s, d, timer, t_max) if d is not None and not eta and t_max > 0 else None
             s.it += 1
-            full = trial is not None and trial[0] == 1.0
+            full = trial is not None and trial[0] == t_max   # the first try (t_max < 1: capped by CCD)
             if trial is not None:
                 t, xt, dE = trial
                 with timer.phase("gradient"):
