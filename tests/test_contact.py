@@ -311,3 +311,33 @@ def test_barrier_on_jagged_and_spiral_cuts(prof):
     spiral = M.apply_cut(base, "spiral", 30.0)
     t = build_model(spiral, _scene(), strain_field({}, **over), spiral["meta"]["R"]).terms[1]
     assert t.n_pairs > 30 and t.energy(positions(spiral)) == 0.0
+
+
+def test_bench_contact_rule_runs_the_study(tmp_path):
+    """`snakemake bench_contact` on a tiny grid: a row per (resolution, point, range) plus its
+    baseline, the limit is the Richardson value of the two smallest ranges, and a point whose faces
+    never come within range has the baseline's answer exactly."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pandas as pd
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("benchmarks:\n  contact:\n    points_per_surface: [300]\n    distances: [0.25, 0.125]\n")
+    snake = str(Path(sys.executable).with_name("snakemake"))
+    p = subprocess.run([snake, "--cores", "2", "--configfile", "config/test.yaml", str(cfg), "--directory",
+                        str(tmp_path / "w"), "bench_contact"], cwd=root, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = tmp_path / "w" / "results" / "benchmarks" / "contact"
+    runs, table = pd.read_parquet(out / "runs.parquet"), pd.read_parquet(out / "limit.parquet")
+    assert (out / "convergence.png").stat().st_size > 10_000
+    assert len(runs) == 4 * 3 and runs["converged"].all()
+    for pt, g in runs.groupby("point"):
+        a = dict(zip(g["distance"].fillna(0), g["alpha_ratio"]))
+        t = table[table["point"] == pt]
+        assert np.allclose(t["limit"], 2 * a[0.125] - a[0.25])
+        assert np.allclose(t["error"], t["alpha_ratio"] - t["limit"])
+    opened = runs[runs["point"] == "open"]
+    assert opened["alpha_ratio"].nunique() == 1 and (opened["contact_points"] == 0).all()
