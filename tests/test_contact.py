@@ -341,3 +341,35 @@ def test_bench_contact_rule_runs_the_study(tmp_path):
         assert np.allclose(t["error"], t["alpha_ratio"] - t["limit"])
     opened = runs[runs["point"] == "open"]
     assert opened["alpha_ratio"].nunique() == 1 and (opened["contact_points"] == 0).all()
+
+
+def test_overdamped_steps_are_capped_too():
+    """The explicit flow with a step that would jump a wall through the other: with the contact's
+    CCD every recorded state keeps the walls apart; the same term without ``max_step`` (control)
+    lets them pass through."""
+    from umbrella.solvers import relax_overdamped
+
+    x0, walls, mirror = _strips(k=4, gap=2.0)
+    term = C.BarrierContact(walls, x0, dhat=0.2, kappa=1.0, ell=1.0)
+
+    class NoCCD:   # the same energy, no step cap
+        def __init__(self, t):
+            self.t = t
+
+        def __getattr__(self, name):
+            if name == "max_step":
+                raise AttributeError(name)
+            return getattr(self.t, name)
+
+    up = walls.side > 0
+    for contact, expect_apart in ((term, True), (NoCCD(term), False)):
+        model = _spring_model(x0, walls, mirror, contact)
+        model.terms[0].k[len(_edges(walls.tri)):] = 20.0         # a pull that jumps y -> -0.6 y in one step
+        seen = []
+        seen = [x0]
+        relax_overdamped(model, x0, dt=0.04, tol=1e-9, max_steps=30, check_every=10_000, record_every=1,
+                         callback=lambda st, x: seen.append(np.array(x)))
+        apart = all(exact_toi(xa, xb, np.flatnonzero(up), walls.tri[walls.tside < 0]) == np.inf
+                    and exact_toi(xa, xb, np.flatnonzero(~up), walls.tri[walls.tside > 0]) == np.inf
+                    for xa, xb in zip(seen[:-1], seen[1:]) if np.all(np.isfinite(xb)))
+        assert apart == expect_apart
