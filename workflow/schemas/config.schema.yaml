@@ -193,12 +193,13 @@ properties:
                 contact range as a fraction of the mean spring length l: barrier -- the
                 activation distance dhat (pairs closer than dhat l repel; the faces stop
                 between 0 and dhat l apart, and the answer tends to hard contact as it is
-                halved, docs/benchmarks.md); penalty -- its range delta (the faces stop
-                about this far apart)
+                halved; the default 0.03125 is within 0.014 of the limit at 2,000 points for the
+                paper's example, docs/benchmarks.md *Contact convergence*); penalty -- its range
+                delta (the faces stop about this far apart)
               type: number
               exclusiveMinimum: 0
               maximum: 2
-              default: 0.25
+              default: 0.03125
             stiffness:
               description: >
                 barrier -- kappa, the barrier's stiffness in units of the spring stiffness
@@ -206,7 +207,7 @@ properties:
                 touching the opposite face (s = 0) is pushed back with force k l
               type: number
               exclusiveMinimum: 0
-              default: 10.0
+              default: 1.0
         pin:
           type: object
           additionalProperties: false

@@ -271,7 +271,7 @@ def contact_limit_table(df):
 
 def contact_figure(table, path):
     """Alpha ratio against the contact range, one panel per point, one line per resolution,
-    with the extrapolated limit (dotted) of the finest resolution."""
+    with the extrapolated limit (dotted) of the finest resolution and its no-contact answer."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -288,7 +288,7 @@ def contact_figure(table, path):
         ax.axhline(fin["limit"].iloc[0], ls=":", c="k", lw=0.8)
         ax.set_xscale("log", base=2)
         ax.set_xlabel("contact range d̂ (mean spring lengths)")
-        ax.set_title(f"{pt} (no contact: {g['baseline_alpha_ratio'].iloc[0]:.2f})", fontsize=8)
+        ax.set_title(f"{pt} (no contact, finest: {fin['baseline_alpha_ratio'].iloc[0]:.2f})", fontsize=8)
     axes[0][0].set_ylabel("α ratio")
     axes[0][-1].legend(title="points/surface", fontsize=6, title_fontsize=6)
     fig.tight_layout()

@@ -358,7 +358,7 @@ def contact_state(term, x):
     return dict(force=force, in_contact=dist < reach, distance=dist)
 
 
-def barrier_term(mesh, springs_term, distance=0.25, stiffness=10.0, R=None):
+def barrier_term(mesh, springs_term, distance=0.03125, stiffness=1.0, R=None):
     """The :class:`BarrierContact` of a cut mesh: ``dhat = distance * ell``, ``kappa = stiffness``."""
     from .effects import _positions
 

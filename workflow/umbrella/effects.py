@@ -302,7 +302,7 @@ def cut_faces(mesh, R=None):
     return out
 
 
-def contact_term(mesh, springs_term, distance=0.25, stiffness=10.0, method="barrier", carriers=3,
+def contact_term(mesh, springs_term, distance=0.03125, stiffness=1.0, method="barrier", carriers=3,
                  tangent_span=2.0, pair_span=2.0, R=None):
     """The contact term of a cut mesh.
 
