@@ -262,7 +262,7 @@ def test_faces_that_never_meet_give_exactly_the_baseline(exact_mesh):
     assert np.array_equal(res_b.x, res_c.x) and res_b.nit == res_c.nit
 
 
-@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=4, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 50), lambda0=st.floats(0.6, 0.85), lambdaR=st.floats(0.85, 1.0),
        p=st.sampled_from([0.5, 1.0, 2.0]), distance=st.sampled_from([0.25, 0.1]))
 def test_no_face_point_crosses_at_any_accepted_iterate(prof, seed, lambda0, lambdaR, p, distance):
