@@ -171,28 +171,43 @@ properties:
           items: {enum: [contact, pin, trajectory]}
         contact:
           description: >
-            the cut faces cannot pass through each other: penalty
-            k l/(3 delta^2) (delta - s)^3 on the signed separation s of a face
-            point from the opposite face's plane (umbrella.effects)
+            the cut faces cannot pass through each other. method barrier (default): each face's
+            wall (the strip between its outer and inner cut-edge curves) repels the points and
+            edges of the opposite wall with the IPC barrier kappa/l^2 sum b(d^2, dhat^2), and
+            continuous collision detection caps every solver step, so no face point ever
+            crosses the opposite wall (umbrella.contact). method penalty: the earlier cubic
+            penalty on the separation from the opposite face's plane (umbrella.effects), whose
+            answer follows distance
           type: object
           additionalProperties: false
           default: {}
           properties:
+            method:
+              description: >
+                barrier (IPC barrier + CCD, converges as distance -> 0) or penalty (kept to
+                compare with)
+              enum: [barrier, penalty]
+              default: barrier
             distance:
               description: >
-                contact range delta as a fraction of the mean spring length l
-                (the faces stop about this far apart; smaller is closer to hard contact)
+                contact range as a fraction of the mean spring length l: barrier -- the
+                activation distance dhat (pairs closer than dhat l repel; the faces stop
+                between 0 and dhat l apart, and the answer tends to hard contact as it is
+                halved; the default 0.03125 is within 0.014 of the limit at 2,000 points for the
+                paper's example, docs/benchmarks.md *Contact convergence*); penalty -- its range
+                delta (the faces stop about this far apart)
               type: number
               exclusiveMinimum: 0
               maximum: 2
-              default: 0.25
+              default: 0.03125
             stiffness:
               description: >
-                k, in units of the spring stiffness: a face point touching the
-                opposite face (s = 0) is pushed back with force k l
+                barrier -- kappa, the barrier's stiffness in units of the spring stiffness
+                (smaller lets the faces come closer than dhat); penalty -- k, a face point
+                touching the opposite face (s = 0) is pushed back with force k l
               type: number
               exclusiveMinimum: 0
-              default: 10.0
+              default: 1.0
         pin:
           type: object
           additionalProperties: false
@@ -474,6 +489,46 @@ properties:
           repeat_below: {type: integer, default: 4000}
           repeats_large: {type: integer, default: 2}
           cpu_cap_s: {type: number, default: 1500.0}
+        additionalProperties: false
+      contact:
+        description: >
+          contact convergence study (issue 28; `snakemake --cores 2 bench_contact`, docs/benchmarks.md
+          *Contact convergence*): exact cut faces, barrier contact at every range x resolution x point,
+          each with its no-contact baseline (the solver-time ratio)
+        type: object
+        default: {}
+        properties:
+          points_per_surface:
+            type: array
+            minItems: 1
+            items: {type: integer, minimum: 100, maximum: 200000}
+            default: [1000, 2000, 4000, 8000, 16000]
+            description: resolutions (one mesh each, the study's mesh.seed)
+          distances:
+            type: array
+            minItems: 2
+            items: {type: number, exclusiveMinimum: 0, maximum: 2}
+            default: [0.25, 0.125, 0.0625, 0.03125]
+            description: contact ranges dhat in mean spring lengths (the limit is extrapolated from the two smallest)
+          stiffness: {type: number, exclusiveMinimum: 0, default: 1.0, description: barrier kappa of every run}
+          points:
+            type: object
+            description: the study's parameter points (name -> cut, angle, lambda0, lambdaR, p)
+            default:
+              example: {cut: linear, angle: 30.0, p: 1.0, lambda0: 0.825, lambdaR: 0.975}
+              l0_0.8: {cut: linear, angle: 30.0, p: 1.0, lambda0: 0.8, lambdaR: 0.975}
+              open: {cut: linear, angle: 30.0, p: 1.0, lambda0: 1.05, lambdaR: 0.95}
+              cut15: {cut: linear, angle: 15.0, p: 1.0, lambda0: 0.825, lambdaR: 0.975}
+            additionalProperties:
+              type: object
+              required: [cut, angle, p, lambda0, lambdaR]
+              additionalProperties: false
+              properties:
+                cut: {enum: [linear, spiral]}
+                angle: {type: number, exclusiveMinimum: 0, maximum: 360}
+                p: {type: number, exclusiveMinimum: 0}
+                lambda0: {type: number, exclusiveMinimum: 0}
+                lambdaR: {type: number, exclusiveMinimum: 0}
         additionalProperties: false
       overhead:
         type: object
