@@ -23,7 +23,7 @@ scenes:
     lambda_thetatheta: {lambda0: 1.1, lambdaR: 1.05, p: 1.0}
   contact:                      # cut faces cannot pass through each other
     effects: [contact]
-    contact: {distance: 0.25, stiffness: 10.0}   # range in mean spring lengths; push-back k*l
+    contact: {method: barrier, distance: 0.03125, stiffness: 1.0}   # IPC barrier + CCD; range dhat in mean spring lengths (docs/benchmarks.md *Contact convergence*)
   pinned_apex:                  # apex ring held fixed instead of free floating
     effects: [pin]
     pin: {apex_fraction: 0.05}  # points with r < 0.05 R (both surfaces)
