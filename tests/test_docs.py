@@ -5,7 +5,7 @@ Checked against the single sources of each fact, never against copied text:
 * docs/outputs.md lists exactly the table columns of ``umbrella.tables`` (the run and fit
   tables as ``markdown_table`` renders them; the summary's keys and statistics in its own
   section);
-* README's "Layout of the code" names every module of workflow/umbrella, every rule file
+* docs/extending.md's "Layout of the code" names every module of workflow/umbrella, every rule file
   and every script that exists;
 * config/README.md explains every section and key of workflow/schemas/config.schema.yaml;
 * every relative link in README.md, config/README.md and docs/*.md names an existing file
@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 OUTPUTS = (ROOT / "docs" / "outputs.md").read_text()
 CONFIG_README = (ROOT / "config" / "README.md").read_text()
+EXTENDING = (ROOT / "docs" / "extending.md").read_text()
 SCHEMA = yaml.safe_load((ROOT / "workflow" / "schemas" / "config.schema.yaml").read_text())
 DOCS = [ROOT / "README.md", ROOT / "config" / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
@@ -65,8 +66,8 @@ def _brace_expand(text):
                   text)
 
 
-def test_readme_layout_names_every_module_rule_file_and_script():
-    layout = _brace_expand(section(README, "Layout of the code"))
+def test_layout_names_every_module_rule_file_and_script():
+    layout = _brace_expand(section(EXTENDING, "Layout of the code"))
     words = set(re.findall(r"[\w.]+", layout))
     wf = ROOT / "workflow"
     wanted = ([p.name for p in (wf / "umbrella").glob("*.py") if p.name != "__init__.py"]
@@ -74,7 +75,7 @@ def test_readme_layout_names_every_module_rule_file_and_script():
               + [p.stem for p in (wf / "rules").glob("*.smk")]
               + [p.stem for p in (wf / "scripts").glob("*.py")])
     missing = [w for w in wanted if w.rstrip("/") not in words and w not in layout]
-    assert not missing, f"README 'Layout of the code' does not name {missing}"
+    assert not missing, f"docs/extending.md 'Layout of the code' does not name {missing}"
 
 
 def _schema_keys():
