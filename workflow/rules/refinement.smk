@@ -74,6 +74,13 @@ rule refine_table:
         "../scripts/refine_table.py"
 
 
+# With a contact scene in the contractile sweep (config/admissible.yaml) the figure has a third
+# row: the paper's model (jagged) | exact faces (the sweep's baseline-scene runs, relaxed for
+# its compare figure) | exact faces + contact.
+CONTRACTILE = config["figures"]["contractile"]
+CONTACT_SWEEP = bool(CONTRACTILE) and "contact" in config["scenes"][
+    config["sweeps"][CONTRACTILE]["scene"]].get("effects", [])
+
 if config["refinement"]["compare_with"]:
 
     rule refinement_compare:
@@ -81,11 +88,20 @@ if config["refinement"]["compare_with"]:
             jagged=config["refinement"]["compare_with"],
             exact="results/tables/runs.parquet",
         output:
-            "results/figures/compare/fig3d_jagged_vs_exact.png",
+            "results/figures/compare/fig3d_jagged_exact_contact.png"
+            if CONTACT_SWEEP
+            else "results/figures/compare/fig3d_jagged_vs_exact.png",
         params:
-            sweep=config["figures"]["contractile"],
-            run_keys=lambda wc: P.sweep_keys(config["sweeps"][config["figures"]["contractile"]]),
-            ps=[P.fmt(p) for p in config["sweeps"][config["figures"]["contractile"]]["p"]],
+            sweep=CONTRACTILE,
+            run_keys=lambda wc: [
+                {**k, "scene": "baseline"}
+                for k in P.sweep_keys(config["sweeps"][CONTRACTILE])
+            ],
+            contact_keys=lambda wc: (
+                P.sweep_keys(config["sweeps"][CONTRACTILE]) if CONTACT_SWEEP else []
+            ),
+            scene=config["sweeps"][CONTRACTILE]["scene"] if CONTRACTILE else None,
+            ps=[P.fmt(p) for p in config["sweeps"][CONTRACTILE]["p"]],
             band=config["metrics"]["proper_band"],
             mode=config["mesh"]["cut_faces"],
             points=config["mesh"]["points_per_surface"],

@@ -73,3 +73,21 @@ for _sfig in SCENE_FIGURES:
             "../envs/umbrella.yaml"
         script:
             "../scripts/scene_figure.py"
+
+
+# The gap profile of one run (umbrella.jobs.gap_job): asked for by the `gap` scene figures,
+# or by name for any run (docs/outputs.md).
+rule gap_profile:
+    input:
+        **MESH_INPUT,
+        positions=PATHS.run_output("positions"),
+    output:
+        gap=PATHS.gap_output(),
+    params:
+        scene=lambda wc: config["scenes"][wc.scene],
+    log:
+        PATHS.run_log("gap"),
+    conda:
+        "../envs/umbrella.yaml"
+    script:
+        "../scripts/gap_profile.py"

@@ -1,4 +1,5 @@
-"""Snakemake adapter: Fig. 3d of the jagged study beside this (exact) study's."""
+"""Snakemake adapter: Fig. 3d of the jagged study beside this (exact) study's; with a contact
+scene, three rows: jagged | exact faces (this study's baseline runs) | exact faces + contact."""
 
 from umbrella.jobs import open_log
 
@@ -11,8 +12,15 @@ with open_log(snakemake.log[0]) as log:  # noqa: F821
     a, b = pd.read_parquet(smk.input.jagged), pd.read_parquet(smk.input.exact)
     labels = (R.study_label(a, "jagged"),
               f"{smk.params.points} points/surface, {smk.params.mode} cut faces")
-    fig = R.phase_diagrams_side_by_side(a, b, smk.params.run_keys, smk.params.ps, smk.params.band,
-                                        labels, title=f"Fig. 3d ({smk.params.sweep}): "
-                                        "mean alpha ratio; white lines: proper band")
+    title = f"Fig. 3d ({smk.params.sweep}): mean alpha ratio; white lines: proper band"
+    if smk.params.contact_keys:
+        fig = R.phase_diagram_rows(
+            [(a, smk.params.run_keys, labels[0] + " (the paper's model)"),
+             (b, smk.params.run_keys, labels[1]),
+             (b, smk.params.contact_keys, labels[1] + f" + contact ({smk.params.scene})")],
+            smk.params.ps, smk.params.band, title)
+    else:
+        fig = R.phase_diagrams_side_by_side(a, b, smk.params.run_keys, smk.params.ps, smk.params.band,
+                                            labels, title=title)
     R.save_figure(fig, smk.output[0])
     log(f"{labels}")

@@ -92,6 +92,25 @@ def relax_job(smk, log):
     atomic_write_parquet(row_table(row), smk.output.row)
 
 
+def gap_job(smk, log):
+    """The gap profile of the run named by the wildcards, from its mesh and final positions
+    (:func:`umbrella.run.gap_of`: the model is rebuilt for the contact engine's state)."""
+    from .meshio import atomic_write_parquet, load_mesh
+    from .plots.data import read_positions
+    from .run import build_model, gap_of, strain_field, widest_radius
+    from .tables import GAP_COLUMNS, frame_table
+
+    wc, scene = smk.wildcards, smk.params.scene
+    mesh = load_mesh(mesh_prefix(smk.input.points))
+    x = read_positions(smk.input.positions, len(mesh["points"]))
+    R = widest_radius(mesh)
+    model = build_model(mesh, scene, strain_field(scene, wc.lambda0, wc.lambdaR, wc.p), R)
+    profile, cols = gap_of(mesh, scene, model, x, R)
+    log(f"gap profile of {dict(wc.items())}: {len(profile)} face points; "
+        + ", ".join(f"{k} {v:.4g}" for k, v in cols.items()))
+    atomic_write_parquet(frame_table(profile, GAP_COLUMNS), smk.output.gap)
+
+
 def gather_rows(paths, out_path):
     """Concatenate one-row run tables (same schema) into one Parquet file.
 

@@ -270,3 +270,161 @@ def compute(points, x_final, cut, alpha0_deg, pitch_deg=45.0, core=0.1, R=None,
     row.update(rim_radius_initial=rim_r0, rim_radius_final=rho, rim_stretch=k,
                c1_measured=k * rim_r0 - rho, c2_measured=rho)
     return row
+
+
+# ----------------------------------------------------------------------------- where the wound stays open
+
+def face_lines(mesh, R=None):
+    """The cut's two faces on each surface, ordered from the apex to the rim.
+
+    ``{surface: dict(apex, faces={+1: idx, -1: idx}, s={+1: s0, -1: s0}, w={+1: w, -1: w})}``:
+    the apex (the surface's cut-edge point nearest the axis), each face's other cut-edge
+    points (side +1 = left, -1 = right, :func:`umbrella.effects.cut_faces`) sorted by their
+    initial distance ``s0`` from the apex, and their length weights ``w`` (half the initial
+    polyline length to each neighbour along the face, the apex included): a face point
+    stands for ``w`` of the cut's length.  Empty dict for an uncut mesh.
+    """
+    from .effects import cut_faces
+
+    faces = cut_faces(mesh, R)
+    pts = mesh["points"]
+    x0 = pts[["x", "y", "z"]].to_numpy(float)
+    r0 = np.hypot(x0[:, 0], x0[:, 1])
+    out = {}
+    for s in SURFACES:
+        both = np.concatenate([faces[s][1], faces[s][-1]])
+        if not len(faces[s][1]) or not len(faces[s][-1]):
+            continue
+        apex = int(both[np.argmin(r0[both])])
+        line = dict(apex=apex, faces={}, s={}, w={})
+        for sd in (1, -1):
+            F = faces[s][sd][faces[s][sd] != apex]
+            s0 = np.linalg.norm(x0[F] - x0[apex], axis=1)
+            order = np.argsort(s0, kind="stable")
+            F, s0 = F[order], s0[order]
+            seg = np.linalg.norm(np.diff(x0[np.r_[apex, F]], axis=0), axis=1)  # apex -> F[0] -> ...
+            w = 0.5 * (seg + np.r_[seg[1:], 0.0])
+            w[0] += 0.5 * seg[0]          # the first point also stands for the stretch from the apex
+            line["faces"][sd], line["s"][sd], line["w"][sd] = F, s0, w
+        out[s] = line
+    return out
+
+
+def _partner(x, line, sd):
+    """Positions on the opposite face at the initial distances ``s0`` of face ``sd``'s points:
+    linear interpolation along the opposite face's polyline (apex first), by ``s0``."""
+    o = -sd
+    xp = np.r_[0.0, line["s"][o]]
+    P = x[np.r_[line["apex"], line["faces"][o]]]
+    return np.stack([np.interp(line["s"][sd], xp, P[:, c]) for c in range(3)], axis=1)
+
+
+def signed_openings(x, line, alpha0):
+    """Signed opening of each face point of one surface, ``{+1: (k,), -1: (k,)}``.
+
+    The distance from the face point to the opposite face's material point at the same
+    initial distance from the apex (:func:`_partner`), negative when, seen from the apex,
+    the two have passed each other (the sign of :func:`signed_angle`, as for the tip
+    distances).  On the initial state of an exact wedge cut both faces are sampled at the
+    same distances, so the opening at radius r is the chord ``2 r sin(alpha0 / 2)``.
+    """
+    c = x[line["apex"]]
+    out = {}
+    for sd in (1, -1):
+        xf, xp = x[line["faces"][sd]], _partner(x, line, sd)
+        vl, vr = (xf, xp) if sd > 0 else (xp, xf)
+        sign = np.array([-1.0 if signed_angle(a - c, b - c, alpha0) < 0 else 1.0
+                         for a, b in zip(vl, vr)])
+        out[sd] = sign * np.linalg.norm(xf - xp, axis=1)
+    return out
+
+
+def gap_profile(mesh, x_final, state=None, R=None, align=True):
+    """Where the wound stays open: one row per cut-face point (columns
+    :data:`umbrella.tables.GAP_COLUMNS`), pandas.
+
+    ``opening_initial`` / ``opening``: :func:`signed_openings` of the initial and the
+    final state (the final state brought to the initial frame by :func:`rigid_frame`).
+    ``state``: the contact engine's :func:`contact_state` at the final state, whose
+    ``distance`` (to the opposite wall), ``in_contact`` and ``force`` (its magnitude) fill
+    the last columns; without contact they are NaN / null.
+    """
+    import pandas as pd
+
+    pts = mesh["points"]
+    x0 = pts[["x", "y", "z"]].to_numpy(float)
+    x1 = np.asarray(x_final, float)
+    if align:
+        x1 = rigid_frame(x1, x0)
+    alpha0 = np.radians(float(mesh["meta"].get("alpha0_deg", 0.0)))
+    ids = pts["id"].to_numpy() if "id" in pts else np.arange(len(pts))
+    parts = []
+    for s, line in face_lines(mesh, R).items():
+        o0, o1 = signed_openings(x0, line, alpha0), signed_openings(x1, line, alpha0)
+        for sd in (1, -1):
+            F = line["faces"][sd]
+            part = dict(surface=s, side="left" if sd > 0 else "right", id=ids[F],
+                        r=np.hypot(x0[F, 0], x0[F, 1]), s=line["s"][sd], length=line["w"][sd],
+                        opening_initial=o0[sd], opening=o1[sd])
+            if state is None:
+                part.update(distance=np.full(len(F), np.nan), in_contact=[None] * len(F),
+                            force=np.full(len(F), np.nan))
+            else:
+                part.update(distance=np.asarray(state["distance"], float)[F],
+                            in_contact=np.asarray(state["in_contact"], bool)[F],
+                            force=np.linalg.norm(np.asarray(state["force"], float)[F], axis=1))
+            parts.append(pd.DataFrame(part))
+    from .tables import GAP_COLUMNS
+
+    if not parts:
+        return pd.DataFrame({k: [] for k in GAP_COLUMNS})
+    return pd.concat(parts, ignore_index=True)[list(GAP_COLUMNS)]
+
+
+def gap_metrics(profile, state=None):
+    """Row columns of a :func:`gap_profile`: ``rim_gap`` (the opening at the rim: per
+    surface the mean of both faces' outermost points, then the mean of the surfaces),
+    ``rim_gap_ratio`` (final / initial), ``contact_fraction`` (the cut length in contact,
+    by the points' length weights) and ``contact_force`` (half the sum over all points of
+    the contact force's magnitude: the load carried across the wound, each pair's push
+    counted once).  Contact columns NaN without a contact ``state``; all NaN uncut."""
+    nan = float("nan")
+    out = dict(rim_gap=nan, rim_gap_ratio=nan, contact_fraction=nan, contact_force=nan)
+    if not len(profile):
+        return out
+    rim = profile.loc[profile.groupby(["surface", "side"])["s"].idxmax()]
+    per = rim.groupby("surface")[["opening", "opening_initial"]].mean()
+    out["rim_gap"] = float(per["opening"].mean())
+    init = float(per["opening_initial"].mean())
+    out["rim_gap_ratio"] = out["rim_gap"] / init if init != 0 else nan
+    if state is not None:
+        w = profile["length"].to_numpy(float)
+        inc = profile["in_contact"].to_numpy(bool)
+        out["contact_fraction"] = float(np.dot(w, inc) / w.sum())
+        out["contact_force"] = float(0.5 * np.linalg.norm(np.asarray(state["force"], float), axis=1).sum())
+    return out
+
+
+def contact_state(term, x):
+    """The contact engine's state at ``x``: ``dict(force=(n,3) contact force on each point,
+    in_contact=(n,) bool, distance=(n,) each face point's distance to the opposite wall)``.
+    :func:`umbrella.contact.contact_state` where that module exists; else the penalty
+    :class:`umbrella.effects.Contact`'s: force ``-grad E``, a point is in contact when one of
+    its pairs is within range (``s < reach``), distance its smallest signed separation (NaN
+    off the faces)."""
+    try:
+        from .contact import contact_state as own
+    except ModuleNotFoundError as err:
+        if err.name != f"{__package__}.contact":
+            raise
+    else:
+        return own(term, x)
+    x = np.asarray(x, float)
+    dist = np.full(term.n, np.nan)
+    inc = np.zeros(term.n, bool)
+    if term.n_pairs:
+        sep = term.separation(x)
+        probe = term.idx[:, 0]
+        np.fmin.at(dist, probe, sep)
+        inc[probe[sep < term.reach]] = True
+    return dict(force=-term.gradient(x), in_contact=inc, distance=dist)

@@ -9,6 +9,7 @@ module imports nothing, so the Snakefile and the relaxation job's client
     results/meshes/base/mesh{mesh}.{part}.parquet             uncut base mesh
     results/meshes/{cut}_{angle}/mesh{mesh}.{part}.parquet    cut mesh
     results/runs/<RUN>.{row,positions,frames}.parquet         one relaxation
+    results/runs/<RUN>.gap.parquet                            its gap profile (rule gap_profile)
     results/logs/runs/<RUN>.log, results/benchmarks/jobs/runs/<RUN>.tsv
 """
 
@@ -32,6 +33,15 @@ POINTS_SUFFIX = ".points.parquet"
 def run_output(kind):
     """Template of a run's output file: kind row, positions or frames."""
     return f"{RESULTS}/runs/{RUN}.{kind}.parquet"
+
+
+#: the gap profile of a run (umbrella.metrics.gap_profile): a run output kind of its own rule
+GAP = "gap"
+
+
+def gap_output():
+    """Template of a run's gap-profile file (rule ``gap_profile``)."""
+    return run_output(GAP)
 
 
 def run_log(section="runs"):

@@ -199,14 +199,22 @@ def phase_diagrams_side_by_side(runs_a, runs_b, keys, ps, band=(-0.1, 0.1), labe
     """Fig. 3d of two studies, one above the other: the mean alpha ratio per
     (lambda0, lambdaR) for each p, from the runs tables ``runs_a`` and
     ``runs_b`` at the same sweep ``keys`` (same colour scale, phase lines at
-    ``band``).  Uses the figure code's own heatmap (:func:`umbrella.plots.draw.draw_heatmap`)."""
+    ``band``).  :func:`phase_diagram_rows` with two rows."""
+    return phase_diagram_rows([(runs_a, keys, labels[0]), (runs_b, keys, labels[1])], ps, band, title)
+
+
+def phase_diagram_rows(studies, ps, band=(-0.1, 0.1), title=""):
+    """Fig. 3d of several studies, one row each: ``studies`` is a list of ``(runs, keys,
+    label)``, the mean alpha ratio per (lambda0, lambdaR) of ``runs`` at the sweep ``keys``
+    for each p (same colour scale, phase lines at ``band``).  Uses the figure code's own
+    heatmap (:func:`umbrella.plots.draw.draw_heatmap`)."""
     from .plots import draw as D
     from .plots.data import sweep_summary
 
     D.theme()
-    fig, axes = D.plt.subplots(2, len(ps), layout="constrained", squeeze=False,
-                               figsize=(2.3 * len(ps) + 1.2, 6.6))
-    for row, (runs, label) in enumerate(zip((runs_a, runs_b), labels)):
+    fig, axes = D.plt.subplots(len(studies), len(ps), layout="constrained", squeeze=False,
+                               figsize=(2.3 * len(ps) + 1.2, 3.3 * len(studies)))
+    for row, (runs, keys, label) in enumerate(studies):
         summ = sweep_summary(runs, keys)
         for ax, p in zip(axes[row], ps):
             sub = summ[np.isclose(summ["p"].astype(float), float(p))]

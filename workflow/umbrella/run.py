@@ -105,6 +105,23 @@ def prime_structure(mesh, scene):
         lambda: ("primed", mesh_hash(mesh), json.dumps(scene, sort_keys=True, default=str)), build)
 
 
+def contact_of(model):
+    """The model's contact term (the first term that is not the springs), or None."""
+    return next((t for t in model.terms if not isinstance(t, Springs)), None)
+
+
+def gap_of(mesh, scene, model, x, R):
+    """``(profile, columns)``: the gap profile of state ``x`` (:func:`umbrella.metrics.gap_profile`,
+    with the contact engine's state when the scene has ``contact``) and its row columns
+    (:func:`umbrella.metrics.gap_metrics`)."""
+    from .metrics import contact_state, gap_metrics, gap_profile
+
+    term = contact_of(model) if "contact" in scene.get("effects", []) else None
+    state = contact_state(term, x) if term is not None else None
+    profile = gap_profile(mesh, x, state, R)
+    return profile, gap_metrics(profile, state)
+
+
 def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None):
     """Relax one (mesh, scene, lambda0, lambdaR, p) point.
 
@@ -152,6 +169,7 @@ def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None)
         row["closure_class"] = "undefined"
         row["cut_resolved"] = cut == "none"
         note = f"; metrics undefined: {err}"
+    row.update(gap_of(mesh, scene, model, res.x, R)[1])  # all NaN uncut
     row.update(solver=solver, converged=bool(res.success), message=res.message + note,
                iterations=int(res.nit), max_force=float(res.max_force), energy=float(res.energy),
                energy_initial=float(E0), wall_s=float(res.wall_s),

@@ -19,6 +19,12 @@ importing nothing heavy).  A sweep gets
     when its scene has the ``trajectory`` effect: an animated GIF of the
     relaxation path (first cut run) and a PNG strip of four frames with the
     alpha ratio along the path.
+``gap``
+    when its scene has the ``contact`` effect: where the wound stays open -- the
+    gap profile (:func:`umbrella.metrics.gap_profile`: opening against the position
+    along the cut, each surface) of the sweep's grid points nearest to the three
+    ``figures.marked`` points (under-, properly and over-closing in the paper's
+    model) at the p nearest ``figures.example``'s, mesh 0, with and without contact.
 
 Drawing helpers (state wireframes, heatmaps, view windows, colour maps) come
 from :mod:`umbrella.plots.draw` and the loading / alignment of states from
@@ -32,7 +38,7 @@ import numpy as np
 from .plots.data import mesh_xyz
 
 OUT_DIR = "results/figures/scenes"
-KINDS = ("uncut", "compare", "trajectory")
+KINDS = ("uncut", "compare", "trajectory", "gap")
 PHYSICS_KEYS = ("lambda_thetatheta", "lambda_zz", "stiffness")
 
 
@@ -85,6 +91,8 @@ def scene_figures(cfg):
             kinds.append("compare")
         if "trajectory" in scene.get("effects", []) and keys:
             kinds.append("trajectory")
+        if "contact" in scene.get("effects", []) and cuts - {"none"}:
+            kinds.append("gap")
         out += [dict(name=f"{sweep}_{kind}", sweep=sweep, kind=kind) for kind in kinds]
     return out
 
@@ -109,10 +117,32 @@ def _is_grid(keys):
     return len({k["lambda0"] for k in keys}) >= 2 and len({k["lambdaR"] for k in keys}) >= 2
 
 
+def gap_keys(cfg, keys):
+    """The cut runs (mesh 0) nearest in (lambda0, lambdaR) to each ``figures.marked`` point, at
+    the swept p nearest ``figures.example``'s, in the marked order, repeats dropped."""
+    cut = [k for k in keys if k["cut"] != "none" and k["mesh"] == "0"]
+    c0 = (cut[0]["cut"], cut[0]["angle"])
+    cut = [k for k in cut if (k["cut"], k["angle"]) == c0]
+    p_ex = float(cfg["figures"]["example"][2])
+    p = min({k["p"] for k in cut}, key=lambda v: abs(float(v) - p_ex))
+    cut = [k for k in cut if k["p"] == p]
+    out = []
+    for l0, lR in cfg["figures"]["marked"]:
+        k = min(cut, key=lambda k: (float(k["lambda0"]) - l0) ** 2 + (float(k["lambdaR"]) - lR) ** 2)
+        if k not in out:
+            out.append(k)
+    return out
+
+
 def _selection(cfg, fig):
-    """Run keys a figure draws: dict(scene=[...], baseline=[...], states=[...], frames=[...])."""
+    """Run keys a figure draws: dict(scene=[...], baseline=[...], states=[...], frames=[...])
+    (and gaps=[...]: the runs whose gap profiles a ``gap`` figure reads)."""
     keys = _sweep_keys(cfg, fig["sweep"])
     kind = fig["kind"]
+    if kind == "gap":
+        sel = gap_keys(cfg, keys)
+        base = [_baseline(k) for k in sel]
+        return dict(scene=sel, baseline=base, states=[], frames=[], gaps=sel + base)
     if kind == "uncut":
         k = next(k for k in keys if k["cut"] == "none")
         return dict(scene=[k], baseline=[], states=[k], frames=[])
@@ -144,11 +174,14 @@ def figure_inputs(cfg, fig):
         inp.update({part: f"{stem}.{part}.parquet" for part in MESH_PARTS})
     if sel["frames"]:
         inp["frames"] = [run_path(k, "frames") for k in sel["frames"]]
+    if sel.get("gaps"):
+        inp["gaps"] = [run_path(k, "gap") for k in sel["gaps"]]
     return inp
 
 
 def figure_params(cfg, fig):
     sel = _selection(cfg, fig)
+    extra = dict(gap_keys=sel["gaps"]) if sel.get("gaps") else {}
     sw = cfg["sweeps"][fig["sweep"]]
     return dict(name=fig["name"], sweep=fig["sweep"], kind=fig["kind"], scene_name=sw["scene"],
                 scene=cfg["scenes"][sw["scene"]], scene_keys=sel["scene"],
@@ -156,7 +189,7 @@ def figure_params(cfg, fig):
                 frame_keys=sel["frames"], proper_band=list(cfg["metrics"]["proper_band"]),
                 metrics={k: (list(v) if isinstance(v, (list, tuple)) else v)
                          for k, v in cfg["metrics"].items()},
-                describe=describe_scene(sw["scene"], cfg["scenes"][sw["scene"]]))
+                describe=describe_scene(sw["scene"], cfg["scenes"][sw["scene"]]), **extra)
 
 
 def _component_text(v):
@@ -577,6 +610,53 @@ def fig_trajectory_strip(mesh, states, info, curve, title=""):
     return fig
 
 
+def fig_gap_profiles(profiles, rows, labels, title=""):
+    """Where the wound stays open: for each point (a column), the signed opening between the
+    cut faces against the position along the cut (initial distance from the apex), on the
+    exumbrella (top) and the subumbrella (bottom).  ``profiles``: per point a pair (with the
+    scene's contact, the baseline) of gap-profile tables; ``rows`` the matching run rows.
+    Grey dashed: the initial opening; blue: with contact, its touching points in red;
+    black: the paper's model (no contact; negative where the faces passed each other)."""
+    import matplotlib.pyplot as plt
+
+    from .plots.draw import wrap
+
+    _theme()
+    n = len(profiles)
+    fig, axes = plt.subplots(2, n, figsize=(3.3 * n + 0.6, 5.4), layout="constrained", squeeze=False,
+                             sharex=True)
+    styles = (dict(color="#1f4e79", lw=1.2, label="with contact"),
+              dict(color="k", lw=0.9, label="paper's model (no contact)"))
+    for c, ((scene_p, base_p), (scene_r, base_r), lab) in enumerate(zip(profiles, rows, labels)):
+        for r, surf in enumerate(("outer", "inner")):
+            ax = axes[r, c]
+            for prof, st in ((scene_p, styles[0]), (base_p, styles[1])):
+                if prof is None:
+                    continue
+                for side, ls in (("left", "-"), ("right", ":")):
+                    sub = prof[(prof["surface"] == surf) & (prof["side"] == side)].sort_values("s")
+                    if st is styles[0]:
+                        ax.plot(sub["s"], sub["opening_initial"], "--", color="0.6", lw=0.8,
+                                label="initial" if side == "left" else None)
+                        touch = sub[sub["in_contact"].fillna(False).astype(bool)]
+                        ax.plot(touch["s"], touch["opening"], "o", ms=2.5, color="#d62728",
+                                label="touching" if side == "left" else None, zorder=4)
+                    ax.plot(sub["s"], sub["opening"], ls=ls, **{**st, "label": st["label"] if side == "left" else None})
+            ax.axhline(0, color="k", lw=0.5)
+            if r == 0:
+                a = [rw["alpha_ratio"] if rw is not None else np.nan for rw in (scene_r, base_r)]
+                f = scene_r["contact_fraction"] if scene_r is not None else np.nan
+                ax.set_title(f"{lab}\nalpha ratio {a[0]:.3f} with contact ({a[1]:.3f} without);\n"
+                             f"{100 * f:.0f} % of the cut touching", fontsize=7)
+            ax.set_ylabel(f"{'exumbrella' if surf == 'outer' else 'subumbrella'}: opening", fontsize=7)
+            if r == 1:
+                ax.set_xlabel("distance from the apex along the cut (initial)", fontsize=7)
+    axes[0, 0].legend(fontsize=5.5, frameon=False)
+    fig.suptitle(wrap(title + "; solid: left face, dotted: right face (each to the opposite face's "
+                      "point at the same distance)", 150), fontsize=8)
+    return fig
+
+
 # ============================================================================ job
 
 def _row_dict(df):
@@ -647,6 +727,17 @@ def render(inputs, params, out_png, out_gif=None, log=print):
             write_gif(mesh, states, info, curve, out_gif, title=title)
             log(f"wrote {out_gif}")
         fig = fig_trajectory_strip(mesh, states, info, curve, title=title)
+    elif kind == "gap":
+        keys = params["gap_keys"]
+        gaps = [pd.read_parquet(p) for p in inputs["gaps"]]
+        k = len(keys) // 2
+        profs = list(zip(gaps[:k], gaps[k:]))
+        rs = [(_row_dict(_match(rows, [a])), _row_dict(_match(rows, [b])))
+              for a, b in zip(keys[:k], keys[k:])]
+        labels = [f"{k_['cut']} {k_['angle']}°, {_key_text(k_)}" for k_ in keys[:k]]
+        title = f"sweep '{sweep}', {what}: where the wound stays open (mesh 0)"
+        log(f"{params['name']}: gap profiles of {k} points")
+        fig = fig_gap_profiles(profs, rs, labels, title=title)
     else:
         raise ValueError(f"unknown scene figure kind {kind!r}; accepted: {', '.join(KINDS)}")
     from .plots.draw import DPI

@@ -62,6 +62,13 @@ RUN_COLUMNS = {
     "c1_measured": ("float64", "length", "k R - rho measured from the run (c1's meaning)"),
     "c2_measured": ("float64", "length", "rho measured from the run (c2's meaning)"),
     "alpha_ratio_wide_tips": ("float64", "", "alpha ratio with the tip interval metrics.tip_z_wide (Supp. S2b)"),
+    "rim_gap": ("float64", "length", "signed opening between the cut faces at the rim, final (mean of the "
+                "faces' outermost points, then of the surfaces; negative: passed through); NaN uncut"),
+    "rim_gap_ratio": ("float64", "", "rim_gap final/initial"),
+    "contact_fraction": ("float64", "", "fraction of the cut length (both faces, both surfaces) in "
+                         "contact at the final state; NaN without the contact effect"),
+    "contact_force": ("float64", "force", "load carried across the wound: half the sum over points of "
+                      "|contact force| at the final state; NaN without the contact effect"),
     "config_hash": ("string", "", "hash of every config value the run depends on"),
     "mesh_hash": ("string", "", "content hash of the cut mesh the run read (meshio.content_hash)"),
     "version": ("string", "", "umbrella package version"),
@@ -106,7 +113,8 @@ SUMMARY_KEYS = ("scene", "cut", "angle", "lambda0", "lambdaR", "p", "solver")
 SUMMARY_STATS = ("alpha_ratio", "alpha_ratio_outer", "alpha_ratio_inner", "d3d_ratio",
                  "d2d_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio",
                  "alpha_final", "alpha_initial", "alpha_ratio_wide_tips",
-                 "rim_radius_final", "rim_stretch", "c1_measured", "c2_measured")
+                 "rim_radius_final", "rim_stretch", "c1_measured", "c2_measured",
+                 "rim_gap_ratio", "contact_fraction", "contact_force")
 
 FIT_COLUMNS = {
     "scene": ("string", "", "scene of the cut-angle series"),
@@ -121,6 +129,36 @@ FIT_COLUMNS = {
     "ratio_measured": ("float64", "", "c1_measured/c2_measured"),
     "rmse": ("float64", "", "root-mean-square residual of the fitted law"),
 }
+
+# the gap profile of one run (results/runs/<RUN>.gap.parquet, umbrella.metrics.gap_profile):
+# one row per cut-face point
+GAP_COLUMNS = {
+    "surface": ("string", "", "outer (exumbrella) | inner (subumbrella)"),
+    "side": ("string", "", "left | right face of the cut (umbrella.cuts.side_of_bisector > 0: left)"),
+    "id": ("int64", "", "point id in the cut mesh"),
+    "r": ("float64", "length", "initial projected radius of the point"),
+    "s": ("float64", "length", "initial distance from the surface's apex (position along the cut)"),
+    "length": ("float64", "length", "cut length the point stands for (half its face segments)"),
+    "opening_initial": ("float64", "length", "signed distance to the opposite face's material point at "
+                        "the same s, initial state (exact wedge: 2 r sin(alpha0/2))"),
+    "opening": ("float64", "length", "the same, final state (negative: the faces passed each other)"),
+    "distance": ("float64", "length", "distance to the opposite wall from the contact engine; NaN "
+                 "without contact"),
+    "in_contact": ("bool", "", "the contact engine counts the point as touching; null without contact"),
+    "force": ("float64", "force", "|contact force| on the point; NaN without contact"),
+}
+
+
+def frame_table(df, columns):
+    """A pyarrow Table of a DataFrame with exactly ``columns`` (in order, contract dtypes)."""
+    import pyarrow as pa
+
+    missing = [k for k in columns if k not in df]
+    if missing:
+        raise KeyError(f"table lacks contract columns {missing}")
+    arrays = [pa.array([None if v is None else v for v in df[k].tolist()], type=_arrow_type(dt))
+              for k, (dt, _, _) in columns.items()]
+    return pa.Table.from_arrays(arrays, schema=arrow_schema(columns))
 
 
 def summary_columns():
