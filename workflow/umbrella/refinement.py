@@ -240,10 +240,10 @@ def study_label(runs, mode: str) -> str:
 
 def point_means(runs, lambda0, lambdaR, p, cols=("alpha_ratio", "height_ratio", "radius_rim_ratio",
                                                   "radius_widest_ratio", "c1_measured",
-                                                  "c2_measured")) -> pd.DataFrame:
-    """Mean over converged meshes of ``cols`` per (cut, angle) of the baseline-scene runs at
+                                                  "c2_measured"), scene="baseline") -> pd.DataFrame:
+    """Mean over converged meshes of ``cols`` per (cut, angle) of the ``scene`` runs at
     one (lambda0, lambdaR, p), with the number of meshes ``n``."""
-    r = runs[(runs["scene"] == "baseline") & runs["converged"].astype(bool)
+    r = runs[(runs["scene"] == scene) & runs["converged"].astype(bool)
              & np.isclose(runs["lambda0"].astype(float), lambda0)
              & np.isclose(runs["lambdaR"].astype(float), lambdaR)
              & np.isclose(runs["p"].astype(float), p)]
@@ -251,17 +251,20 @@ def point_means(runs, lambda0, lambdaR, p, cols=("alpha_ratio", "height_ratio", 
     return g[list(cols)].mean().join(g.size().rename("n")).reset_index()
 
 
-def zero_crossings(runs, cut="linear", angle=30.0, quantity="alpha_ratio") -> pd.DataFrame:
+def zero_crossings(runs, cut="linear", angle=30.0, quantity="alpha_ratio", level=0.0,
+                   scene="baseline") -> pd.DataFrame:
     """Where the proper band lies: per (p, lambdaR), the lambda0 at which the mean
-    ``quantity`` over meshes crosses 0 (linear interpolation between grid points; NaN if
-    it does not change sign on the lambda0 grid) for the baseline-scene runs of one cut."""
-    r = runs[(runs["scene"] == "baseline") & (runs["cut"] == cut)
+    ``quantity`` over meshes crosses ``level`` (0: the proper point; with contact, where
+    alpha >= 0, the band's upper edge: where the wound closes) by linear interpolation
+    between grid points (NaN if it does not cross on the lambda0 grid), for the ``scene``
+    runs of one cut."""
+    r = runs[(runs["scene"] == scene) & (runs["cut"] == cut)
              & np.isclose(runs["angle"].astype(float), angle) & runs["converged"].astype(bool)]
     m = r.groupby(["p", "lambdaR", "lambda0"])[quantity].mean().reset_index()
     rows = []
     for (p, lR), sub in m.groupby(["p", "lambdaR"]):
         sub = sub.sort_values("lambda0")
-        x, y = sub["lambda0"].to_numpy(float), sub[quantity].to_numpy(float)
+        x, y = sub["lambda0"].to_numpy(float), sub[quantity].to_numpy(float) - level
         k = np.flatnonzero(np.sign(y[:-1]) * np.sign(y[1:]) <= 0)
         z = float(x[k[0]] - y[k[0]] * (x[k[0] + 1] - x[k[0]]) / (y[k[0] + 1] - y[k[0]])) if len(k) else np.nan
         rows.append(dict(p=float(p), lambdaR=float(lR), lambda0_proper=z))
@@ -287,3 +290,58 @@ def write_study(rows: pd.DataFrame, table_path, markdown_path, figure_path, tol=
         fh_tmp.write(markdown(table, tol))
     save_figure(figure(table, tol, points), figure_path)
     return table
+
+
+def scene_claims(runs, cfg, scene, level=None):
+    """The numbers of the claims table (docs/refinement.md) for one scene of a study's runs
+    table, its sweeps named by the config's ``figures`` (contractile, linear15, linear45,
+    angles) with their scene replaced by ``scene``: the example point's alpha ratio and
+    class, the 15 and 45 deg cuts at the example strain, how many contractile cells start
+    closure (alpha ratio < 1), the class counts per p, the lambda0 per (p, lambdaR) where
+    the mean alpha ratio crosses ``level`` (:func:`zero_crossings`; default 0, the proper
+    point; with contact, where alpha >= 0, the band's upper edge: where the wound closes), the
+    closure-law fit per cut (:func:`umbrella.fit.fit_table`), the height-ratio range and the
+    largest rim - widest radius difference over the contractile cells, and the gap columns at
+    the example."""
+    from .config import runs_of_sweep
+    from .fit import fit_table
+
+    band = cfg["metrics"]["proper_band"]
+    l0, lR, p = cfg["figures"]["example"]
+    sw = {**cfg["sweeps"][cfg["figures"]["contractile"]], "scene": scene}
+    ex = point_means(runs, l0, lR, p, cols=("alpha_ratio", "rim_gap_ratio", "contact_fraction",
+                                           "contact_force", "height_ratio"), scene=scene)
+    ex = {(r["cut"], float(r["angle"])): r for _, r in ex.iterrows()}
+    out = dict(scene=scene)
+    for a in (15.0, 30.0, 45.0):
+        r = ex.get(("linear", a))
+        if r is not None:
+            out[f"example_{a:g}"] = {k: float(r[k]) for k in ("alpha_ratio", "rim_gap_ratio", "contact_fraction",
+                                                              "contact_force")}
+            out[f"example_{a:g}"]["class"] = closure_class_of(float(r["alpha_ratio"]), band)
+    cut, angle = sw["cut"] if isinstance(sw["cut"], str) else sw["cut"][0], float(sw["angle"][0])
+    c = runs[(runs["scene"] == scene) & (runs["cut"] == cut) & np.isclose(runs["angle"].astype(float), angle)
+             & runs["converged"].astype(bool)]
+    cells = c.groupby(["p", "lambda0", "lambdaR"])[["alpha_ratio", "height_ratio", "radius_rim_ratio",
+                                                     "radius_widest_ratio"]].mean().reset_index()
+    out["cells"] = len(cells)
+    out["closing_cells"] = int((cells["alpha_ratio"] < 1).sum())
+    cells["class"] = [closure_class_of(a, band) for a in cells["alpha_ratio"]]
+    out["classes"] = {float(pp): g["class"].value_counts().to_dict() for pp, g in cells.groupby("p")}
+    out["height_ratio"] = (float(cells["height_ratio"].min()), float(cells["height_ratio"].max()))
+    out["rim_minus_widest"] = float((cells["radius_rim_ratio"] - cells["radius_widest_ratio"]).abs().max())
+    lev = 0.0 if level is None else float(level)
+    z = zero_crossings(runs, cut, angle, level=lev, scene=scene)
+    out["crossing_level"] = lev
+    out["crossing"] = {(float(r["p"]), float(r["lambdaR"])): float(r["lambda0_proper"]) for _, r in z.iterrows()}
+    akeys = [{**k, "scene": scene} for k in runs_of_sweep(cfg["sweeps"][cfg["figures"]["angles"]])]
+    fit = fit_table(runs, akeys)
+    out["fit"] = {r["cut"]: dict(c1=float(r["c1"]), c2=float(r["c2"]), rmse=float(r["rmse"]), n=int(r["n"]))
+                  for _, r in fit.iterrows()}
+    return out
+
+
+def closure_class_of(alpha_ratio, band):
+    from .metrics import closure_class
+
+    return closure_class(alpha_ratio, tuple(band))
