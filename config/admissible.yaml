@@ -3,8 +3,8 @@
 #   snakemake --cores 2 --configfile config/admissible.yaml
 #   snakemake --cores 2 refinement_compare --configfile config/admissible.yaml   # Fig. 3d: jagged | exact | exact + contact
 # Exact cut faces (converged under refinement) and the converged contact of scene `contact`;
-# every contact sweep is also relaxed without contact (its `compare` figure), so the study
-# holds both columns of the claims table. Everything is written below `workdir`
+# every contact sweep has its twin without contact (scene baseline: the same runs its `compare`
+# figure relaxes), so runs.parquet holds both columns of the claims table. Everything is written below `workdir`
 # (admissible/results/...), never into the paper's results/. Given with --configfile it
 # replaces the shipped study (sweeps are not merged).
 
@@ -65,6 +65,36 @@ sweeps:
   # Fig. 5c-d, Supp. S2: the cut-angle series and the closure-law fit
   cut_angles:
     scene: contact
+    cut: [linear, spiral]
+    angle: [30, 60, 90, 120, 150, 180, 210, 240]
+    meshes: 1
+    p: [2.0]
+    lambda0: [0.875]
+    lambdaR: [0.95]
+
+  # the same grids without contact (exact faces, the paper's model)
+  exact_linear30:
+    cut: linear
+    angle: [30]
+    meshes: 1
+    p: [1.0, 2.0, 3.0, 0.5]
+    lambda0: [0.8, 0.825, 0.85, 0.875, 0.9]
+    lambdaR: [0.925, 0.95, 0.975, 1.0]
+  exact_linear15:
+    cut: linear
+    angle: [15]
+    meshes: 1
+    p: [1.0]
+    lambda0: [0.8, 0.825, 0.85, 0.875, 0.9]
+    lambdaR: [0.925, 0.95, 0.975, 1.0]
+  exact_linear45:
+    cut: linear
+    angle: [45]
+    meshes: 1
+    p: [1.0]
+    lambda0: [0.8, 0.825, 0.85, 0.875, 0.9]
+    lambdaR: [0.925, 0.95, 0.975, 1.0]
+  exact_angles:
     cut: [linear, spiral]
     angle: [30, 60, 90, 120, 150, 180, 210, 240]
     meshes: 1
