@@ -32,8 +32,9 @@ metrics:
 
 scenes:
   baseline: {}
-  contact:                      # converged contact (docs/benchmarks.md, contact convergence)
-    effects: [contact]
+  contact:                      # barrier contact, activation distance within 0.02 of its limit
+    effects: [contact]          # at 2,000 points (docs/refinement.md, The admissible study)
+    contact: {method: barrier, distance: 0.0625, stiffness: 10.0}
 
 sweeps:
   # Fig. 3d (and 2c-e, 3a-c): 30 deg linear cut, contractile, p in {1,2,3,1/2}
@@ -45,23 +46,24 @@ sweeps:
     p: [1.0, 2.0, 3.0, 0.5]
     lambda0: [0.8, 0.825, 0.85, 0.875, 0.9]
     lambdaR: [0.925, 0.95, 0.975, 1.0]
-  # Fig. 5a, 5b: the cut-angle claim, 15 and 45 deg at p = 1
-  contractile_linear15:
+  # Fig. 5a, 5b: the cut-angle claim, 15 and 45 deg at the example strain (with contact one
+  # point each; their grids without contact below)
+  contact_linear15:
     scene: contact
     cut: linear
     angle: [15]
     meshes: 1
     p: [1.0]
-    lambda0: [0.8, 0.825, 0.85, 0.875, 0.9]
-    lambdaR: [0.925, 0.95, 0.975, 1.0]
-  contractile_linear45:
+    lambda0: [0.825]
+    lambdaR: [0.975]
+  contact_linear45:
     scene: contact
     cut: linear
     angle: [45]
     meshes: 1
     p: [1.0]
-    lambda0: [0.8, 0.825, 0.85, 0.875, 0.9]
-    lambdaR: [0.925, 0.95, 0.975, 1.0]
+    lambda0: [0.825]
+    lambdaR: [0.975]
   # Fig. 5c-d, Supp. S2: the cut-angle series and the closure-law fit
   cut_angles:
     scene: contact
@@ -106,8 +108,8 @@ figures:
   contractile: contractile_linear30
   extensile: null
   spiral: null
-  linear15: contractile_linear15
-  linear45: contractile_linear45
+  linear15: exact_linear15       # Fig. 5a, 5b drawn without contact
+  linear45: exact_linear45
   angles: cut_angles
   marked: [[0.9, 0.975], [0.825, 0.975], [0.8, 0.925]]   # Fig. 3a: under, proper, over (paper's model)
   example: [0.825, 0.975, 1.0]                          # Fig. 2b: lambda0, lambdaR, p

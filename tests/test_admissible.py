@@ -17,14 +17,18 @@ def test_admissible_config_is_valid_exact_with_contact_and_apart():
     cfg = C.load(ROOT / "config" / "admissible.yaml")
     assert cfg["workdir"] == "admissible" and cfg["mesh"]["cut_faces"] == "exact"
     assert cfg["refinement"]["compare_with"] == "../results/tables/runs.parquet"
-    for role in ("contractile", "linear15", "linear45", "angles"):
+    for role in ("contractile", "angles"):
         sw = cfg["sweeps"][cfg["figures"][role]]
         assert "contact" in cfg["scenes"][sw["scene"]]["effects"], role
     ps = sorted(cfg["sweeps"][cfg["figures"]["contractile"]]["p"])
     assert ps == [0.5, 1.0, 2.0, 3.0]
-    assert {cfg["sweeps"][cfg["figures"][r]]["angle"][0] for r in ("linear15", "contractile", "linear45")} \
-        == {15, 30, 45}
-
+    contact = [sw for sw in cfg["sweeps"].values() if sw["scene"] == "contact"]
+    assert {a for sw in contact for a in sw["angle"] if sw["cut"] == "linear"} >= {15, 30, 45}
+    # every contact run has its twin without contact in the study's own runs table
+    runs = {tuple(sorted({**k, "scene": "baseline"}.items())) for sw in contact for k in C.runs_of_sweep(sw)}
+    base = {tuple(sorted(k.items())) for sw in cfg["sweeps"].values() if sw["scene"] == "baseline"
+            for k in C.runs_of_sweep(sw)}
+    assert runs <= base
 
 def test_crossing_of_the_band_edge_interpolates_where_the_wound_closes():
     l0 = np.array([0.8, 0.85, 0.9])

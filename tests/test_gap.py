@@ -17,7 +17,7 @@ from umbrella.run import build_model, gap_of, relax_run, strain_field, widest_ra
 from umbrella.tables import GAP_COLUMNS, frame_table
 
 N = 400
-CONTACT = {"effects": ["contact"], "contact": {"distance": 0.25, "stiffness": 10.0}}
+CONTACT = {"effects": ["contact"], "contact": {"distance": 0.0625, "stiffness": 10.0}}  # as admissible.yaml
 
 
 @pytest.fixture(scope="module")
@@ -110,12 +110,12 @@ def test_contact_fraction_is_zero_where_the_faces_never_meet_and_one_where_they_
     model, R = _contact(m)
     x0 = _x0(m)
     prof, g = gap_of(m, CONTACT, model, x0, R)
-    assert g["contact_fraction"] == 0.0 and g["contact_force"] < 1e-12   # round-off of the penalty
-    assert not prof["in_contact"].any() and (prof["force"] < 1e-12).all()
+    assert g["contact_fraction"] == 0.0 and g["contact_force"] == 0.0
+    assert not prof["in_contact"].any() and (prof["force"] == 0).all()
     # both faces turned towards each other until 0.3 contact ranges apart at the rim:
     # every face point is within range of the opposite wall and pushed back
     term = next(t for t in model.terms[1:])
-    dhat = 0.25 * float(np.mean(model.terms[0].lengths(x0)))
+    dhat = 0.0625 * float(np.mean(model.terms[0].lengths(x0)))
     eps = 0.3 * dhat / R
     faces = _faces(m)
     a0 = np.radians(30.0)

@@ -406,25 +406,9 @@ def gap_metrics(profile, state=None):
 
 
 def contact_state(term, x):
-    """The contact engine's state at ``x``: ``dict(force=(n,3) contact force on each point,
-    in_contact=(n,) bool, distance=(n,) each face point's distance to the opposite wall)``.
-    :func:`umbrella.contact.contact_state` where that module exists; else the penalty
-    :class:`umbrella.effects.Contact`'s: force ``-grad E``, a point is in contact when one of
-    its pairs is within range (``s < reach``), distance its smallest signed separation (NaN
-    off the faces)."""
-    try:
-        from .contact import contact_state as own
-    except ModuleNotFoundError as err:
-        if err.name != f"{__package__}.contact":
-            raise
-    else:
-        return own(term, x)
-    x = np.asarray(x, float)
-    dist = np.full(term.n, np.nan)
-    inc = np.zeros(term.n, bool)
-    if term.n_pairs:
-        sep = term.separation(x)
-        probe = term.idx[:, 0]
-        np.fmin.at(dist, probe, sep)
-        inc[probe[sep < term.reach]] = True
-    return dict(force=-term.gradient(x), in_contact=inc, distance=dist)
+    """The contact engine's state at ``x`` (:func:`umbrella.contact.contact_state`):
+    ``dict(force=(n,3) contact force on each point, in_contact=(n,) bool, distance=(n,) each
+    face point's distance to the opposite wall)``."""
+    from .contact import contact_state as state
+
+    return state(term, x)
