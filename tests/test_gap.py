@@ -192,3 +192,18 @@ def test_gap_figure_picks_the_grid_points_nearest_the_marked_ones_and_draws_them
     outer_left = prof[(prof["surface"] == "outer") & (prof["side"] == "left")].sort_values("s")
     drawn = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == len(outer_left)]
     assert drawn and all(np.allclose(ln.get_ydata(), outer_left["opening"]) for ln in drawn[:2])
+
+
+@pytest.mark.parametrize("faces", ["exact", "jagged"])
+def test_face_lines_are_the_contact_faces(base, faces):
+    """metrics.face_lines (which must not import umbrella.effects: a baseline run loads no
+    effects) finds exactly effects.cut_faces's points, less each surface's apex."""
+    from umbrella import effects
+
+    for kind in ("linear", "spiral"):
+        m = M.apply_cut(base, kind, 30.0, cut_faces=faces, profiles=profiles())
+        ref, lines = effects.cut_faces(m), metrics.face_lines(m)
+        assert set(lines) == {"outer", "inner"}
+        for s, line in lines.items():
+            for sd in (1, -1):
+                assert set(line["faces"][sd]) == set(ref[s][sd]) - {line["apex"]}

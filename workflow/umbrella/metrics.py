@@ -279,26 +279,33 @@ def face_lines(mesh, R=None):
 
     ``{surface: dict(apex, faces={+1: idx, -1: idx}, s={+1: s0, -1: s0}, w={+1: w, -1: w})}``:
     the apex (the surface's cut-edge point nearest the axis), each face's other cut-edge
-    points (side +1 = left, -1 = right, :func:`umbrella.effects.cut_faces`) sorted by their
+    points (side +1 = left, -1 = right of :func:`umbrella.cuts.side_of_bisector`, as
+    :func:`umbrella.effects.cut_faces`) sorted by their
     initial distance ``s0`` from the apex, and their length weights ``w`` (half the initial
     polyline length to each neighbour along the face, the apex included): a face point
     stands for ``w`` of the cut's length.  Empty dict for an uncut mesh.
     """
-    from .effects import cut_faces
-
-    faces = cut_faces(mesh, R)
-    pts = mesh["points"]
+    pts, meta = mesh["points"], mesh.get("meta", {})
     x0 = pts[["x", "y", "z"]].to_numpy(float)
     r0 = np.hypot(x0[:, 0], x0[:, 1])
+    cut = meta.get("cut", "none")
+    edge = pts["cut_edge"].to_numpy(bool) if "cut_edge" in pts else np.zeros(len(pts), bool)
+    if cut == "none" or not edge.any():
+        return {}
+    # the faces of umbrella.effects.cut_faces (not imported: a baseline run loads no effects)
+    side = side_of_bisector(x0, cut, float(meta.get("pitch_deg", 45.0)), float(meta.get("core", 0.1)),
+                            float(R if R is not None else (meta.get("R") or r0.max())))
+    surf = pts["surface"].to_numpy()
     out = {}
     for s in SURFACES:
-        both = np.concatenate([faces[s][1], faces[s][-1]])
-        if not len(faces[s][1]) or not len(faces[s][-1]):
+        faces = {sd: np.flatnonzero(edge & (surf == s) & (side == sd)) for sd in (1, -1)}
+        both = np.concatenate([faces[1], faces[-1]])
+        if not len(faces[1]) or not len(faces[-1]):
             continue
         apex = int(both[np.argmin(r0[both])])
         line = dict(apex=apex, faces={}, s={}, w={})
         for sd in (1, -1):
-            F = faces[s][sd][faces[s][sd] != apex]
+            F = faces[sd][faces[sd] != apex]
             s0 = np.linalg.norm(x0[F] - x0[apex], axis=1)
             order = np.argsort(s0, kind="stable")
             F, s0 = F[order], s0[order]
