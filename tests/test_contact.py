@@ -146,7 +146,7 @@ def test_barrier_derivatives_match_finite_differences(close_strips):
     term, _, x = close_strips
     _, col = term._collisions(x)
     assert len(col) > 10 and term.energy(x) > 0
-    g, H = term.gradient(x), term.hessian(x).toarray()
+    g, H = term.gradient(x), term.exact_hessian(x).toarray()
     eps = 1e-6
     fd_g, fd_H = np.zeros(x.size), np.zeros((x.size, x.size))
     for k in range(x.size):
@@ -159,8 +159,12 @@ def test_barrier_derivatives_match_finite_differences(close_strips):
     assert np.allclose(g.ravel(), fd_g, rtol=1e-5, atol=1e-7 * np.abs(fd_g).max())
     assert np.allclose(H, fd_H, rtol=1e-4, atol=1e-6 * np.abs(fd_H).max())
     assert np.allclose(H, H.T, atol=1e-12 * np.abs(H).max())
-    # projected: positive semi-definite; energy_change is the difference of energies
-    assert np.linalg.eigvalsh(term.hessian(x, projected=True).toarray()).min() > -1e-9 * np.abs(H).max()
+    # what the solvers get: pair blocks clamped, positive semi-definite, the exact one where that
+    # is (it is not everywhere here); energy_change is the difference of energies
+    Hp = term.hessian(x).toarray()
+    assert np.linalg.eigvalsh(Hp).min() > -1e-9 * np.abs(H).max()
+    assert np.linalg.eigvalsh(H).min() < -1e-6 * np.abs(H).max()
+    assert np.array_equal(Hp, term.hessian(x, projected=True).toarray())
     x1 = x + 1e-3
     assert term.energy_change(x, x1) == pytest.approx(term.energy(x1) - term.energy(x), rel=1e-12)
 
@@ -307,3 +311,65 @@ def test_barrier_on_jagged_and_spiral_cuts(prof):
     spiral = M.apply_cut(base, "spiral", 30.0)
     t = build_model(spiral, _scene(), strain_field({}, **over), spiral["meta"]["R"]).terms[1]
     assert t.n_pairs > 30 and t.energy(positions(spiral)) == 0.0
+
+
+def test_bench_contact_rule_runs_the_study(tmp_path):
+    """`snakemake bench_contact` on a tiny grid: a row per (resolution, point, range) plus its
+    baseline, the limit is the Richardson value of the two smallest ranges, and a point whose faces
+    never come within range has the baseline's answer exactly."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pandas as pd
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("benchmarks:\n  contact:\n    points_per_surface: [300]\n    distances: [0.25, 0.125]\n")
+    snake = str(Path(sys.executable).with_name("snakemake"))
+    p = subprocess.run([snake, "--cores", "2", "--configfile", "config/test.yaml", str(cfg), "--directory",
+                        str(tmp_path / "w"), "bench_contact"], cwd=root, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = tmp_path / "w" / "results" / "benchmarks" / "contact"
+    runs, table = pd.read_parquet(out / "runs.parquet"), pd.read_parquet(out / "limit.parquet")
+    assert (out / "convergence.png").stat().st_size > 10_000
+    assert len(runs) == 4 * 3 and runs["converged"].all()
+    for pt, g in runs.groupby("point"):
+        a = dict(zip(g["distance"].fillna(0), g["alpha_ratio"]))
+        t = table[table["point"] == pt]
+        assert np.allclose(t["limit"], 2 * a[0.125] - a[0.25])
+        assert np.allclose(t["error"], t["alpha_ratio"] - t["limit"])
+    opened = runs[runs["point"] == "open"]
+    assert opened["alpha_ratio"].nunique() == 1 and (opened["contact_points"] == 0).all()
+
+
+def test_overdamped_steps_are_capped_too():
+    """The explicit flow with a step that would jump a wall through the other: with the contact's
+    CCD every recorded state keeps the walls apart; the same term without ``max_step`` (control)
+    lets them pass through."""
+    from umbrella.solvers import relax_overdamped
+
+    x0, walls, mirror = _strips(k=4, gap=2.0)
+    term = C.BarrierContact(walls, x0, dhat=0.2, kappa=1.0, ell=1.0)
+
+    class NoCCD:   # the same energy, no step cap
+        def __init__(self, t):
+            self.t = t
+
+        def __getattr__(self, name):
+            if name == "max_step":
+                raise AttributeError(name)
+            return getattr(self.t, name)
+
+    up = walls.side > 0
+    for contact, expect_apart in ((term, True), (NoCCD(term), False)):
+        model = _spring_model(x0, walls, mirror, contact)
+        model.terms[0].k[len(_edges(walls.tri)):] = 20.0         # a pull that jumps y -> -0.6 y in one step
+        seen = []
+        seen = [x0]
+        relax_overdamped(model, x0, dt=0.04, tol=1e-9, max_steps=30, check_every=10_000, record_every=1,
+                         callback=lambda st, x: seen.append(np.array(x)))
+        apart = all(exact_toi(xa, xb, np.flatnonzero(up), walls.tri[walls.tside < 0]) == np.inf
+                    and exact_toi(xa, xb, np.flatnonzero(~up), walls.tri[walls.tside > 0]) == np.inf
+                    for xa, xb in zip(seen[:-1], seen[1:]) if np.all(np.isfinite(xb)))
+        assert apart == expect_apart
