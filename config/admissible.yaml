@@ -32,9 +32,9 @@ metrics:
 
 scenes:
   baseline: {}
-  contact:                      # barrier contact, activation distance within 0.02 of its limit
-    effects: [contact]          # at 2,000 points (docs/refinement.md, The admissible study)
-    contact: {method: barrier, distance: 0.0625, stiffness: 10.0}
+  contact:                      # barrier contact within ~0.014 of its range -> 0 limit at 2,000
+    effects: [contact]          # points (docs/benchmarks.md, Contact convergence)
+    contact: {method: barrier, distance: 0.03125, stiffness: 1.0}
 
 sweeps:
   # Fig. 3d (and 2c-e, 3a-c): 30 deg linear cut, contractile, p in {1,2,3,1/2}
