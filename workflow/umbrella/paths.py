@@ -12,6 +12,7 @@ module imports nothing, so the Snakefile and the relaxation job's client
     results/runs/<RUN>.{initial,final}.vtu                     its states for ParaView (export)
     results/runs/<RUN>.trajectory.pvd, <RUN>.trajectory/       its relaxation path (export)
     results/provenance/{scene}.{config_hash}-{code_hash}.json what a scene's runs were asked with
+    results/runs/<RUN>.gap.parquet                            its gap profile (rule gap_profile)
     results/logs/runs/<RUN>.log, results/benchmarks/jobs/runs/<RUN>.tsv
 """
 
@@ -54,6 +55,15 @@ def export_series():
 def export_series_dir():
     """... and of the directory beside it that holds its frames (one VTU per frame)."""
     return f"{RESULTS}/runs/{RUN}.trajectory"
+
+
+#: the gap profile of a run (umbrella.metrics.gap_profile): a run output kind of its own rule
+GAP = "gap"
+
+
+def gap_output():
+    """Template of a run's gap-profile file (rule ``gap_profile``)."""
+    return run_output(GAP)
 
 
 def run_log(section="runs"):
