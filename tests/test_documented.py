@@ -61,8 +61,21 @@ NEEDS = {
     # to the converged study's workdir; --directory stands in for that workdir)
     ("snakemake", "refinement_compare", "--configfile", "config/converged.yaml"):
         ["../results/tables/runs.parquet"],
+    # docs/refinement.md: the admissible study's Fig. 3d, jagged | exact | exact + contact
+    ("snakemake", "refinement_compare", "--configfile", "config/admissible.yaml"):
+        ["../results/tables/runs.parquet"],
 }
-SCENE_FIGURE = re.compile(r"scene_figure_.+_(uncut|compare|trajectory)")
+SCENE_FIGURE = re.compile(r"scene_figure_.+_(uncut|compare|trajectory|gap)")
+#: rules run end to end by one test's own snakemake call (a config it writes, or a scenario it
+#: makes) rather than by a study of STUDIES: rule -> (test file, test function, the target or
+#: the rule name that the function's own source must name)
+RUN_BY_TEST = {
+    # only planned when a row, final state or mesh file is missing
+    "rebuild": ("tests/test_robust_files.py", "test_deleted_intermediate_is_rebuilt", "rebuild"),
+    # the contact convergence study on a tiny grid (bench_contact plans its bench_contact_point jobs)
+    "bench_contact": ("tests/test_contact.py", "test_bench_contact_rule_runs_the_study", "bench_contact"),
+    "bench_contact_point": ("tests/test_contact.py", "test_bench_contact_rule_runs_the_study", "bench_contact"),
+}
 
 
 # ----------------------------------------------------------------------------- commands
@@ -295,6 +308,14 @@ def test_every_rule_is_run_end_to_end_by_a_test(tmp_path):
     for test_file, name in STUDIES.items():
         ran |= {_family(r) for r in dry_run(_study(test_file, name, tmp_path))}
     rules = all_rules() - {"all"}
+    for rule, (test_file, func, names) in RUN_BY_TEST.items():
+        text = (ROOT / test_file).read_text()
+        m = re.search(rf"^def {func}\(.*?(?=^def |\Z)", text, re.S | re.M)
+        assert m, f"RUN_BY_TEST: {test_file} has no test {func} (for rule {rule})"
+        assert re.search(r"snakemake|SNAKEMAKE|_smk\(", m.group(0)) and names in m.group(0), \
+            f"RUN_BY_TEST: {test_file}::{func} does not run snakemake for {names!r} (rule {rule})"
+        assert rule in rules, f"RUN_BY_TEST lists {rule}, which is no rule of the workflow"
+        ran.add(rule)
     uncovered = sorted(rules - ran - set(DRY_RUN_ONLY))
     assert not uncovered, (f"rules no test runs end to end: {uncovered}. Make config/test.yaml (CI's tiny "
                            "study) plan them, or give a test its own tiny study and list it in "

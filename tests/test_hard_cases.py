@@ -120,8 +120,8 @@ def check_row(row, res, cut, known_nan=()):
     if row["closure_class"] == "undefined":
         assert "metrics undefined" in row["message"]
     elif cut == "none":
-        assert set(bad) <= {"alpha_initial", "alpha_final", "alpha_ratio", "d3d_ratio", "d2d_ratio",
-                            "alpha_ratio_wide_tips"}
+        assert set(bad) - set(known_nan) <= {"alpha_initial", "alpha_final", "alpha_ratio", "d3d_ratio",
+                                             "d2d_ratio", "alpha_ratio_wide_tips", "rim_gap", "rim_gap_ratio"}
     else:
         bad = [k for k in bad if k not in known_nan]
         assert not bad, f"non-finite metrics {bad} with closure_class {row['closure_class']}"
@@ -143,7 +143,11 @@ def run_case(mesh, lambda0, lambdaR, p, scene=None, relax_cfg=None, x_start=None
         row, x0 = None, x_start
     check_stable(res, model, x0, relax_cfg.get("force_tol", FORCE_TOL))
     if row is not None:
-        check_row(row, res, key["cut"], known_nan)
+        # the contact columns are NaN by definition (RUN_COLUMNS) for a scene without contact
+        no_contact = () if "contact" in scene.get("effects", []) else ("contact_fraction", "contact_force")
+        if no_contact:
+            assert all(np.isnan(row[k]) for k in no_contact), {k: row[k] for k in no_contact}
+        check_row(row, res, key["cut"], (*known_nan, *no_contact))
     return row, res, model
 
 

@@ -275,9 +275,10 @@ RUN0 = "results/runs/baseline/linear_90/mesh0/l0_0.8_lR_0.9_p_1"
 
 
 @pytest.mark.parametrize("deleted,rebuilt", [
-    (f"{RUN0}.row.parquet", {"relax": 1, "gather_runs": 1, "summary": 1, "closure_fit": 1}),
-    (f"{RUN0}.positions.parquet", {"relax": 1, "gather_runs": 1}),
-    ("results/meshes/linear_90/mesh0.springs.parquet", {"cut_mesh": 1, "relax": 2, "gather_runs": 1}),
+    (f"{RUN0}.row.parquet", {"relax": 1, "gather_runs": 1, "summary": 1, "closure_fit": 1, "rebuild": 1}),
+    (f"{RUN0}.positions.parquet", {"relax": 1, "gather_runs": 1, "rebuild": 1}),
+    ("results/meshes/linear_90/mesh0.springs.parquet", {"cut_mesh": 1, "relax": 2, "gather_runs": 1,
+                                                        "rebuild": 1}),
 ])
 def test_deleted_intermediate_is_rebuilt(tiny_run, deleted, rebuilt):
     """Snakemake alone keeps runs.parquet when a row is deleted (and the runs of a

@@ -161,7 +161,8 @@ def _code(path):
 WRITE = re.compile(r"\.to_parquet\(|write_table\(|\.to_csv\(|np\.save|write_text\(|"
                    r"write_bytes\(|open\([^)]*['\"][wa]b?['\"]|\.savefig\(|\.save\(|\.write_ply|"
                    r"write_triangle_mesh")
-FIGURE_AND_BENCH_WRITERS = {"draw.py", "scene_plots.py", "bench.py", "bench_summary.py", "refinement.py"}
+FIGURE_AND_BENCH_WRITERS = {"draw.py", "scene_plots.py", "bench.py", "bench_summary.py", "refinement.py",
+                            "bench_solve.py"}
 
 
 def _writer_files():

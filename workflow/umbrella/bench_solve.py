@@ -292,5 +292,8 @@ def contact_figure(table, path):
     axes[0][0].set_ylabel("α ratio")
     axes[0][-1].legend(title="points/surface", fontsize=6, title_fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    from .meshio import atomic_path
+
+    with atomic_path(path) as tmp:   # nothing half-written in results/
+        fig.savefig(tmp, dpi=130, format="png")
     plt.close(fig)
