@@ -15,9 +15,13 @@ from umbrella import config as C
 # strictly and types the --config values (docs/robustness.md).
 _notes = []
 try:
-    _cfg = C.load(Path(workflow.basedir) / "config" / "config.yaml", config,
-                  files=workflow.overwrite_configfiles, overrides=workflow.config_settings.config,
-                  notes=_notes)
+    _cfg = C.load(
+        Path(workflow.basedir) / "config" / "config.yaml",
+        config,
+        files=workflow.overwrite_configfiles,
+        overrides=workflow.config_settings.config,
+        notes=_notes,
+    )
 except C.ConfigError as err:
     raise WorkflowError(f"invalid config: {err}")
 config.clear()
@@ -43,6 +47,7 @@ include: "workflow/rules/export.smk"
 
 
 rule all:
+    default_target: True
     input:
         "results/tables/runs.parquet",
         "results/tables/summary.parquet",
@@ -53,7 +58,6 @@ rule all:
         list(PROVENANCE_FILES.values()),
         # a deleted row, final state or mesh is rebuilt with what was made from it
         rebuild_target,
-    default_target: True
 
 
 # the warm worker of the relaxations lives as long as this run (common.smk, umbrella.relax_cli)

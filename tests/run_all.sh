@@ -16,6 +16,7 @@ python -m pytest -q -p no:cacheprovider tests
 snakemake -n --quiet rules > /dev/null
 snakemake benchmarks -n --quiet rules > /dev/null
 snakemake --lint
+snakefmt --check Snakefile workflow/rules/
 out=$(mktemp -d)
 snakemake --cores 2 --configfile config/test.yaml --directory "$out" --quiet rules
 python tests/check_outputs.py "$out"
@@ -25,4 +26,4 @@ python -m umbrella.tables "$out/results/tables/runs.parquet" "$out/results/table
 grep -qE '^([0-9]+) of \1 runs in the same minimum' "$out/compare.txt"
 # ParaView opens and renders every exported kind (VTU states, PVD series)
 python tests/check_paraview.py
-echo "workflow: 7 passed, 0 failed"
+echo "workflow: 8 passed, 0 failed"

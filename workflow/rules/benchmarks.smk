@@ -5,7 +5,9 @@
 # to `threads`); two run side by side on 2 cores, except the scaling-only sizes,
 # which reserve both cores and run alone (still on one BLAS thread).
 
-from umbrella import bench_settings as BM  # not umbrella.bench: no numpy/pandas/scipy at parse time
+from umbrella import (
+    bench_settings as BM,
+)  # not umbrella.bench: no numpy/pandas/scipy at parse time
 
 BENCH = BM.bench_config(config)
 BENCH_PROBLEMS = BENCH["problems"]
@@ -19,9 +21,13 @@ BENCH_RES_PROBLEM = BENCH_PROBLEMS[BENCH["resolution"]["problem"]]
 BENCH_SCALE_PROBLEM = BENCH_PROBLEMS[BENCH["scaling"]["problem"]]
 BENCH_OVERHEAD_N = int(BENCH["overhead"]["points_per_surface"])
 BENCH_RES_FILES = [
-    f"results/benchmarks/solve/n{n}/mesh{i}.parquet" for n in BENCH_RES_N for i in range(BENCH_RES_MESHES)
+    f"results/benchmarks/solve/n{n}/mesh{i}.parquet"
+    for n in BENCH_RES_N
+    for i in range(BENCH_RES_MESHES)
 ]
-BENCH_SCALE_FILES = [f"results/benchmarks/solve/n{n}/mesh0.parquet" for n in BENCH_SCALE_N]
+BENCH_SCALE_FILES = [
+    f"results/benchmarks/solve/n{n}/mesh0.parquet" for n in BENCH_SCALE_N
+]
 BENCH_ACC_MESH = {
     name: (
         f"results/benchmarks/meshes/n{BENCH_ACC_N}/{pr['cut']}_{BM.angle_str(pr['angle'])}/"
@@ -61,12 +67,12 @@ rule benchmarks:
         ],
     output:
         "results/benchmarks/summary.md",
-    params:
-        targets=BENCH["targets"],
     log:
         "results/logs/benchmarks/summary.log",
     conda:
         "../envs/umbrella.yaml"
+    params:
+        targets=BENCH["targets"],
     script:
         "../scripts/bench_summary.py"
 
@@ -76,15 +82,15 @@ rule bench_mesh:
         points="results/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.points.parquet",
         springs="results/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.springs.parquet",
         triangles="results/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.triangles.parquet",
+    log:
+        "results/logs/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.log",
     wildcard_constraints:
         npts=r"[0-9]+",
+    conda:
+        "../envs/umbrella.yaml"
     params:
         mesh=config["mesh"],
         geometry=config["geometry"],
-    log:
-        "results/logs/benchmarks/meshes/n{npts}/{cut}_{angle}/mesh{mesh}.log",
-    conda:
-        "../envs/umbrella.yaml"
     script:
         "../scripts/bench_mesh.py"
 
@@ -106,19 +112,19 @@ rule bench_accuracy:
     output:
         summary="results/benchmarks/accuracy/{problem}.summary.parquet",
         trace="results/benchmarks/accuracy/{problem}.trace.parquet",
+    log:
+        "results/logs/benchmarks/accuracy/{problem}.log",
     wildcard_constraints:
         problem="|".join(BENCH_PROBLEMS),
+    priority: 5
+    conda:
+        "../envs/umbrella.yaml"
+    threads: 1
     params:
         problem=lambda wc: BENCH_PROBLEMS[wc.problem],
         accuracy=BENCH["accuracy"],
         relax=config["relax"],
         metrics=config["metrics"],
-    threads: 1
-    priority: 5
-    log:
-        "results/logs/benchmarks/accuracy/{problem}.log",
-    conda:
-        "../envs/umbrella.yaml"
     script:
         "../scripts/bench_accuracy.py"
 
@@ -129,19 +135,19 @@ rule bench_solve:
         points=BENCH_SOLVE_MESH,
     output:
         "results/benchmarks/solve/n{npts}/mesh{mesh}.parquet",
+    log:
+        "results/logs/benchmarks/solve/n{npts}/mesh{mesh}.log",
     wildcard_constraints:
         npts=BENCH_RES_RE,
+    conda:
+        "../envs/umbrella.yaml"
+    threads: 1
     params:
         problem=BENCH_RES_PROBLEM,
         name=BENCH["resolution"]["problem"],
         solve=BENCH["solve"],
         relax=config["relax"],
         metrics=config["metrics"],
-    threads: 1
-    log:
-        "results/logs/benchmarks/solve/n{npts}/mesh{mesh}.log",
-    conda:
-        "../envs/umbrella.yaml"
     script:
         "../scripts/bench_solve.py"
 
@@ -152,23 +158,23 @@ rule bench_solve_large:
         points=BENCH_LARGE_MESH,
     output:
         "results/benchmarks/solve/n{npts}/mesh{mesh}.parquet",
+    log:
+        "results/logs/benchmarks/solve/n{npts}/mesh{mesh}.log",
     wildcard_constraints:
         npts=BENCH_LARGE_RE,
+    priority: 10
+    conda:
+        "../envs/umbrella.yaml"
+    # both cores reserved, so nothing runs beside these longest, memory-bound
+    # solves (a neighbour slowed them by up to ~15 %); still one BLAS thread
+    # (bench_solve.py sets it before numpy loads)
+    threads: 2
     params:
         problem=BENCH_SCALE_PROBLEM,
         name=BENCH["scaling"]["problem"],
         solve=BENCH["solve"],
         relax=config["relax"],
         metrics=config["metrics"],
-    # both cores reserved, so nothing runs beside these longest, memory-bound
-    # solves (a neighbour slowed them by up to ~15 %); still one BLAS thread
-    # (bench_solve.py sets it before numpy loads)
-    threads: 2
-    priority: 10
-    log:
-        "results/logs/benchmarks/solve/n{npts}/mesh{mesh}.log",
-    conda:
-        "../envs/umbrella.yaml"
     script:
         "../scripts/bench_solve.py"
 
@@ -185,26 +191,32 @@ rule bench_overhead:
         table="results/benchmarks/overhead.parquet",
         imports="results/benchmarks/overhead_imports.parquet",
         calls="results/benchmarks/overhead_calls.parquet",
-    params:
-        relax=config["relax"],
-        metrics=config["metrics"],
-        overhead=BENCH["overhead"],
-    # both cores reserved: its timings are of one process each (the dry runs against
-    # Snakemake's floor, the job overheads); beside a long solve on the other core the
-    # same dry runs took 10-11 s instead of 6.5-8.6 s (2026-12-20, docs/performance.md)
-    threads: 2
     log:
         "results/logs/benchmarks/overhead.log",
     conda:
         "../envs/umbrella.yaml"
+    # both cores reserved: its timings are of one process each (the dry runs against
+    # Snakemake's floor, the job overheads); beside a long solve on the other core the
+    # same dry runs took 10-11 s instead of 6.5-8.6 s (2026-12-20, docs/performance.md)
+    threads: 2
+    params:
+        relax=config["relax"],
+        metrics=config["metrics"],
+        overhead=BENCH["overhead"],
     script:
         "../scripts/bench_overhead.py"
 
 
 rule bench_gather_accuracy:
     input:
-        summaries=expand("results/benchmarks/accuracy/{problem}.summary.parquet", problem=BENCH_PROBLEMS),
-        traces=expand("results/benchmarks/accuracy/{problem}.trace.parquet", problem=BENCH_PROBLEMS),
+        summaries=expand(
+            "results/benchmarks/accuracy/{problem}.summary.parquet",
+            problem=BENCH_PROBLEMS,
+        ),
+        traces=expand(
+            "results/benchmarks/accuracy/{problem}.trace.parquet",
+            problem=BENCH_PROBLEMS,
+        ),
     output:
         summary="results/benchmarks/accuracy.parquet",
         trace="results/benchmarks/accuracy_trace.parquet",
@@ -215,14 +227,14 @@ rule bench_gather_accuracy:
             caption="../report/benchmarks_accuracy.rst",
             category="Benchmarks",
         ),
-    params:
-        study="accuracy",
-        alpha_tol=BENCH["accuracy"]["alpha_tol"],
-        force_tol=BENCH["accuracy"]["force_tol"],
     log:
         "results/logs/benchmarks/accuracy.log",
     conda:
         "../envs/umbrella.yaml"
+    params:
+        study="accuracy",
+        alpha_tol=BENCH["accuracy"]["alpha_tol"],
+        force_tol=BENCH["accuracy"]["force_tol"],
     script:
         "../scripts/bench_gather.py"
 
@@ -239,13 +251,13 @@ rule bench_resolution:
             caption="../report/benchmarks_resolution.rst",
             category="Benchmarks",
         ),
-    params:
-        study="resolution",
-        alpha_tol=BENCH["resolution"]["alpha_tol"],
     log:
         "results/logs/benchmarks/resolution.log",
     conda:
         "../envs/umbrella.yaml"
+    params:
+        study="resolution",
+        alpha_tol=BENCH["resolution"]["alpha_tol"],
     script:
         "../scripts/bench_gather.py"
 
@@ -261,14 +273,14 @@ rule bench_scaling:
             caption="../report/benchmarks_scaling.rst",
             category="Benchmarks",
         ),
-    params:
-        study="scaling",
-        fit_from=BENCH["scaling"]["fit_from"],
-        target=(50000, BENCH["targets"]["solve_50k_s"]),
     log:
         "results/logs/benchmarks/scaling.log",
     conda:
         "../envs/umbrella.yaml"
+    params:
+        study="scaling",
+        fit_from=BENCH["scaling"]["fit_from"],
+        target=(50000, BENCH["targets"]["solve_50k_s"]),
     script:
         "../scripts/bench_gather.py"
 
@@ -283,6 +295,10 @@ rule bench_study_cost:
         mesh=BENCH_ACC_MESH[BENCH["resolution"]["problem"]],
     output:
         table="results/benchmarks/study_cost.parquet",
+    log:
+        "results/logs/benchmarks/study_cost.log",
+    conda:
+        "../envs/umbrella.yaml"
     params:
         study="cost",
         n_runs=len(RUNS),
@@ -296,10 +312,6 @@ rule bench_study_cost:
         cores=BENCH["cost"]["cores"],
         force_tol=BENCH["accuracy"]["force_tol"],
         tsv_dir=BENCH["cost"]["tsv_dir"],
-    log:
-        "results/logs/benchmarks/study_cost.log",
-    conda:
-        "../envs/umbrella.yaml"
     script:
         "../scripts/bench_gather.py"
 
@@ -310,14 +322,14 @@ rule bench_study_cost:
 rule bench_study_wall:
     output:
         table="results/benchmarks/study_wall.parquet",
-    params:
-        cores=BENCH["cost"]["cores"],
-        target_ratio=BENCH["targets"]["study_floor_ratio"],
-    threads: BENCH["cost"]["cores"]
     log:
         "results/logs/benchmarks/study_wall.log",
     conda:
         "../envs/umbrella.yaml"
+    threads: BENCH["cost"]["cores"]
+    params:
+        cores=BENCH["cost"]["cores"],
+        target_ratio=BENCH["targets"]["study_floor_ratio"],
     script:
         "../scripts/bench_study_wall.py"
 
@@ -350,9 +362,14 @@ rule bench_contact:
 rule bench_contact_point:
     output:
         "results/benchmarks/contact/n{npts}/{point}.parquet",
+    log:
+        "results/logs/benchmarks/contact/n{npts}/{point}.log",
     wildcard_constraints:
         npts=r"[0-9]+",
         point="|".join(BENCH_CONTACT["points"]),
+    conda:
+        "../envs/umbrella.yaml"
+    threads: 1
     params:
         contact=BENCH_CONTACT,
         point=lambda wc: BENCH_CONTACT["points"][wc.point],
@@ -360,10 +377,5 @@ rule bench_contact_point:
         geometry=config["geometry"],
         relax=config["relax"],
         metrics=config["metrics"],
-    threads: 1
-    log:
-        "results/logs/benchmarks/contact/n{npts}/{point}.log",
-    conda:
-        "../envs/umbrella.yaml"
     script:
         "../scripts/bench_contact.py"

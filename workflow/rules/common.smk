@@ -27,8 +27,13 @@ MESH_INPUT = {part: PATHS.mesh_output(part) for part in PATHS.MESH_PARTS}
 # Snakemake's own rules (a new, missing file), even with .snakemake/ lost or results/
 # copied elsewhere (docs/robustness.md)
 CODE_HASH = code_hash()
-CONFIG_HASHES = {scene: C.run_hash(config, scene) for scene in dict.fromkeys(r["scene"] for r in RUNS)}
-PROVENANCE_FILES = {s: PATHS.provenance_file(s, h, CODE_HASH) for s, h in CONFIG_HASHES.items()}
+CONFIG_HASHES = {
+    scene: C.run_hash(config, scene)
+    for scene in dict.fromkeys(r["scene"] for r in RUNS)
+}
+PROVENANCE_FILES = {
+    s: PATHS.provenance_file(s, h, CODE_HASH) for s, h in CONFIG_HASHES.items()
+}
 REBUILD_FLAG = "results/tables/rebuild.flag"
 
 
@@ -68,8 +73,13 @@ def relax_worker_start():
     import os
 
     methods = workflow.deployment_settings.deployment_method
-    if (os.environ.get("UMBRELLA_WARM", "1") == "0" or not workflow.local_exec or workflow.touch
-            or DeploymentMethod.CONDA in methods or DeploymentMethod.APPTAINER in methods):
+    if (
+        os.environ.get("UMBRELLA_WARM", "1") == "0"
+        or not workflow.local_exec
+        or workflow.touch
+        or DeploymentMethod.CONDA in methods
+        or DeploymentMethod.APPTAINER in methods
+    ):
         return
     try:  # no relaxation to run (tables, figures only): no worker
         if not any(job.rule.name in RELAX_RULES for job in workflow.dag.needrun_jobs()):
@@ -80,7 +90,9 @@ def relax_worker_start():
     try:
         os.environ.update(worker.start())
     except (OSError, ValueError) as err:
-        logger.warning(f"umbrella: no warm relax worker ({err}); relaxations run in-process")
+        logger.warning(
+            f"umbrella: no warm relax worker ({err}); relaxations run in-process"
+        )
         return
     _RELAX_WORKERS.append(worker)
 
@@ -92,6 +104,8 @@ def relax_worker_stop():
     while _RELAX_WORKERS:
         _RELAX_WORKERS.pop().stop()
     os.environ.pop(RELAX_WORKER_ENV, None)
+
+
 _RELAX_PARAMS = {}
 
 
@@ -100,8 +114,12 @@ def relax_params(wc):
     """The relaxation job's parameters as one JSON argument (computed once per scene)."""
     if wc.scene not in _RELAX_PARAMS:
         _RELAX_PARAMS[wc.scene] = json.dumps(
-            dict(scene=config["scenes"][wc.scene], relax=config["relax"], metrics=config["metrics"],
-                 config_hash=C.run_hash(config, wc.scene)),
+            dict(
+                scene=config["scenes"][wc.scene],
+                relax=config["relax"],
+                metrics=config["metrics"],
+                config_hash=C.run_hash(config, wc.scene),
+            ),
             sort_keys=True,
         )
     return _RELAX_PARAMS[wc.scene]
@@ -134,7 +152,8 @@ def missing_files():
     the final states of existing rows and the cut meshes (when runs.parquet exists).
     Snakemake alone keeps runs.parquet (and what was made from it) when one of them is
     deleted; they become the inputs of a target (the rebuild job, tables.smk), so they
-    are rebuilt with everything made from them.  Stat calls only, once per invocation."""
+    are rebuilt with everything made from them.  Stat calls only, once per invocation.
+    """
     import os
 
     if not _MISSING:
@@ -148,11 +167,18 @@ def missing_files():
                 out.append(row)
         if table:
             for cut, angle, mesh in MESHES:
-                out += [f for f in PATHS.mesh_files(dict(cut=cut, angle=angle, mesh=mesh)).values()
-                        if not os.path.exists(f)]
+                out += [
+                    f
+                    for f in PATHS.mesh_files(
+                        dict(cut=cut, angle=angle, mesh=mesh)
+                    ).values()
+                    if not os.path.exists(f)
+                ]
         if out:
-            logger.warning(f"{out[0]} is missing ({len(out)} files in all): rebuilding them and "
-                           "what was made from them")
+            logger.warning(
+                f"{out[0]} is missing ({len(out)} files in all): rebuilding them and "
+                "what was made from them"
+            )
         _MISSING.append(out)
     return _MISSING[0]
 
@@ -164,14 +190,16 @@ def rebuild_target(wc):
 
 def export_targets():
     """Config `export: {vtu: true}`: every run's initial and final state as VTU, and the
-    relaxation path of every trajectory scene's run as a PVD series (workflow/rules/export.smk)."""
+    relaxation path of every trajectory scene's run as a PVD series (workflow/rules/export.smk).
+    """
     if not config["export"]["vtu"]:
         return []
     from umbrella import scene_plots as SP
 
     moving = set(SP.trajectory_scenes(config))
     return [PATHS.export_file(r, s) for r in RUNS for s in ("initial", "final")] + [
-        PATHS.export_series_file(r) for r in RUNS if r["scene"] in moving]
+        PATHS.export_series_file(r) for r in RUNS if r["scene"] in moving
+    ]
 
 
 def figure_targets():

@@ -12,16 +12,16 @@ rule export_vtu:
     output:
         initial=PATHS.export_output("initial"),
         final=PATHS.export_output("final"),
-    params:
-        job=relax_params,
-    # grouped with the relaxations on SLURM (profiles/slurm): the same plain resources
-    resources:
-        disk_mb=1000,
-        tmpdir=SYSTEM_TMPDIR,
     log:
         PATHS.run_log("export"),
     conda:
         "../envs/umbrella.yaml"
+    # grouped with the relaxations on SLURM (profiles/slurm): the same plain resources
+    resources:
+        disk_mb=1000,
+        tmpdir=SYSTEM_TMPDIR,
+    params:
+        job=relax_params,
     script:
         "../scripts/export_vtu.py"
 
@@ -33,14 +33,14 @@ rule export_trajectory:
     output:
         pvd=PATHS.export_series(),
         frames=directory(PATHS.export_series_dir()),
-    params:
-        job=relax_params,
-    resources:
-        disk_mb=1000,
-        tmpdir=SYSTEM_TMPDIR,
     log:
         PATHS.run_log("export_trajectory"),
     conda:
         "../envs/umbrella.yaml"
+    resources:
+        disk_mb=1000,
+        tmpdir=SYSTEM_TMPDIR,
+    params:
+        job=relax_params,
     script:
         "../scripts/export_trajectory.py"

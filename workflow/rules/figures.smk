@@ -7,7 +7,6 @@
 
 from umbrella import plots as P
 
-
 for _panel in P.PANELS.values():
 
     rule:
@@ -26,8 +25,6 @@ for _panel in P.PANELS.values():
                 )
                 for ext in P.FORMATS
             },
-        params:
-            **P.panel_params(config, _panel.name),
         log:
             f"results/logs/figures/{_panel.name}.log",
         # the panel's own time (umbrella.bench_overhead.study_wall)
@@ -36,5 +33,7 @@ for _panel in P.PANELS.values():
         localrule: True
         conda:
             "../envs/umbrella.yaml"
+        params:
+            **P.panel_params(config, _panel.name),
         script:
             "../scripts/figures.py"

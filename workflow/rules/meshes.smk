@@ -19,15 +19,15 @@ rule base_mesh:
     output:
         points=PATHS.mesh_output("points", base=True),
         triangles=PATHS.mesh_output("triangles", base=True),
-    params:
-        geometry=config["geometry"],
-        mesh=config["mesh"],
     log:
         "results/logs/meshes/base/mesh{mesh}.log",
     benchmark:
         "results/benchmarks/jobs/meshes/base/mesh{mesh}.tsv"
     conda:
         "../envs/umbrella.yaml"
+    params:
+        geometry=config["geometry"],
+        mesh=config["mesh"],
     script:
         "../scripts/base_mesh.py"
 
@@ -40,14 +40,14 @@ rule cut_mesh:
         points=PATHS.mesh_output("points"),
         springs=PATHS.mesh_output("springs"),
         triangles=PATHS.mesh_output("triangles"),
-    params:
-        mesh=config["mesh"],
-        geometry=config["geometry"],
     log:
         "results/logs/meshes/{cut}_{angle}/mesh{mesh}.log",
     benchmark:
         "results/benchmarks/jobs/meshes/{cut}_{angle}/mesh{mesh}.tsv"
     conda:
         "../envs/umbrella.yaml"
+    params:
+        mesh=config["mesh"],
+        geometry=config["geometry"],
     script:
         "../scripts/cut_mesh.py"

@@ -19,17 +19,17 @@ rule refine_base:
     output:
         points="results/refinement/meshes/n{n}/mesh{mesh}.points.parquet",
         triangles="results/refinement/meshes/n{n}/mesh{mesh}.triangles.parquet",
-    wildcard_constraints:
-        n=r"[0-9]+",
-    params:
-        geometry=config["geometry"],
-        mesh=lambda wc: {**config["mesh"], "points_per_surface": int(wc.n)},
     log:
         "results/logs/refinement/meshes/n{n}/mesh{mesh}.log",
     benchmark:
         "results/benchmarks/jobs/refinement/meshes/n{n}/mesh{mesh}.tsv"
+    wildcard_constraints:
+        n=r"[0-9]+",
     conda:
         "../envs/umbrella.yaml"
+    params:
+        geometry=config["geometry"],
+        mesh=lambda wc: {**config["mesh"], "points_per_surface": int(wc.n)},
     script:
         "../scripts/base_mesh.py"
 
@@ -40,36 +40,42 @@ rule refine_runs:
         triangles="results/refinement/meshes/n{n}/mesh{mesh}.triangles.parquet",
     output:
         "results/refinement/runs/n{n}/{faces}/mesh{mesh}.parquet",
-    wildcard_constraints:
-        n=r"[0-9]+",
-        faces=r"jagged|exact",
-    params:
-        cfg={k: config[k] for k in ("geometry", "mesh", "relax", "metrics", "refinement")},
     log:
         "results/logs/refinement/runs/n{n}/{faces}/mesh{mesh}.log",
     benchmark:
         "results/benchmarks/jobs/refinement/runs/n{n}/{faces}/mesh{mesh}.tsv"
+    wildcard_constraints:
+        n=r"[0-9]+",
+        faces=r"jagged|exact",
     conda:
         "../envs/umbrella.yaml"
+    params:
+        cfg={
+            k: config[k]
+            for k in ("geometry", "mesh", "relax", "metrics", "refinement")
+        },
     script:
         "../scripts/refine_runs.py"
 
 
 rule refine_table:
     input:
-        [f"results/refinement/runs/n{n}/{m}/mesh{i}.parquet"
-         for n, i in REFINE_JOBS for m in REFINE["modes"]],
+        [
+            f"results/refinement/runs/n{n}/{m}/mesh{i}.parquet"
+            for n, i in REFINE_JOBS
+            for m in REFINE["modes"]
+        ],
     output:
         table=REFINEMENT_TARGETS[0],
         markdown=REFINEMENT_TARGETS[1],
         figure=REFINEMENT_TARGETS[2],
-    params:
-        tol=REFINE["tol"],
-        points=REFINE["points"],
     log:
         "results/logs/benchmarks/refinement.log",
     conda:
         "../envs/umbrella.yaml"
+    params:
+        tol=REFINE["tol"],
+        points=REFINE["points"],
     script:
         "../scripts/refine_table.py"
 
@@ -79,7 +85,8 @@ rule refine_table:
 # its compare figure) | exact faces + contact.
 CONTRACTILE = config["figures"]["contractile"]
 CONTACT_SWEEP = bool(CONTRACTILE) and "contact" in config["scenes"][
-    config["sweeps"][CONTRACTILE]["scene"]].get("effects", [])
+    config["sweeps"][CONTRACTILE]["scene"]
+].get("effects", [])
 
 if config["refinement"]["compare_with"]:
 
@@ -91,6 +98,10 @@ if config["refinement"]["compare_with"]:
             "results/figures/compare/fig3d_jagged_exact_contact.png"
             if CONTACT_SWEEP
             else "results/figures/compare/fig3d_jagged_vs_exact.png",
+        log:
+            "results/logs/figures/compare/fig3d_jagged_vs_exact.log",
+        conda:
+            "../envs/umbrella.yaml"
         params:
             sweep=CONTRACTILE,
             run_keys=lambda wc: [
@@ -105,9 +116,5 @@ if config["refinement"]["compare_with"]:
             band=config["metrics"]["proper_band"],
             mode=config["mesh"]["cut_faces"],
             points=config["mesh"]["points_per_surface"],
-        log:
-            "results/logs/figures/compare/fig3d_jagged_vs_exact.log",
-        conda:
-            "../envs/umbrella.yaml"
         script:
             "../scripts/refine_compare.py"

@@ -12,8 +12,12 @@ rule relax:
     output:
         row=PATHS.run_output("row"),
         positions=PATHS.run_output("positions"),
-    params:
-        job=relax_params,
+    log:
+        PATHS.run_log(),
+    benchmark:
+        PATHS.run_benchmark()
+    conda:
+        "../envs/umbrella.yaml"
     # one BLAS thread; the paper study's 418 relaxations (2,000 points/surface)
     # took <= 46 s and <= 281 MB RSS on a loaded 2-core machine
     # (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
@@ -27,12 +31,7 @@ rule relax:
         # 4,000-job dry run
         disk_mb=1000,
         tmpdir=SYSTEM_TMPDIR,
-    log:
-        PATHS.run_log(),
-    benchmark:
-        PATHS.run_benchmark()
-    conda:
-        "../envs/umbrella.yaml"
+    params:
+        job=relax_params,
     shell:
         RELAX_CMD
-

@@ -23,10 +23,14 @@ if TRAJECTORY_SCENES:
             row=PATHS.run_output("row"),
             positions=PATHS.run_output("positions"),
             frames=PATHS.run_output("frames"),
+        log:
+            PATHS.run_log(),
+        benchmark:
+            PATHS.run_benchmark()
         wildcard_constraints:
             scene="|".join(TRAJECTORY_SCENES),
-        params:
-            job=relax_params,
+        conda:
+            "../envs/umbrella.yaml"
         # as rule relax, plus writing the path
         threads: 1
         resources:
@@ -34,12 +38,8 @@ if TRAJECTORY_SCENES:
             # as rule relax: members of one SLURM group must agree on string resources
             disk_mb=1000,
             tmpdir=SYSTEM_TMPDIR,
-        log:
-            PATHS.run_log(),
-        benchmark:
-            PATHS.run_benchmark()
-        conda:
-            "../envs/umbrella.yaml"
+        params:
+            job=relax_params,
         shell:
             RELAX_TRAJECTORY_CMD
 
@@ -60,10 +60,10 @@ for _sfig in SCENE_FIGURES:
                     subcategory=_sfig["sweep"],
                     labels={"figure": _sfig["name"], "format": ext.upper()},
                 )
-                for ext in (["png", "gif"] if _sfig["kind"] == "trajectory" else ["png"])
+                for ext in (
+                    ["png", "gif"] if _sfig["kind"] == "trajectory" else ["png"]
+                )
             },
-        params:
-            **SP.figure_params(config, _sfig),
         log:
             f"results/logs/figures/scenes/{_sfig['name']}.log",
         benchmark:
@@ -71,6 +71,8 @@ for _sfig in SCENE_FIGURES:
         localrule: True
         conda:
             "../envs/umbrella.yaml"
+        params:
+            **SP.figure_params(config, _sfig),
         script:
             "../scripts/scene_figure.py"
 
@@ -83,11 +85,11 @@ rule gap_profile:
         positions=PATHS.run_output("positions"),
     output:
         gap=PATHS.gap_output(),
-    params:
-        scene=lambda wc: config["scenes"][wc.scene],
     log:
         PATHS.run_log("gap"),
     conda:
         "../envs/umbrella.yaml"
+    params:
+        scene=lambda wc: config["scenes"][wc.scene],
     script:
         "../scripts/gap_profile.py"

@@ -14,15 +14,15 @@ localrules:
 rule provenance:
     output:
         PATHS.provenance_output(),
+    log:
+        "results/logs/provenance/{scene}.{stamp}.log",
     wildcard_constraints:
         stamp=r"[0-9a-f]{12}-[0-9a-f]{12}",
+    conda:
+        "../envs/umbrella.yaml"
     params:
         config_hash=lambda wc: CONFIG_HASHES[wc.scene],
         code_hash=CODE_HASH,
-    log:
-        "results/logs/provenance/{scene}.{stamp}.log",
-    conda:
-        "../envs/umbrella.yaml"
     script:
         "../scripts/provenance.py"
 
@@ -47,16 +47,16 @@ rule gather_runs:
         rows=run_files("row"),
     output:
         "results/tables/runs.parquet",
-    params:
-        # what this invocation asks for: a row of another config or code is refused
-        config_hashes=CONFIG_HASHES,
-        code_hash=CODE_HASH,
     log:
         "results/logs/tables/runs.log",
     benchmark:
         "results/benchmarks/jobs/tables/runs.tsv"
     conda:
         "../envs/umbrella.yaml"
+    params:
+        # what this invocation asks for: a row of another config or code is refused
+        config_hashes=CONFIG_HASHES,
+        code_hash=CODE_HASH,
     script:
         "../scripts/gather_runs.py"
 
@@ -81,14 +81,18 @@ rule closure_fit:
         "results/tables/runs.parquet",
     output:
         "results/tables/closure_fit.parquet",
-    params:
-        sweep=config["figures"]["angles"],
-        runs=lambda wc: sweep_runs(config["figures"]["angles"]) if config["figures"]["angles"] else [],
     log:
         "results/logs/tables/closure_fit.log",
     benchmark:
         "results/benchmarks/jobs/tables/closure_fit.tsv"
     conda:
         "../envs/umbrella.yaml"
+    params:
+        sweep=config["figures"]["angles"],
+        runs=lambda wc: (
+            sweep_runs(config["figures"]["angles"])
+            if config["figures"]["angles"]
+            else []
+        ),
     script:
         "../scripts/closure_fit.py"
