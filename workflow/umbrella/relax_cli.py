@@ -606,7 +606,6 @@ def _stop(*_):
 def serve(directory, parent_pid):
     """The warm worker: import once, fork a child per job, until SIGTERM or its run ends."""
     import contextlib
-    import selectors
     import signal
 
     _pdeathsig(signal.SIGTERM)  # the run's Snakemake ends: so does this worker
@@ -619,6 +618,21 @@ def serve(directory, parent_pid):
     except (OSError, ValueError) as err:
         print(f"not serving: {err}", file=sys.stderr, flush=True)
         return 2
+    try:
+        return _serve(directory, parent_pid)
+    finally:  # however it ends (SIGTERM while importing too): nothing of it is left behind
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(os.path.join(directory, SOCKET_NAME))
+        with contextlib.suppress(OSError):  # (also when Snakemake was killed and cannot)
+            os.rmdir(directory)
+
+
+def _serve(directory, parent_pid):
+    """:func:`serve`'s loop, in ``directory`` (checked private; the caller removes it)."""
+    import contextlib
+    import selectors
+    import signal
+
     _preload()
     from . import structure_cache
 
@@ -706,14 +720,11 @@ def serve(directory, parent_pid):
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         for pid, job in list(jobs.items()):
-            with contextlib.suppress(ChildProcessError):
+            # OSError: a SIGTERM that came inside finish() already closed some of its fds
+            with contextlib.suppress(ChildProcessError, OSError):
                 _, status, _ = os.wait4(pid, 0)
                 job["gone"] = True
                 finish(pid, job, status)
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(os.path.join(directory, SOCKET_NAME))
-        with contextlib.suppress(OSError):  # (also when Snakemake was killed and cannot)
-            os.rmdir(directory)
         listener.close()
     return 0
 
