@@ -631,6 +631,26 @@ def triangulate(points, prof: Profile, method: str = "ball_pivoting",
     return (tri, report) if return_report else tri
 
 
+def _repair_round(tri, n, P2, xyz, prof, rep, stop_if_empty=False):
+    """One repair round after faulty triangles were removed: non-manifold edges (up to 20
+    passes), fragments (the largest component stays), holes filled in the plane, outward
+    orientation; counts added to ``rep``.  ``stop_if_empty``: return at once if nothing is
+    left after the non-manifold passes."""
+    for _ in range(20):
+        tri, k = _remove_non_manifold(tri, n)
+        rep["removed_non_manifold"] += k
+        if k == 0:
+            break
+    if stop_if_empty and len(tri) == 0:
+        return tri
+    tri, k = _largest_component(tri, n)
+    rep["removed_fragments"] += k
+    tri, k, sizes = _fill_holes(tri, P2, n)
+    rep["holes_filled"] += k
+    rep["hole_sizes"] += sizes
+    return _orient_outward(_dedupe(tri), xyz, prof)
+
+
 def repair_disc(triangles, points, prof: Profile, peel: bool = False,
                 min_angle_deg: float = 10.0, max_mouth: float = 3.0, max_rounds: int = 8,
                 where: str = "triangulation"):
@@ -659,19 +679,9 @@ def repair_disc(triangles, points, prof: Profile, peel: bool = False,
             break
         tri, k = _remove_misoriented(tri, n)
         rep["removed_folded"] += k
-        for _ in range(20):
-            tri, k = _remove_non_manifold(tri, n)
-            rep["removed_non_manifold"] += k
-            if k == 0:
-                break
+        tri = _repair_round(tri, n, P2, xyz, prof, rep, stop_if_empty=True)
         if len(tri) == 0:
             break
-        tri, k = _largest_component(tri, n)
-        rep["removed_fragments"] += k
-        tri, k, sizes = _fill_holes(tri, P2, n)
-        rep["holes_filled"] += k
-        rep["hole_sizes"] += sizes
-        tri = _orient_outward(_dedupe(tri), xyz, prof)
     # a fold the rounds cannot fix: its hole, refilled by ear clipping in the plane, folds
     # the same way again (seeds 29 and 61 at 4,000 points per surface).  Remove the fold with
     # a growing neighbourhood (the vertices it touches, then theirs) and fill the larger hole.
@@ -682,17 +692,7 @@ def repair_disc(triangles, points, prof: Profile, peel: bool = False,
         tri, k = _remove_fold_neighbourhood(tri, n, rings)
         rep["removed_folded"] += k
         rep["fold_rings"] = rings
-        for _ in range(20):
-            tri, k = _remove_non_manifold(tri, n)
-            rep["removed_non_manifold"] += k
-            if k == 0:
-                break
-        tri, k = _largest_component(tri, n)
-        rep["removed_fragments"] += k
-        tri, k, sizes = _fill_holes(tri, P2, n)
-        rep["holes_filled"] += k
-        rep["hole_sizes"] += sizes
-        tri = _orient_outward(_dedupe(tri), xyz, prof)
+        tri = _repair_round(tri, n, P2, xyz, prof, rep)
     assert_disc(tri, n, allow_unreferenced=True, where=where)
     tri, rep["rim_notches_filled"] = _fill_rim_notches(tri, xyz, P2, n, max_mouth * h,
                                                        min_angle_deg)
