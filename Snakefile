@@ -9,17 +9,19 @@ from pathlib import Path
 from snakemake.exceptions import WorkflowError
 from snakemake.logging import logger
 from umbrella import config as C
+from umbrella import smk as SMK  # the few readings of Snakemake's internals, in one place
 
 # Snakemake has read the --configfile files already (keeping the last of duplicate
 # keys) and leaves nested --config values as strings: C.load reads the files again
 # strictly and types the --config values (docs/robustness.md).
 _notes = []
+_files, _overrides = SMK.config_sources(workflow)
 try:
     _cfg = C.load(
         Path(workflow.basedir) / "config" / "config.yaml",
         config,
-        files=workflow.overwrite_configfiles,
-        overrides=workflow.config_settings.config,
+        files=_files,
+        overrides=_overrides,
         notes=_notes,
     )
 except C.ConfigError as err:

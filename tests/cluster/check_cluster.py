@@ -160,6 +160,16 @@ def check_runs(local_dir, cluster_dir):
         print(f"FAIL column {c}: {int((a[c] != b[c]).sum())} rows differ")
     print(f"runs: {len(a)} rows x {len(a.columns)} columns (all but {', '.join(TIMING_COLUMNS)}) "
           f"{'identical' if not differ else 'DIFFER'} between local --cores 2 and SLURM")
+    # the SLURM run's Snakemake starts no warm worker (umbrella.smk.runs_jobs_here is false
+    # for a cluster executor): every relaxation ran in its own SLURM job, in-process
+    logs = sorted((Path(cluster_dir) / "results/logs/runs").rglob("*.log"))
+    modes = [m.group(1) for p in logs
+             for m in [re.search(r"job process \d+ \((forked by the warm worker|in-process)\)", p.read_text())] if m]
+    warm = modes.count("forked by the warm worker")
+    print(f"runs: {len(modes)} relaxation logs under SLURM, {warm} forked by a warm worker")
+    if warm or not modes:
+        print("FAIL a relaxation under SLURM was forked by a warm worker (or no log says)")
+        return False
     return not differ
 
 

@@ -7,7 +7,6 @@ import shlex
 import sys
 import tempfile
 
-from snakemake.settings.types import DeploymentMethod
 from umbrella import paths as PATHS
 from umbrella.provenance import code_hash
 from umbrella.relax_cli import ENV as RELAX_WORKER_ENV, Worker as RelaxWorker
@@ -50,7 +49,7 @@ wildcard_constraints:
 # the relaxation command runs the workflow's own interpreter (setup.sh's .venv).  The rules'
 # `conda:` file is there for `snakemake --lint` only: it does not install this package, so
 # `--sdm conda` would run jobs that cannot import it; refused here, before any job.
-if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method:
+if SMK.deploys_with(workflow, "conda"):
     raise WorkflowError(
         "--software-deployment-method conda is not supported: workflow/envs/umbrella.yaml "
         "exists for `snakemake --lint` only; install with `bash setup.sh` and run without --sdm"
@@ -72,20 +71,16 @@ def relax_worker_start():
     host in this interpreter: local execution, no conda or container deployment."""
     import os
 
-    methods = workflow.deployment_settings.deployment_method
     if (
         os.environ.get("UMBRELLA_WARM", "1") == "0"
-        or not workflow.local_exec
-        or workflow.touch
-        or DeploymentMethod.CONDA in methods
-        or DeploymentMethod.APPTAINER in methods
+        or not SMK.runs_jobs_here(workflow)
+        or SMK.deploys_with(workflow, "conda")
+        or SMK.deploys_with(workflow, "apptainer")
     ):
         return
-    try:  # no relaxation to run (tables, figures only): no worker
-        if not any(job.rule.name in RELAX_RULES for job in workflow.dag.needrun_jobs()):
-            return
-    except AttributeError:  # another Snakemake's DAG: start one
-        pass
+    planned = SMK.planned_rules(workflow)  # None: unknown, start one
+    if planned is not None and not planned & set(RELAX_RULES):
+        return  # no relaxation to run (tables, figures only): no worker
     worker = RelaxWorker(warn=logger.warning)
     try:
         os.environ.update(worker.start())
