@@ -9,7 +9,9 @@ from pathlib import Path
 from snakemake.exceptions import WorkflowError
 from snakemake.logging import logger
 from umbrella import config as C
-from umbrella import smk as SMK  # the few readings of Snakemake's internals, in one place
+
+# the few readings of Snakemake's internals, in one place (umbrella.smk)
+from umbrella import smk as SMK
 
 # Snakemake has read the --configfile files already (keeping the last of duplicate
 # keys) and leaves nested --config values as strings: C.load reads the files again
