@@ -113,7 +113,7 @@ def relax_params(wc):
                 scene=config["scenes"][wc.scene],
                 relax=config["relax"],
                 metrics=config["metrics"],
-                config_hash=C.run_hash(config, wc.scene),
+                config_hash=CONFIG_HASHES[wc.scene],
             ),
             sort_keys=True,
         )

@@ -71,8 +71,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .cuts import side_of_bisector
-from .metrics import SURFACES
+from .metrics import SURFACES, cut_faces  # noqa: F401 - the faces, defined with the metrics
 
 # q = (w, t, d) = M x over the pair's five points (i, j, f, b, *):
 #   w = x_i - x_j   t = x_f - x_b   d = x_* - x_j
@@ -279,27 +278,6 @@ def _offset_direction(mesh, x0, R=None):
         slope = np.zeros(len(r))
     g = et - slope[:, None] * er
     return g / np.linalg.norm(g, axis=1)[:, None]
-
-
-def cut_faces(mesh, R=None):
-    """Cut-face point indices ``{surface: {+1: left, -1: right}}`` (initial positions)."""
-    pts = mesh["points"]
-    meta = mesh.get("meta", {})
-    x0 = _positions(mesh)
-    cut = meta.get("cut", "none")
-    if R is None:
-        R = float(meta.get("R") or np.hypot(x0[:, 0], x0[:, 1]).max())
-    edge = np.asarray(pts["cut_edge"], bool) if "cut_edge" in pts else np.zeros(len(pts), bool)
-    surf = np.asarray(pts["surface"])
-    out = {s: {1: np.zeros(0, np.int64), -1: np.zeros(0, np.int64)} for s in SURFACES}
-    if cut == "none" or not edge.any():
-        return out
-    side = side_of_bisector(x0, cut, float(meta.get("pitch_deg", 45.0)),
-                            float(meta.get("core", 0.1)), R)
-    for s in SURFACES:
-        for sd in (1, -1):
-            out[s][sd] = np.flatnonzero(edge & (surf == s) & (side == sd))
-    return out
 
 
 def contact_term(mesh, springs_term, distance=0.03125, stiffness=1.0, method="barrier", carriers=3,

@@ -119,7 +119,6 @@ def write_provenance(path, scene, config_hash, code_hash_, log=None):
         log(f"scene {scene}: config hash {config_hash}, code hash {code_hash_}")
 
 
-
 def gap_job(smk, log):
     """The gap profile of the run named by the wildcards, from its mesh and final positions
     (:func:`umbrella.run.gap_of`: the model is rebuilt for the contact engine's state)."""

@@ -279,6 +279,29 @@ def compute(points, x_final, cut, alpha0_deg, pitch_deg=45.0, core=0.1, R=None,
 
 # ----------------------------------------------------------------------------- where the wound stays open
 
+def cut_faces(mesh, R=None):
+    """Cut-face point indices ``{surface: {+1: left, -1: right}}`` (initial positions; side
+    +1 = left of :func:`umbrella.cuts.side_of_bisector`).  Here, not in :mod:`umbrella.effects`
+    (which uses it too), because a run without effects measures its gap from the same faces."""
+    pts = mesh["points"]
+    meta = mesh.get("meta", {})
+    x0 = np.stack([np.asarray(pts[c], dtype=float) for c in ("x", "y", "z")], axis=1)
+    cut = meta.get("cut", "none")
+    if R is None:
+        R = float(meta.get("R") or np.hypot(x0[:, 0], x0[:, 1]).max())
+    edge = np.asarray(pts["cut_edge"], bool) if "cut_edge" in pts else np.zeros(len(pts), bool)
+    surf = np.asarray(pts["surface"])
+    out = {s: {1: np.zeros(0, np.int64), -1: np.zeros(0, np.int64)} for s in SURFACES}
+    if cut == "none" or not edge.any():
+        return out
+    side = side_of_bisector(x0, cut, float(meta.get("pitch_deg", 45.0)),
+                            float(meta.get("core", 0.1)), R)
+    for s in SURFACES:
+        for sd in (1, -1):
+            out[s][sd] = np.flatnonzero(edge & (surf == s) & (side == sd))
+    return out
+
+
 def face_lines(mesh, R=None):
     """The cut's two faces on each surface, ordered from the apex to the rim.
 
@@ -290,20 +313,10 @@ def face_lines(mesh, R=None):
     polyline length to each neighbour along the face, the apex included): a face point
     stands for ``w`` of the cut's length.  Empty dict for an uncut mesh.
     """
-    pts, meta = mesh["points"], mesh.get("meta", {})
-    x0 = pts[["x", "y", "z"]].to_numpy(float)
+    x0 = mesh["points"][["x", "y", "z"]].to_numpy(float)
     r0 = np.hypot(x0[:, 0], x0[:, 1])
-    cut = meta.get("cut", "none")
-    edge = pts["cut_edge"].to_numpy(bool) if "cut_edge" in pts else np.zeros(len(pts), bool)
-    if cut == "none" or not edge.any():
-        return {}
-    # the faces of umbrella.effects.cut_faces (not imported: a baseline run loads no effects)
-    side = side_of_bisector(x0, cut, float(meta.get("pitch_deg", 45.0)), float(meta.get("core", 0.1)),
-                            float(R if R is not None else (meta.get("R") or r0.max())))
-    surf = pts["surface"].to_numpy()
     out = {}
-    for s in SURFACES:
-        faces = {sd: np.flatnonzero(edge & (surf == s) & (side == sd)) for sd in (1, -1)}
+    for s, faces in cut_faces(mesh, R).items():
         both = np.concatenate([faces[1], faces[-1]])
         if not len(faces[1]) or not len(faces[-1]):
             continue

@@ -31,7 +31,6 @@ NOT_COVERED_PREFIX = "bench"
 HASH_CHARS = 12
 
 
-
 def covered_files(root=PACKAGE_DIR):
     """The package's source files the hash covers, as sorted relative POSIX paths."""
     root = Path(root)

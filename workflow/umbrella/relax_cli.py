@@ -129,7 +129,8 @@ def staged(path, tag):
 
 
 def _outputs(argv):
-    """``[(staged name, final name)]`` of the job's outputs, the row last (it says the run is done)."""
+    """The job's output paths (final names; :func:`staged` gives each one's staged name), the
+    row last (it says the run is done)."""
     out = vars(job_spec(argv).output)
     return [out[k] for k in sorted(out, key=lambda k: k == "row")]
 
