@@ -8,10 +8,10 @@ from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
 from snakemake.logging import logger
-from umbrella import config as C
+from umbrella.study import config as C
 
-# the few readings of Snakemake's internals, in one place (umbrella.smk)
-from umbrella import smk as SMK
+# the few readings of Snakemake's internals, in one place (umbrella.pipeline.smk)
+from umbrella.pipeline import smk as SMK
 
 # Snakemake has read the --configfile files already (keeping the last of duplicate
 # keys) and leaves nested --config values as strings: C.load reads the files again
@@ -64,7 +64,7 @@ rule all:
         rebuild_target,
 
 
-# the warm worker of the relaxations lives as long as this run (common.smk, umbrella.relax_cli)
+# the warm worker of the relaxations lives as long as this run (common.smk, umbrella.pipeline.relax_cli)
 onstart:
     relax_worker_start()
 
@@ -78,5 +78,5 @@ onerror:
 
 
 # Snakemake's process: the parsed workflow frozen, full garbage collections 10x rarer
-# (a 4,000-relaxation dry run spent 1.2 s of ~7 s in them: umbrella.rulefuncs)
+# (a 4,000-relaxation dry run spent 1.2 s of ~7 s in them: umbrella.pipeline.rulefuncs)
 lighter_gc()

@@ -128,6 +128,6 @@ figures:
 
 # `snakemake --cores 2 benchmarks` (not part of `all`): what accuracy costs.  Its problems,
 # study sizes, caps and targets have their defaults in one place, the schema (workflow/schemas/config.schema.yaml, section benchmarks)
-# (workflow/umbrella/bench.py); a `benchmarks:` section here overrides them key by key, e.g.
+# (workflow/umbrella/bench/report.py); a `benchmarks:` section here overrides them key by key, e.g.
 #   benchmarks:
 #     scaling: {points_per_surface: [1000, 2000, 4000]}

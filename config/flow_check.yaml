@@ -3,7 +3,7 @@
 # Laid over config/config.yaml (no `sweeps` here); run it in its own directory and
 # compare which minimum each run found (README "Which minimum"):
 #   snakemake --cores 2 --configfile config/flow_check.yaml --directory /tmp/umbrella-flow
-#   PYTHONPATH=workflow python -m umbrella.tables results/tables/runs.parquet \
+#   PYTHONPATH=workflow python -m umbrella.study.tables results/tables/runs.parquet \
 #       /tmp/umbrella-flow/results/tables/runs.parquet
 relax:
   path_rtol: 0.1

@@ -2,7 +2,7 @@
 
     python tests/check_outputs.py DIR
 
-- the tables exist with exactly the documented columns (umbrella.tables);
+- the tables exist with exactly the documented columns (umbrella.study.tables);
 - converged rows have no NaN in their metric columns;
 - rerunning does nothing; adding one lambda value to a sweep plans only
   the new relaxations and the jobs downstream of them.
@@ -19,7 +19,7 @@ import pandas as pd
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-from umbrella.tables import FIT_COLUMNS, RUN_COLUMNS, summary_columns
+from umbrella.study.tables import FIT_COLUMNS, RUN_COLUMNS, summary_columns
 
 ALWAYS_DEFINED = ["max_force", "energy", "height_ratio", "radius_rim_ratio", "radius_widest_ratio"]
 CUT_METRICS = ["alpha_initial", "alpha_final", "alpha_ratio", "d3d_ratio", "d2d_ratio"]

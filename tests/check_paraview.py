@@ -4,7 +4,7 @@
 
 Without ``--study`` it relaxes two tiny runs (a baseline state and a `trajectory` scene's
 path, 200 points per surface) and exports them with the functions the export rules call
-(umbrella.export); with ``--study DIR`` it takes the first exported state and series under
+(umbrella.study.export); with ``--study DIR`` it takes the first exported state and series under
 DIR/results/runs instead.  Then Debian's ``pvpython`` (under ``xvfb-run`` when there is no
 display: Debian's ParaView renders through X only; ``--force-offscreen-rendering`` crashes)
 opens the initial and final VTU and the PVD series and renders each to a PNG, coloured by
@@ -64,12 +64,12 @@ def tiny_exports(d):
     """A baseline state and a trajectory path of two tiny runs, exported as the rules do."""
     import pandas as pd
 
-    from umbrella import export as X
-    from umbrella.effects import FrameRecorder
-    from umbrella.geometry import profiles
-    from umbrella.mesh import apply_cut, build_base_mesh
-    from umbrella.meshio import atomic_write_parquet, save_mesh
-    from umbrella.run import relax_run
+    from umbrella.study import export as X
+    from umbrella.model.effects import FrameRecorder
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import apply_cut, build_base_mesh
+    from umbrella.study.meshio import atomic_write_parquet, save_mesh
+    from umbrella.study.run import relax_run
 
     mesh = apply_cut(build_base_mesh(profiles(None), 200, 7, 0), "linear", 60.0)
     save_mesh(mesh, d / "mesh0")
@@ -129,7 +129,7 @@ def main(argv=None):
     import meshio
     from PIL import Image
 
-    from umbrella import export as X
+    from umbrella.study import export as X
 
     t0 = time.perf_counter()
     work = Path(tempfile.mkdtemp(prefix="check-paraview-"))

@@ -13,7 +13,7 @@ count, success flag, message and the history (every key but the timing
 ``time``); ``compare`` demands ``np.array_equal`` on all of them.  Cases:
 both cut shapes (linear, spiral), the contact and pin scenes, an extreme
 strain from tests/test_hard_cases.py, the error-controlled flow
-(``relax.path_rtol``, through :func:`umbrella.run.relax_run` so the config
+(``relax.path_rtol``, through :func:`umbrella.study.run.relax_run` so the config
 route is covered), the SuperLU linear solver, ``max_rel_step``, the
 overdamped flow and the classic baselines.
 """
@@ -32,8 +32,8 @@ METRICS = dict(tip_z=[0.02, 0.2], tip_z_wide=[0.02, 0.5], proper_band=[-0.1, 0.1
 
 
 def _meshes():
-    from umbrella.geometry import profiles
-    from umbrella.mesh import apply_cut, build_base_mesh
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import apply_cut, build_base_mesh
 
     prof = profiles(None)
     b400 = build_base_mesh(prof, 400, 7, 0)
@@ -43,7 +43,7 @@ def _meshes():
 
 
 def _model(mesh, scene, l0, lR, p):
-    from umbrella.run import build_model, strain_field, widest_radius
+    from umbrella.study.run import build_model, strain_field, widest_radius
 
     return build_model(mesh, scene, strain_field(scene, l0, lR, p), widest_radius(mesh))
 
@@ -55,9 +55,9 @@ def _keep(res):
 
 
 def cases():
-    from umbrella import baselines as B
-    from umbrella.run import positions, relax_run
-    from umbrella.solvers import relax
+    from umbrella.solve import baselines as B
+    from umbrella.study.run import positions, relax_run
+    from umbrella.solve.solvers import relax
 
     m = _meshes()
     contact = {"effects": ["contact"], "contact": {"distance": 0.25, "stiffness": 10.0, "method": "penalty"}}

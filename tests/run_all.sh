@@ -22,7 +22,7 @@ snakemake --cores 2 --configfile config/test.yaml --directory "$out" --quiet rul
 python tests/check_outputs.py "$out"
 # the documented report and run-by-run comparison, on the tiny study (tests/test_documented.py)
 snakemake --configfile config/test.yaml --directory "$out" --report "$out/results/report.html"
-python -m umbrella.tables "$out/results/tables/runs.parquet" "$out/results/tables/runs.parquet" > "$out/compare.txt"
+python -m umbrella.study.tables "$out/results/tables/runs.parquet" "$out/results/tables/runs.parquet" > "$out/compare.txt"
 grep -qE '^([0-9]+) of \1 runs in the same minimum' "$out/compare.txt"
 # ParaView opens and renders every exported kind (VTU states, PVD series)
 python tests/check_paraview.py

@@ -7,8 +7,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from umbrella import config as C
-from umbrella import refinement as RF
+from umbrella.study import config as C
+from umbrella.figures import refinement as RFIG
+from umbrella.study import refinement as RF
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,8 +45,8 @@ def test_three_row_fig3d_shows_each_rows_cell_means():
     import matplotlib
 
     matplotlib.use("Agg")
-    from umbrella.plots.data import sweep_keys
-    from umbrella.tables import SUMMARY_STATS
+    from umbrella.figures.data import sweep_keys
+    from umbrella.study.tables import SUMMARY_STATS
 
     sw = dict(scene="contact", cut="linear", angle=[30.0], meshes=1, p=[1.0, 2.0],
               lambda0=[0.8, 0.9], lambdaR=[0.95, 1.0])
@@ -61,7 +62,7 @@ def test_three_row_fig3d_shows_each_rows_cell_means():
         return df
 
     study = pd.concat([runs("baseline", -0.5), runs("contact", 0.3)], ignore_index=True)
-    fig = RF.phase_diagram_rows([(runs("baseline", 0.0), bkeys, "jagged"), (study, bkeys, "exact"),
+    fig = RFIG.phase_diagram_rows([(runs("baseline", 0.0), bkeys, "jagged"), (study, bkeys, "exact"),
                                  (study, ckeys, "contact")], ["1", "2"])
     axes = [ax for ax in fig.axes if ax.texts]
     assert len(axes) == 6

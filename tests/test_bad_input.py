@@ -1,6 +1,6 @@
 """Bad input stops early with a message naming the key and what is accepted.
 
-* every invalid config value is refused by ``umbrella.config.validate`` (and
+* every invalid config value is refused by ``umbrella.study.config.validate`` (and
   ``load``) before any job -- one test per case -- and a few of them through
   the real ``snakemake -n`` command line;
 * a missing or corrupt mesh or run file fails its job with a message naming
@@ -23,11 +23,11 @@ import pandas as pd
 import pytest
 import yaml
 
-from umbrella import config as C
-from umbrella import jobs
-from umbrella import mesh as M
-from umbrella import meshio as IO
-from umbrella.geometry import clytia_profile
+from umbrella.study import config as C
+from umbrella.pipeline import jobs
+from umbrella.model import mesh as M
+from umbrella.study import meshio as IO
+from umbrella.model.geometry import clytia_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
@@ -211,7 +211,7 @@ def _write_outline(path, scale=0.5, n=30):
 
 def test_good_outline_is_used(tmp_path):
     """A valid outline passes and is what the base-mesh job's profiles() fits."""
-    from umbrella.geometry import profiles
+    from umbrella.model.geometry import profiles
 
     cfg = C.validate(_outline_cfg(_write_outline(tmp_path / "half.csv")))
     prof = profiles(cfg["geometry"])          # exactly what scripts/base_mesh.py calls
@@ -295,7 +295,7 @@ def test_inner_outside_outer_below_the_apex_is_refused(tmp_path):
 def test_outline_with_bom_is_read(tmp_path):
     """A UTF-8 byte-order mark (Excel's CSV) gave "missing columns ['surface']"; it is read,
     and the fit is the one of the same file without it."""
-    from umbrella.geometry import profiles
+    from umbrella.model.geometry import profiles
 
     plain = C.validate(_outline_cfg(_outline_rows(tmp_path / "plain.csv")))["geometry"]
     bom = C.validate(_outline_cfg(_outline_rows(tmp_path / "bom.csv", bom=True)))["geometry"]
@@ -401,7 +401,7 @@ class _NS:
 
 
 def test_relax_job_fails_clearly_on_corrupt_mesh(saved_mesh, tmp_path):
-    """The relaxation job (what umbrella.relax_cli runs) names the bad file; its log says why."""
+    """The relaxation job (what umbrella.pipeline.relax_cli runs) names the bad file; its log says why."""
     prefix = _copy_mesh(saved_mesh, tmp_path)
     IO.mesh_paths(prefix)["points"].write_bytes(b"\x00" * 100)
     smk = _NS(input=_NS(points=str(prefix) + ".points.parquet"),
@@ -418,7 +418,7 @@ def test_relax_job_fails_clearly_on_corrupt_mesh(saved_mesh, tmp_path):
 
 
 def _row_file(path, **over):
-    from umbrella.tables import RUN_COLUMNS, row_table
+    from umbrella.study.tables import RUN_COLUMNS, row_table
 
     row = {k: None for k in RUN_COLUMNS}
     row.update({"scene": "baseline", "cut": "linear", "angle": 30.0, "mesh": 0, "converged": True,
@@ -485,9 +485,10 @@ def test_assert_disc_refuses_hole_in_real_surface(small_base):
 def test_build_base_mesh_refuses_unrepaired_holes(monkeypatch):
     """build_base_mesh checks every surface it builds with assert_disc: a
     triangulation that still has a hole after repair stops the build."""
-    from umbrella.geometry import profiles
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import base
 
-    real = M.triangulate
+    real = base.triangulate
 
     def holed(xyz, prof, **kw):
         tri, rep = real(xyz, prof, **kw)
@@ -495,14 +496,14 @@ def test_build_base_mesh_refuses_unrepaired_holes(monkeypatch):
         v = int(np.flatnonzero((xyz[:, 2] > 60) & (deg >= 5))[0])
         return tri[~np.any(tri == v, axis=1)], rep
 
-    monkeypatch.setattr(M, "triangulate", holed)
+    monkeypatch.setattr(base, "triangulate", holed)
     with pytest.raises(M.MeshError, match=r"outer surface \(seed 7, index 0\) is not a disc"):
         M.build_base_mesh(profiles(None), 100, 7, 0, method="delaunay")
 
 
 # ----------------------------------------------------------------------------- security
 
-PY_FILES = sorted((ROOT / "workflow" / "umbrella").glob("*.py")) + \
+PY_FILES = sorted((ROOT / "workflow" / "umbrella").rglob("*.py")) + \
     sorted((ROOT / "workflow" / "scripts").glob("*.py"))
 SMK_FILES = [ROOT / "Snakefile"] + sorted((ROOT / "workflow" / "rules").glob("*.smk"))
 

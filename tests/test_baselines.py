@@ -3,17 +3,17 @@ reach the equilibrium relax_newton finds, and never return NaN."""
 import numpy as np
 import pytest
 
-from umbrella import baselines as B
-from umbrella.energy import Model, Springs
-from umbrella.solvers import RelaxResult, relax_newton
+from umbrella.solve import baselines as B
+from umbrella.model.energy import Model, Springs
+from umbrella.solve.solvers import RelaxResult, relax_newton
 
 
 @pytest.fixture(scope="module")
 def tiny():
     """A tiny cut umbrella (100 points per surface) at the paper's example point."""
-    from umbrella import run as R
-    from umbrella.geometry import profiles
-    from umbrella.mesh import apply_cut, build_base_mesh
+    from umbrella.study import run as R
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import apply_cut, build_base_mesh
 
     mesh = apply_cut(build_base_mesh(profiles(None), 100, 7, 0), "linear", 30.0)
     model = R.build_model(mesh, {}, R.strain_field({}, 0.825, 0.975, 1.0), R.widest_radius(mesh))
@@ -117,8 +117,8 @@ def test_unknown_baseline_is_refused(tiny):
 def test_stopwatch_catches_the_papers_stopping_states_exactly(tiny):
     """One overdamped run at the smallest tol gives the states the paper's rule stops in
     for every larger tol (what the accuracy study relies on)."""
-    from umbrella import bench_accuracy as BA
-    from umbrella.solvers import relax_overdamped
+    from umbrella.bench import accuracy as BA
+    from umbrella.solve.solvers import relax_overdamped
 
     _, model, x0, _ = tiny
     tols = [3e-3, 1e-3]
@@ -139,7 +139,7 @@ def test_phase_timer_sees_what_the_solver_counts(tiny):
     the initial one; at least one PCG call per CG solve; phases sum to at most the CPU time."""
     import re
 
-    from umbrella.bench_timing import PhaseTimer, timed
+    from umbrella.bench.timing import PhaseTimer, timed
 
     _, model, x0, _ = tiny
     pt = PhaseTimer()
@@ -158,7 +158,7 @@ def test_phase_timer_sees_what_the_solver_counts(tiny):
 
 
 def test_resolution_and_scaling_tables(tmp_path):
-    from umbrella import bench, bench_solve
+    from umbrella.bench import report as bench, solve as bench_solve
 
     rows = [dict(points_per_surface=n, replicate=i, n_points=2 * n, alpha_ratio=a + 0.001 * i,
                  height_ratio=1.0, radius_rim_ratio=0.9, radius_widest_ratio=0.9, cpu_s=1e-4 * n,
@@ -184,9 +184,9 @@ def test_accuracy_study_runs_with_the_configured_relax_options(small_linear30):
     """The benchmark's study 1 end to end on a small mesh, with the relax section as the schema fills it."""
     import copy
 
-    from umbrella import bench
-    from umbrella.bench_accuracy import accuracy_study
-    from umbrella.config import load
+    from umbrella.bench import report as bench
+    from umbrella.bench.accuracy import accuracy_study
+    from umbrella.study.config import load
 
     mesh = small_linear30
     cfg = copy.deepcopy(bench.DEFAULTS["accuracy"])
@@ -209,7 +209,7 @@ def test_machine_speed_reports_flops_and_bandwidth_of_the_timed_kernels(monkeypa
     """``machine_speed``: 2 n^3 flops over the best dgemm time, 2 x bytes over the best copy
     time and the best time per small numpy call, checked with a clock that returns known
     intervals."""
-    from umbrella import bench_timing
+    from umbrella.bench import timing as bench_timing
 
     # new 1-MB array filled in 0.001 s; dgemm 0.5 then 0.25 s; copy 0.25 s both times; 2000 calls
     # in 0.004 then 0.002 s
@@ -227,7 +227,7 @@ def test_study_wall_is_the_floor_arithmetic_of_its_rows_and_tsvs(tmp_path):
     wall / cores, ratio = (wall - other) / floor -- checked on hand-made files."""
     import pandas as pd
 
-    from umbrella.bench_overhead import study_wall, study_wall_markdown
+    from umbrella.bench.overhead import study_wall, study_wall_markdown
 
     res = tmp_path / "results"
     for k, w in enumerate((1.0, 2.0, 3.0)):
@@ -259,7 +259,7 @@ def test_study_wall_is_the_floor_arithmetic_of_its_rows_and_tsvs(tmp_path):
 def test_issue17_target_lines_compare_the_measured_numbers_with_the_targets():
     import pandas as pd
 
-    from umbrella.bench import _issue17_targets
+    from umbrella.bench.report import _issue17_targets
 
     ov = pd.DataFrame(dict(what=["python -c pass", "snakemake -n (4048 relaxations)",
                                  "snakemake -n (4048 trivial jobs, no workflow code)"], wall_min_s=[0.1, 9.2, 8.0],
@@ -282,7 +282,7 @@ def test_issue17_target_lines_compare_the_measured_numbers_with_the_targets():
 
 def test_dry_run_floor_plans_exactly_the_jobs_it_names():
     """The Snakemake-only reference dry runs (trivial and relax-shaped) plan n jobs of their rule."""
-    from umbrella.bench_overhead import dry_run_floor
+    from umbrella.bench.overhead import dry_run_floor
 
     out = dry_run_floor(6, repeats=2)
     assert list(out["shape"]) == ["trivial", "relax-shaped"] * 2  # the shapes take turns

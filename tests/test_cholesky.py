@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from umbrella.cholesky import CholeskyAnalysis, node_graph
-from umbrella.energy import Model
-from umbrella.linalg import ShiftedFactoriser
-from umbrella.solvers import relax_newton
+from umbrella.solve.cholesky import CholeskyAnalysis, node_graph
+from umbrella.model.energy import Model
+from umbrella.solve.linalg import ShiftedFactoriser
+from umbrella.solve.solvers import relax_newton
 
 
 @contextlib.contextmanager
@@ -32,8 +32,8 @@ def analysis_defaults(**values):
 
 def _spring_hessian(mesh, shift=0.0, seed=0):
     """Hessian of the umbrella's springs at a randomly perturbed state (indefinite in general)."""
-    from umbrella.run import positions, spring_term
-    from umbrella.strain import StrainField
+    from umbrella.study.run import positions, spring_term
+    from umbrella.model.strain import StrainField
 
     x0 = positions(mesh)
     term = spring_term(mesh, StrainField.radial(0.8, 0.95, 1.0), 208.0)
@@ -71,8 +71,8 @@ def test_single_precision_solve_is_a_float32_accurate_preconditioner(kernels):
     """``solve(single=True)`` uses a float32 copy of the factor: on a well-conditioned SPD matrix
     it agrees with the dense solution to float32 accuracy (cond * eps32), returns float64, and
     PCG preconditioned by it reaches the double-precision solution to its tolerance -- with
-    the BLAS loop and with the compiled solve (umbrella.kernels)."""
-    from umbrella.linalg import pcg
+    the BLAS loop and with the compiled solve (umbrella.solve.kernels)."""
+    from umbrella.solve.linalg import pcg
 
     A = _random_block_spd(120, 3, 5, 0.02)
     F = CholeskyAnalysis(node_graph(A), kernels=kernels).factor(A)
@@ -95,7 +95,7 @@ def test_truncated_pcg_at_negative_curvature_returns_a_descent_direction():
     """Steihaug/truncated Newton: negative curvature along the first direction returns that
     direction, M^-1 b (a descent direction for the energy with gradient -b); later, the last
     iterate; untruncated, nothing.  Checked on diagonal matrices where every quantity is exact."""
-    from umbrella.linalg import pcg
+    from umbrella.solve.linalg import pcg
 
     b = np.array([1.0, 0.0, 2.0])
     minv = np.array([0.5, 1.0, 0.25])
@@ -123,7 +123,7 @@ def test_pcg_at_its_cap_applies_the_preconditioner_once_per_direction():
     more preconditioner applications (the residual after the last step needs none), and its
     iterate is the plain CG iterate: on a diagonal SPD matrix with the identity preconditioner
     it equals the independently computed ``maxiter``-step CG (Krylov) solution."""
-    from umbrella.linalg import pcg
+    from umbrella.solve.linalg import pcg
 
     rng = np.random.default_rng(3)
     dvals = np.linspace(1.0, 50.0, 40)
@@ -142,7 +142,7 @@ def test_pcg_at_its_cap_applies_the_preconditioner_once_per_direction():
 def test_shifted_matrix_is_exact_whatever_pattern_came_before(small_linear30):
     """``shifted_free`` caches the diagonal slots of the last pattern: alternating two patterns,
     a matrix without stored diagonal, and pinned DOFs must each give exactly H + s I."""
-    from umbrella.linalg import hessian_diagonal, shifted_free
+    from umbrella.solve.linalg import hessian_diagonal, shifted_free
 
     _, term, x = _spring_hessian(small_linear30, seed=1)
     H1, H2 = term.hessian(x), term.hessian(1.1 * x)  # one pattern (shared arrays), other values
@@ -253,8 +253,8 @@ def test_non_finite_matrix_is_not_positive_definite(kernels):
 @pytest.mark.parametrize("pin", [False, True])
 def test_newton_iterates_identical_with_cholesky_and_superlu(small_linear30, pin):
     """Same equations, two exact factorisations: the same accepted steps and the same minimum."""
-    from umbrella.effects import pin_mask
-    from umbrella.run import build_model, positions, strain_field, widest_radius
+    from umbrella.model.effects import pin_mask
+    from umbrella.study.run import build_model, positions, strain_field, widest_radius
 
     mesh = small_linear30
     scene = {"effects": ["pin"], "pin": {"apex_fraction": 0.25}} if pin else {}
@@ -276,8 +276,8 @@ def test_newton_iterates_identical_with_cholesky_and_superlu(small_linear30, pin
 
 def test_reusing_factorisations_reaches_the_same_equilibrium_with_fewer(small_linear30):
     """Inexact Newton steps (PCG preconditioned by an earlier factor) change the path, not the minimum."""
-    from umbrella.metrics import compute
-    from umbrella.run import build_model, positions, strain_field, widest_radius
+    from umbrella.study.metrics import compute
+    from umbrella.study.run import build_model, positions, strain_field, widest_radius
 
     mesh = small_linear30
     R = widest_radius(mesh)
@@ -304,7 +304,7 @@ def test_unknown_linear_solver_is_refused():
 def test_steps_that_go_straight_to_the_projected_hessian_assemble_only_it(small_linear30):
     """Once the true Hessian was found indefinite, a step with no earlier factor to reuse and
     no Jacobi PCG factorises the projected Hessian: it must not assemble the true one too."""
-    from umbrella.run import build_model, positions, strain_field, widest_radius
+    from umbrella.study.run import build_model, positions, strain_field, widest_radius
 
     mesh = small_linear30
     model = build_model(mesh, {}, strain_field({}, 0.5, 0.9, 1.0), widest_radius(mesh))
@@ -356,7 +356,7 @@ def _postorder_reference(parent):
 def test_postorder_matches_recursive_definition(seed):
     """The C depth-first postorder of an elimination forest is the recursive one (children and
     roots in index order): every subtree contiguous and ending at its root."""
-    from umbrella.cholesky import _postorder
+    from umbrella.solve.cholesky import _postorder
 
     rng = np.random.default_rng(seed)
     n = 2000
@@ -380,7 +380,7 @@ def test_large_fronts_strip_assembly_matches_superlu():
     rng = np.random.default_rng(7)
     Bk = rng.normal(size=(3, 3))
     A = sp.csr_matrix(sp.kron(G, Bk @ Bk.T + 3 * np.eye(3)))
-    from umbrella.cholesky import _LOWER_MIN
+    from umbrella.solve.cholesky import _LOWER_MIN
 
     an = CholeskyAnalysis(node_graph(A))
     sizes = an.front_sizes()
@@ -396,7 +396,7 @@ def test_large_fronts_strip_assembly_matches_superlu():
 @pytest.mark.parametrize("hi", [7, 30_000, 2 ** 20])
 def test_stable_argsort_is_numpys_stable_argsort(hi):
     """The radix path (keys below 2^15) and the fallback give numpy's stable order, ties included."""
-    from umbrella.cholesky import _stable_argsort
+    from umbrella.solve.cholesky import _stable_argsort
 
     keys = np.random.default_rng(hi).integers(0, hi, size=50_000)
     np.testing.assert_array_equal(_stable_argsort(keys), np.argsort(keys, kind="stable"))
@@ -438,7 +438,7 @@ def test_metis_fill_is_what_its_elimination_tree_says(small_linear30):
     """The factor's stored entries under METIS's order are at least the exact fill of that order
     (the filled graph's edges, counted by a dense symbolic elimination) and the amalgamated
     fronts add at most the zeros the leaf/relax settings allow; an unknown ordering is refused."""
-    from umbrella.cholesky import metis_order
+    from umbrella.solve.cholesky import metis_order
 
     H, _, _ = _spring_hessian(small_linear30, shift=0.0)
     G = node_graph(H)
@@ -463,7 +463,7 @@ def test_metis_fill_is_what_its_elimination_tree_says(small_linear30):
 def test_newton_reaches_the_same_minimum_with_either_ordering(small_linear30):
     """A different elimination order changes only rounding: the same equilibrium to the force
     tolerance (energy to 1e-12 relative, every spring length to 1e-7)."""
-    from umbrella.run import build_model, positions, strain_field, widest_radius
+    from umbrella.study.run import build_model, positions, strain_field, widest_radius
 
     model = build_model(small_linear30, {}, strain_field({}, 0.825, 0.975, 1.0), widest_radius(small_linear30))
     x0 = positions(small_linear30)
@@ -575,7 +575,7 @@ def test_the_newton_factoriser_keeps_one_factor(small_linear30):
 def test_gershgorin_is_the_max_absolute_row_sum_and_bounds_the_spectrum():
     """Row blocks (more than one block of 65,536 rows, empty rows, an empty matrix): the same
     number as scipy's ``abs(H).sum(axis=1).max()``, and an upper bound on every |eigenvalue|."""
-    from umbrella.linalg import gershgorin
+    from umbrella.solve.linalg import gershgorin
 
     rng = np.random.default_rng(3)
     n = 150_000

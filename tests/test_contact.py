@@ -1,4 +1,4 @@
-"""Tests of the barrier contact (umbrella.contact): exact derivatives, invariance, CCD against an
+"""Tests of the barrier contact (umbrella.model.contact): exact derivatives, invariance, CCD against an
 exact time of impact, no crossing at any accepted iterate, and two cases with a known answer."""
 
 import numpy as np
@@ -6,12 +6,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from umbrella import contact as C
-from umbrella import mesh as M
-from umbrella.energy import Model, Springs
-from umbrella.geometry import profiles
-from umbrella.run import build_model, positions, relax_run, strain_field
-from umbrella.solvers import relax_newton
+from umbrella.model import contact as C
+from umbrella.model import mesh as M
+from umbrella.model.energy import Model, Springs
+from umbrella.model.geometry import profiles
+from umbrella.study.run import build_model, positions, relax_run, strain_field
+from umbrella.solve.solvers import relax_newton
 
 RELAX = dict(solver="newton", force_tol=1e-6)
 UNDER = dict(lambda0=1.05, lambdaR=0.95, p=1.0)  # opens the cut: the faces never come within dhat
@@ -347,7 +347,7 @@ def test_overdamped_steps_are_capped_too():
     """The explicit flow with a step that would jump a wall through the other: with the contact's
     CCD every recorded state keeps the walls apart; the same term without ``max_step`` (control)
     lets them pass through."""
-    from umbrella.solvers import relax_overdamped
+    from umbrella.solve.solvers import relax_overdamped
 
     x0, walls, mirror = _strips(k=4, gap=2.0)
     term = C.BarrierContact(walls, x0, dhat=0.2, kappa=1.0, ell=1.0)

@@ -2,7 +2,7 @@
 
 Checked against the single sources of each fact, never against copied text:
 
-* docs/outputs.md lists exactly the table columns of ``umbrella.tables`` (the run and fit
+* docs/outputs.md lists exactly the table columns of ``umbrella.study.tables`` (the run and fit
   tables as ``markdown_table`` renders them; the summary's keys and statistics in its own
   section);
 * docs/extending.md's "Layout of the code" names every module of workflow/umbrella, every rule file
@@ -19,8 +19,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from umbrella.tables import (FIT_COLUMNS, RUN_COLUMNS, SUMMARY_KEYS, SUMMARY_STATS, markdown_table,
-                             summary_columns)
+from umbrella.study.tables import (
+    FIT_COLUMNS, RUN_COLUMNS, SUMMARY_KEYS, SUMMARY_STATS, markdown_table, summary_columns
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
@@ -70,8 +71,9 @@ def test_layout_names_every_module_rule_file_and_script():
     layout = _brace_expand(section(EXTENDING, "Layout of the code"))
     words = set(re.findall(r"[\w.]+", layout))
     wf = ROOT / "workflow"
-    wanted = ([p.name for p in (wf / "umbrella").glob("*.py") if p.name != "__init__.py"]
-              + [p.name + "/" for p in (wf / "umbrella").iterdir() if p.is_dir() and p.name != "__pycache__"]
+    pkg = [p for p in (wf / "umbrella").rglob("*") if "__pycache__" not in p.parts]
+    wanted = ([p.name for p in pkg if p.suffix == ".py" and p.name != "__init__.py"]
+              + [p.name + "/" for p in pkg if p.is_dir()]
               + [p.stem for p in (wf / "rules").glob("*.smk")]
               + [p.stem for p in (wf / "scripts").glob("*.py")])
     missing = [w for w in wanted if w.rstrip("/") not in words and w not in layout]

@@ -9,7 +9,7 @@ and each would have failed on a module that never existed, because no test ran t
   directory (``--cores``, ``-n``, ``--quiet`` and ``--directory`` do not make a command
   distinct; documented example file names map to real ones, PLACEHOLDERS).  ``--report``
   needs a finished study: CI makes the report of its tiny study (tests/run_all.sh).  Any
-  other command (``bash setup.sh``, ``python -m umbrella.tables ...``) must be run by CI
+  other command (``bash setup.sh``, ``python -m umbrella.study.tables ...``) must be run by CI
   (.ci/run, tests/run_all.sh) or, for a module, by a test (``"-m", "module"``).  A command
   of an unknown program fails until this file learns how it is exercised.
 * Config keys: every key of workflow/schemas/config.schema.yaml is read by the workflow's

@@ -1,4 +1,4 @@
-"""Tests of umbrella.effects (contact, pin, trajectory) and of their cost discipline."""
+"""Tests of umbrella.model.effects (contact, pin, trajectory) and of their cost discipline."""
 
 import pathlib
 import subprocess
@@ -10,12 +10,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 import numpy as np
 import pytest
 
-from umbrella import effects as fx
-from umbrella import mesh as M
-from umbrella.energy import Model
-from umbrella.geometry import profiles
-from umbrella.run import build_model, positions, relax_run, spring_term, strain_field
-from umbrella.solvers import relax
+from umbrella.model import effects as fx
+from umbrella.model import mesh as M
+from umbrella.model.energy import Model
+from umbrella.model.geometry import profiles
+from umbrella.study.run import build_model, positions, relax_run, spring_term, strain_field
+from umbrella.solve.solvers import relax
 
 N = 600  # points per surface (Delaunay: no open3d, ~0.1 s)
 RELAX = dict(solver="newton", force_tol=1e-6)
@@ -193,14 +193,14 @@ def test_inactive_effects_cost_nothing(mesh, monkeypatch):
 def test_baseline_run_never_imports_effects(tmp_path):
     code = textwrap.dedent(f"""
         import sys
-        from umbrella import mesh as M
-        from umbrella.geometry import profiles
-        from umbrella.run import relax_run
+        from umbrella.model import mesh as M
+        from umbrella.model.geometry import profiles
+        from umbrella.study.run import relax_run
         m = M.apply_cut(M.build_base_mesh(profiles(None), 150, seed=1, index=0, method="delaunay"),
                         "linear", 30.0)
         relax_run(m, {{"lambda_thetatheta": 1.0}}, dict(lambda0=0.9, lambdaR=1.0, p=1.0),
                   dict(solver="newton", force_tol=1e-4), {{}})
-        assert "umbrella.effects" not in sys.modules, "effects imported"
+        assert "umbrella.model.effects" not in sys.modules, "effects imported"
         assert "matplotlib" not in sys.modules and "open3d" not in sys.modules
         print("ok")
     """)
@@ -239,7 +239,7 @@ def test_pinned_points_do_not_move(mesh, solver):
 def test_trajectory_frames_and_gif(mesh, tmp_path):
     from PIL import Image
 
-    from umbrella import scene_plots as SP
+    from umbrella.figures import scenes as SP
 
     scene = {"effects": ["trajectory"], "trajectory": {"frames": 6, "grow": 2.0}}
     rec = fx.FrameRecorder()

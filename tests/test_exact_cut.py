@@ -5,10 +5,10 @@ import re
 import numpy as np
 import pytest
 
-from umbrella import cuts as C
-from umbrella import mesh as M
-from umbrella import metrics
-from umbrella.geometry import SURFACES, profiles
+from umbrella.model import cuts as C
+from umbrella.model import mesh as M
+from umbrella.study import metrics
+from umbrella.model.geometry import SURFACES, profiles, surface_normals
 
 N = 800
 CASES = [("linear", 30.0), ("linear", 15.0), ("spiral", 30.0), ("spiral", 90.0), ("linear", 240.0)]
@@ -75,7 +75,7 @@ def test_disc_orientation_quality_and_nothing_in_the_wedge(meshes, profs, case):
         # outward normals (independent of the plane orientation used to build them)
         p = x[tri]
         nrm = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-        assert np.all(np.einsum("ij,ij->i", nrm, M.surface_normals(profs[s], p.mean(1))) > 0)
+        assert np.all(np.einsum("ij,ij->i", nrm, surface_normals(profs[s], p.mean(1))) > 0)
         q = M.triangle_quality(x, tri, profs[s])
         assert q["inverted"] == 0 and q["min_area"] > 0
         at_face = P["cut_edge"].to_numpy()[tri].any(axis=1)
@@ -189,7 +189,7 @@ def test_exact_closure_converges_faster_than_jagged(profs):
     """Cheap convergence property at the paper's example point (one replicate, 600 vs
     1200 points): the exact faces' alpha ratio moves less than the jagged one's
     (measured here: exact 0.042, jagged 0.128; docs/refinement.md for the full study)."""
-    from umbrella.run import relax_run
+    from umbrella.study.run import relax_run
 
     key = dict(lambda0=0.825, lambdaR=0.975, p=1.0)
     relax_cfg = dict(solver="newton", force_tol=1e-6)
@@ -212,7 +212,7 @@ def _synthetic_rows():
     """alpha = -0.4 + 40/sqrt(n) +- 0.01 (two meshes), exact; jagged drifts by 0.1 per doubling."""
     import pandas as pd
 
-    from umbrella import refinement as RF
+    from umbrella.study import refinement as RF
 
     rows = []
     for n in (1000, 2000, 4000, 8000):
@@ -228,7 +228,7 @@ def _synthetic_rows():
 
 
 def test_summarise_means_std_and_successive_differences():
-    from umbrella import refinement as RF
+    from umbrella.study import refinement as RF
 
     t = RF.summarise(_synthetic_rows())
     ex = t[t["cut_faces"] == "exact"].set_index("points_per_surface")
@@ -251,7 +251,7 @@ def test_summarise_means_std_and_successive_differences():
 def test_zero_crossings_interpolate_the_proper_point():
     import pandas as pd
 
-    from umbrella import refinement as RF
+    from umbrella.study import refinement as RF
 
     l0 = np.array([0.8, 0.85, 0.9])
     runs = pd.DataFrame(dict(scene="baseline", cut="linear", angle=30.0, p=1.0, lambdaR=0.975,
@@ -270,9 +270,9 @@ def test_side_by_side_phase_diagrams_show_each_studys_cell_means():
     matplotlib.use("Agg")
     import pandas as pd
 
-    from umbrella import refinement as RF
-    from umbrella.plots.data import sweep_keys
-    from umbrella.tables import SUMMARY_STATS
+    from umbrella.figures import refinement as RFIG
+    from umbrella.figures.data import sweep_keys
+    from umbrella.study.tables import SUMMARY_STATS
 
     sw = dict(scene="baseline", cut="linear", angle=[30.0], meshes=2, p=[1.0, 2.0],
               lambda0=[0.8, 0.9], lambdaR=[0.95, 1.0])
@@ -287,7 +287,7 @@ def test_side_by_side_phase_diagrams_show_each_studys_cell_means():
             df[col] = df.get(col, np.nan)
         return df
 
-    fig = RF.phase_diagrams_side_by_side(runs(0.0), runs(-0.5), keys, ["1", "2"], labels=("jagged", "exact"))
+    fig = RFIG.phase_diagrams_side_by_side(runs(0.0), runs(-0.5), keys, ["1", "2"], labels=("jagged", "exact"))
     axes = [ax for ax in fig.axes if ax.texts]
     assert len(axes) == 4
     for ax, shift, p in zip(axes, (0.0, 0.0, -0.5, -0.5), (1.0, 2.0, 1.0, 2.0)):

@@ -1,4 +1,4 @@
-"""Exported states (umbrella.export, rules export_vtu and export_trajectory), read back with meshio.
+"""Exported states (umbrella.study.export, rules export_vtu and export_trajectory), read back with meshio.
 
 Every array is checked against something exact, never against a number the export printed:
 
@@ -27,12 +27,12 @@ import pandas as pd
 import pytest
 import yaml
 
-from umbrella import export as X
-from umbrella import paths
-from umbrella.config import fmt
-from umbrella.effects import FrameRecorder
-from umbrella.meshio import atomic_write_parquet, load_mesh, save_mesh
-from umbrella.run import relax_run
+from umbrella.study import export as X
+from umbrella.study import paths
+from umbrella.study.config import fmt
+from umbrella.model.effects import FrameRecorder
+from umbrella.study.meshio import atomic_write_parquet, load_mesh, save_mesh
+from umbrella.study.run import relax_run
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))

@@ -10,11 +10,11 @@ range touch everywhere.
 import numpy as np
 import pytest
 
-from umbrella import mesh as M
-from umbrella import metrics
-from umbrella.geometry import profiles
-from umbrella.run import build_model, gap_of, relax_run, strain_field, widest_radius
-from umbrella.tables import GAP_COLUMNS, frame_table
+from umbrella.model import mesh as M
+from umbrella.study import metrics
+from umbrella.model.geometry import profiles
+from umbrella.study.run import build_model, gap_of, relax_run, strain_field, widest_radius
+from umbrella.study.tables import GAP_COLUMNS, frame_table
 
 N = 400
 CONTACT = {"effects": ["contact"], "contact": {"distance": 0.0625, "stiffness": 10.0}}  # as admissible.yaml
@@ -156,7 +156,7 @@ def test_relaxed_row_carries_the_gap_columns_of_its_profile(cut, tmp_path):
 def test_outputs_doc_lists_the_gap_columns():
     from pathlib import Path
 
-    from umbrella.tables import markdown_table
+    from umbrella.study.tables import markdown_table
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "outputs.md").read_text()
     assert markdown_table(GAP_COLUMNS) in doc
@@ -169,7 +169,7 @@ def test_gap_figure_picks_the_grid_points_nearest_the_marked_ones_and_draws_them
     import matplotlib
 
     matplotlib.use("Agg")
-    from umbrella import scene_plots as SP
+    from umbrella.figures import scenes as SP
 
     sw = dict(scene="contact", cut="linear", angle=[30.0], meshes=2, p=[2.0, 0.5],
               lambda0=[0.8, 0.85], lambdaR=[0.925, 0.975])
@@ -196,9 +196,9 @@ def test_gap_figure_picks_the_grid_points_nearest_the_marked_ones_and_draws_them
 
 @pytest.mark.parametrize("faces", ["exact", "jagged"])
 def test_face_lines_are_the_contact_faces(base, faces):
-    """metrics.face_lines (which must not import umbrella.effects: a baseline run loads no
+    """metrics.face_lines (which must not import umbrella.model.effects: a baseline run loads no
     effects) finds exactly effects.cut_faces's points, less each surface's apex."""
-    from umbrella import effects
+    from umbrella.model import effects
 
     for kind in ("linear", "spiral"):
         m = M.apply_cut(base, kind, 30.0, cut_faces=faces, profiles=profiles())

@@ -17,7 +17,7 @@ Run rows must have finite energies and residuals, and their metrics are
 either all finite or the row says they are undefined (closure_class
 'undefined' and a message) -- a coarse mesh may have no cut-edge point in the
 tip band.  Mesh building may refuse hopeless cuts (1 and 359 deg on a coarse
-mesh) with a :class:`umbrella.mesh.MeshError` whose message says why.
+mesh) with a :class:`umbrella.model.mesh.MeshError` whose message says why.
 
 Sizes are chosen so the module runs in well under a minute on 2 cores.
 """
@@ -30,12 +30,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from umbrella.geometry import profiles
-from umbrella.mesh import MeshError, apply_cut, build_base_mesh
-from umbrella.run import build_model, positions, relax_run, strain_field, widest_radius
-from umbrella.solvers import max_force, relax
-from umbrella.strain import StrainField, rest_lengths
-from umbrella.tables import RUN_COLUMNS
+from umbrella.model.geometry import profiles
+from umbrella.model.mesh import MeshError, apply_cut, build_base_mesh
+from umbrella.study.run import build_model, positions, relax_run, strain_field, widest_radius
+from umbrella.solve.solvers import max_force, relax
+from umbrella.model.strain import StrainField, rest_lengths
+from umbrella.study.tables import RUN_COLUMNS
 
 # Documented round-off bound (relative to |E0|) for "energy never increases".
 ROUNDOFF = 1e-12
@@ -224,7 +224,7 @@ def test_cut_that_splits_a_surface_is_refused_clearly(base100):
 @pytest.mark.parametrize("method,seed", [("ball_pivoting", 1), ("delaunay", 2)])
 def test_smallest_allowed_mesh(prof, method, seed):
     """points_per_surface = 100 (the schema minimum) builds a disc and relaxes stably."""
-    from umbrella import config as C
+    from umbrella.study import config as C
 
     n = C.schema()["properties"]["mesh"]["properties"]["points_per_surface"]["minimum"]
     assert n == 100
@@ -394,7 +394,7 @@ STRAINS = [(0.825, 0.975, 1.0), (0.5, 2.0, 10.0)]
 
 @pytest.fixture(scope="module")
 def reference_equilibria(lin150):
-    from umbrella.metrics import compute
+    from umbrella.study.metrics import compute
 
     out = {}
     for l0, lR, p in STRAINS:
@@ -410,7 +410,7 @@ def reference_equilibria(lin150):
 @given(q=quaternions, t=translations, k=st.integers(0, len(STRAINS) - 1))
 def test_equilibrium_invariant_under_rigid_motion(lin150, reference_equilibria, q, t, k):
     """Relaxing a rigidly moved copy of the start state gives the same metrics (~1e-8)."""
-    from umbrella.metrics import compute
+    from umbrella.study.metrics import compute
 
     model, ref = reference_equilibria[STRAINS[k]]
     Q = _rotation(q)
@@ -468,8 +468,8 @@ def test_default_solver_lands_in_the_flows_minimum_where_plain_newton_did_not():
     """Spiral 30 deg, p = 2, (0.875, 0.95), 2000 points/surface, replicate 0 (the cut-angle series):
     exact growing-step Newton ends in a higher minimum (measured E 9.569); the path-controlled
     flow and overdamped-then-Newton both end at E 8.233.  The default (inexact steps) must too."""
-    from umbrella import bench_problems as BP
-    from umbrella.solvers import relax_newton
+    from umbrella.bench import problems as BP
+    from umbrella.solve.solvers import relax_newton
 
     mesh = BP.make_mesh(2000, 0, "spiral", 30.0)
     model, x0, _ = BP.problem_model(mesh, {"lambda0": 0.875, "lambdaR": 0.95, "p": 2.0})

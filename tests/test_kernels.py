@@ -1,4 +1,4 @@
-"""The compiled loops of large problems (umbrella.kernels): the same factor and the same spring
+"""The compiled loops of large problems (umbrella.solve.kernels): the same factor and the same spring
 gradient, Hessian and energy change as the numpy path to the bit, substitutions exact against
 dense algebra, numba imported only for large problems, and Newton reaching the same equilibrium
 with them."""
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from umbrella import cholesky, compiled
-from umbrella.cholesky import CholeskyAnalysis, node_graph
-from umbrella.solvers import relax_newton
+from umbrella.solve import cholesky, compiled
+from umbrella.solve.cholesky import CholeskyAnalysis, node_graph
+from umbrella.solve.solvers import relax_newton
 from test_cholesky import _random_block_spd, _spring_hessian, analysis_defaults
 
 
@@ -104,7 +104,7 @@ def test_packed_substitutions_are_exact_in_double_precision(small_linear30):
     ``trsv`` from ``kernels.TRSV_MIN`` unknowns on."""
     import scipy.sparse.linalg as spla
 
-    from umbrella import kernels
+    from umbrella.solve import kernels
 
     sizes = []
     for A in _matrices(small_linear30):
@@ -126,18 +126,18 @@ def test_packed_substitutions_are_exact_in_double_precision(small_linear30):
 def test_kernels_are_used_from_the_threshold_on_and_numba_is_not_imported_below_it():
     code = (
         "import sys, numpy as np\n"
-        "from umbrella import cholesky as ch\n"
+        "from umbrella.solve import cholesky as ch\n"
         "from test_cholesky import _random_block_spd\n"
         "A = _random_block_spd(100, 3, 0, 0.03)\n"
         "an = ch.CholeskyAnalysis(ch.node_graph(A))\n"
         "an.factor(A).solve(np.ones(A.shape[0]), single=True)\n"
         "assert an.kernels is None and 'numba' not in sys.modules, 'numba imported below the threshold'\n"
-        "from umbrella.energy import Springs\n"
+        "from umbrella.model.energy import Springs\n"
         "s = Springs.create([0, 1], [1, 2], [1.0, 1.0], 1.0, 3)\n"
         "x = np.eye(3)\n"
         "s.gradient(x), s.hessian(x), s.energy_change(x, 2 * x)\n"
         "assert s._kernels is None and 'numba' not in sys.modules, 'springs imported numba'\n"
-        "from umbrella import compiled\n"
+        "from umbrella.solve import compiled\n"
         "compiled.KERNELS_MIN_UNKNOWNS = A.shape[0]\n"
         "assert ch.CholeskyAnalysis(ch.node_graph(A)).kernels is not None\n"
         "assert 'numba' in sys.modules\n")
@@ -156,7 +156,7 @@ def test_a_bad_kernels_value_is_refused_by_name():
 def test_newton_reaches_the_same_minimum_with_the_compiled_loops(small_linear30):
     """The solves are the same to rounding: the same equilibrium to the force tolerance
     (energy to 1e-12 relative, every spring length to 1e-7)."""
-    from umbrella.run import build_model, positions, strain_field, widest_radius
+    from umbrella.study.run import build_model, positions, strain_field, widest_radius
 
     model = build_model(small_linear30, {}, strain_field({}, 0.825, 0.975, 1.0), widest_radius(small_linear30))
     x0 = positions(small_linear30)
@@ -184,7 +184,7 @@ def test_the_shipped_study_runs_without_the_kernels():
 
 def _springs_pair(monkeypatch, i, j, rest, k, n):
     """The same springs without and with the compiled loops (the threshold is the only switch)."""
-    from umbrella.energy import Springs
+    from umbrella.model.energy import Springs
 
     off = Springs.create(i, j, rest, k, n)
     assert off._kernels is None  # decided (and kept) on first use
@@ -246,7 +246,7 @@ def test_heap_kept_keeps_freed_memory_in_the_process_only_for_large_problems(mon
     it; nested uses hold until the outermost ends."""
     import ctypes
 
-    from umbrella import compiled
+    from umbrella.solve import compiled
 
     libc = compiled._glibc()
     if libc is None or not hasattr(libc, "mallinfo2"):

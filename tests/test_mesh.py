@@ -1,4 +1,4 @@
-"""Tests of umbrella.cuts, umbrella.mesh and umbrella.meshio."""
+"""Tests of umbrella.model.cuts, umbrella.model.mesh and umbrella.study.meshio."""
 
 import pathlib
 import subprocess
@@ -9,10 +9,10 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from umbrella import cuts as C
-from umbrella import mesh as M
-from umbrella import meshio as IO
-from umbrella.geometry import profiles
+from umbrella.model import cuts as C
+from umbrella.model import mesh as M
+from umbrella.study import meshio as IO
+from umbrella.model.geometry import profiles, surface_normals
 
 N = 600  # points per surface in the built meshes
 
@@ -57,7 +57,7 @@ def test_replicate_seeds(profs):
 
 
 def test_mesh_module_does_not_import_open3d():
-    code = ("import sys; import umbrella.mesh, umbrella.meshio;"
+    code = ("import sys; import umbrella.model.mesh, umbrella.study.meshio;"
             "assert 'open3d' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True,
                    cwd=pathlib.Path(__file__).resolve().parents[1])
@@ -122,7 +122,7 @@ def test_base_surfaces_are_discs(base, profs, surf):
     # outward orientation
     p = xyz[tri]
     nrm = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    ref = M.surface_normals(profs[surf], p.mean(axis=1))
+    ref = surface_normals(profs[surf], p.mean(axis=1))
     assert np.all(np.einsum("ij,ij->i", nrm, ref) > 0)
 
 

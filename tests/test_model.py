@@ -6,12 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from umbrella import fit, metrics
-from umbrella.energy import Model, Springs
-from umbrella.geometry import clytia_profile, fit_profile
-from umbrella.run import build_model, positions, relax_run, widest_radius
-from umbrella.solvers import options_of, relax, relax_newton, relax_overdamped
-from umbrella.strain import PowerLaw, StrainField, rest_lengths
+from umbrella.study import fit, metrics
+from umbrella.model.energy import Model, Springs
+from umbrella.model.geometry import clytia_profile, fit_profile
+from umbrella.study.run import build_model, positions, relax_run, widest_radius
+from umbrella.solve.solvers import options_of, relax, relax_newton, relax_overdamped
+from umbrella.model.strain import PowerLaw, StrainField, rest_lengths
 
 BASELINE = {"effects": []}
 METRICS = {"tip_z": [0.02, 0.2], "proper_band": [-0.1, 0.1], "widest_dz": 0.03}
@@ -140,8 +140,8 @@ def mesh200():
     """A coarse mesh (200 points per surface) on which the paper's explicit
     flow converges in ~1e5 steps; its tip band is widened to [0.02, 0.5]
     z_max so each side has cut-edge points."""
-    from umbrella.geometry import profiles
-    from umbrella.mesh import apply_cut, build_base_mesh
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import apply_cut, build_base_mesh
 
     return apply_cut(build_base_mesh(profiles(None), 200, 7, 0), "linear", 30.0)
 
@@ -163,7 +163,7 @@ def test_isotropic_strain_gives_the_similar_shape(mesh200, solver):
 
 
 def _default_relax(**over):
-    from umbrella.config import validate
+    from umbrella.study.config import validate
 
     cfg = validate({"sweeps": {"s": {"cut": "linear", "angle": [30], "p": [1.0], "lambda0": [0.9],
                                      "lambdaR": [0.9]}}})
@@ -192,8 +192,8 @@ def test_newton_follows_the_flow_into_its_basin_under_extreme_strain():
     flow (large stable dt) + Newton polish defines the flow's minimum; the
     error-controlled flow mode (path_rtol) lands in it, plain Newton jumps to
     a lower one (measured: 1351.50 vs 901.85 on this mesh)."""
-    from umbrella.geometry import profiles
-    from umbrella.mesh import apply_cut, build_base_mesh
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import apply_cut, build_base_mesh
 
     mesh = apply_cut(build_base_mesh(profiles(None), 250, 7, 0), "linear", 30.0)
     model, x0 = _mesh_model(mesh, StrainField.radial(2.0, 1.2, 1.0))
@@ -302,7 +302,7 @@ def test_compare_minima_matches_runs_and_tells_minima_apart():
     table, a missing column or a duplicate run is refused by name."""
     import pandas as pd
 
-    from umbrella.tables import RUN_KEY, compare_minima, minima_report
+    from umbrella.study.tables import RUN_KEY, compare_minima, minima_report
 
     base = dict(scene="baseline", cut="linear", angle=30.0, lambda0=0.825, lambdaR=0.975, p=1.0)
     a = pd.DataFrame([dict(base, mesh=i, energy=e, alpha_ratio=r, closure_class=c, converged=True)
@@ -347,7 +347,7 @@ def test_relax_refuses_unknown_options_and_ignores_the_other_solvers(small_linea
 def test_every_relax_config_key_is_a_solver_option():
     """The schema's relax section and the solvers agree on names: each key but `solver` is an
     option of one of them (a key only one solver takes is ignored by the other, see relax)."""
-    from umbrella import config as C
+    from umbrella.study import config as C
 
     keys = set(C.schema()["properties"]["relax"]["properties"]) - {"solver"}
     assert keys <= set(options_of("newton")) | set(options_of("overdamped")), keys

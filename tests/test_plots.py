@@ -1,4 +1,4 @@
-"""Tests of umbrella.plots: every panel drawn from tiny synthetic tables and meshes.
+"""Tests of umbrella.figures: every panel drawn from tiny synthetic tables and meshes.
 
 No pipeline run: a synthetic two-surface umbrella (spherical caps on a polar
 grid, the wedge |theta| < alpha0/2 removed) and synthetic run rows stand in
@@ -21,10 +21,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from umbrella import config as C
-from umbrella import plots as P
-from umbrella.meshio import atomic_write_parquet, save_mesh
-from umbrella.tables import RUN_COLUMNS
+from umbrella.study import config as C
+from umbrella import figures as P
+from umbrella.study.meshio import atomic_write_parquet, save_mesh
+from umbrella.study.tables import RUN_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 R_OUT, R_IN = 200.0, 185.0
@@ -125,7 +125,7 @@ def workdir(tmp_path_factory):
     runs = pd.DataFrame(rows)
     (root / "results/tables").mkdir(parents=True, exist_ok=True)
     runs.to_parquet(root / "results/tables/runs.parquet")
-    from umbrella.fit import fit_table
+    from umbrella.study.fit import fit_table
 
     fit_table(runs, C.runs_of_sweep(cfg["sweeps"]["angles"])).to_parquet(
         root / "results/tables/closure_fit.parquet")
@@ -310,7 +310,9 @@ def test_dag_side_is_cheap():
     """What the rules call at DAG time (figure_files, panel_inputs, panel_params, the
     scene figures' selection) imports neither matplotlib nor pandas."""
     code = ("import sys\n"
-            "from umbrella import config as C, plots as P, scene_plots as SP\n"
+            "from umbrella.study import config as C\n"
+            "from umbrella import figures as P\n"
+            "from umbrella.figures import scenes as SP\n"
             "cfg = C.load('config/config.yaml')\n"
             "files = P.figure_files(cfg)\n"
             "[(P.panel_inputs(cfg, p), P.panel_params(cfg, p)) for p in P.PANELS]\n"

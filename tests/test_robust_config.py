@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from umbrella import config as C
+from umbrella.study import config as C
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))

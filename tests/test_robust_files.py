@@ -18,13 +18,13 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from umbrella import config as C
-from umbrella import jobs
-from umbrella import meshio as IO
-from umbrella import metrics as MX
-from umbrella.mesh import apply_cut
-from umbrella.run import relax_run
-from umbrella.tables import RUN_COLUMNS, UNCONVERGED, row_table, summarise
+from umbrella.study import config as C
+from umbrella.pipeline import jobs
+from umbrella.study import meshio as IO
+from umbrella.study import metrics as MX
+from umbrella.model.mesh import apply_cut
+from umbrella.study.run import relax_run
+from umbrella.study.tables import RUN_COLUMNS, UNCONVERGED, row_table, summarise
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
@@ -336,8 +336,8 @@ def test_kill_9_then_unlock_and_rerun_incomplete(tmp_path):
 def test_issue_case_5_deg_at_500_points():
     """The reported case: at 500 points per surface (the shipped seed, replicate 0) a 5 deg
     cut measured a larger initial angle than the 30 deg cut; it is flagged, 30 deg is not."""
-    from umbrella.geometry import profiles
-    from umbrella.mesh import build_base_mesh
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import build_base_mesh
 
     base = build_base_mesh(profiles(None), 500, 20251213, 0)
     narrow, h = _resolution(base, 5.0)
@@ -349,7 +349,7 @@ def test_issue_case_5_deg_at_500_points():
 # ----------------------------------------------------------------------------- provenance
 
 def _package_copy(tmp_path):
-    from umbrella import provenance as PV
+    from umbrella.study import provenance as PV
 
     dst = tmp_path / "pkg"
     shutil.copytree(PV.PACKAGE_DIR, dst, ignore=shutil.ignore_patterns("__pycache__"))
@@ -361,16 +361,16 @@ def test_code_hash_is_of_content_not_mtimes(tmp_path):
     figure and benchmark modules are not covered; the cached hash is this package's."""
     PV, pkg = _package_copy(tmp_path)
     assert PV.source_hash(pkg) == PV.source_hash() == PV.code_hash()
-    assert "run.py" in PV.covered_files(pkg) and "solvers.py" in PV.covered_files(pkg)
-    assert not any(f.startswith(("plots/", "bench")) or f == "scene_plots.py" for f in PV.covered_files(pkg))
-    target = pkg / "metrics.py"
+    assert "study/run.py" in PV.covered_files(pkg) and "solve/solvers.py" in PV.covered_files(pkg)
+    assert not any(f.startswith(("figures/", "bench/")) for f in PV.covered_files(pkg))
+    target = pkg / "study" / "metrics.py"
     st = target.stat()
     target.write_bytes(target.read_bytes().replace(b"import", b"import ", 1))
     os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert PV.source_hash(pkg) != PV.code_hash()
     target.write_bytes(target.read_bytes().replace(b"import ", b"import", 1))
     assert PV.source_hash(pkg) == PV.code_hash()
-    (pkg / "plots" / "draw.py").write_text("# a figure edit\n", encoding="utf-8")
+    (pkg / "figures" / "draw.py").write_text("# a figure edit\n", encoding="utf-8")
     assert PV.source_hash(pkg) == PV.code_hash()
     (pkg / "new_model_part.py").write_text("X = 1\n", encoding="utf-8")   # a new module is covered
     assert PV.source_hash(pkg) != PV.code_hash()
@@ -476,8 +476,8 @@ def test_issue_case_350_deg_at_200_points():
     """Issue 31: a 350 deg cut at 200 points (exact faces: alpha_initial = alpha0 exactly)
     leaves 10 deg of material, 62 points, and was marked resolved; it is unresolved and has
     no closure class now, while 300 deg (60 deg left) keeps its class."""
-    from umbrella.geometry import profiles
-    from umbrella.mesh import build_base_mesh
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import build_base_mesh
 
     P = profiles(None)
     base = build_base_mesh(P, 200, 20251213, 0)
@@ -511,7 +511,7 @@ def test_unresolved_rows_are_left_out_of_summaries_and_fits():
     """The unresolved row (alpha ratio 0.9) would move the mean 0.4 -> 0.567; it is left out
     and counted in n_unresolved; a point with only unresolved rows has no statistics; the
     closure fit sees only the resolved rows."""
-    from umbrella.fit import series_points
+    from umbrella.study.fit import series_points
 
     runs = _runs_with_unresolved()
     s = summarise(runs).set_index("angle")
@@ -527,7 +527,7 @@ def test_unresolved_rows_are_left_out_of_summaries_and_fits():
 def test_unresolved_points_are_marked_in_the_figures(tmp_path):
     """Phase diagram: the mixed cell shows its resolved mean with a dagger, the all-unresolved
     cell 'unres.', and the legend says why; the closure-law panel counts what it leaves out."""
-    from umbrella.plots import draw as D
+    from umbrella.figures import draw as D
 
     runs = _runs_with_unresolved()
     summ = summarise(runs.assign(angle=30.0, lambda0=np.where(runs["angle"] == 90.0, 0.85, 0.8)))
@@ -568,7 +568,8 @@ def test_unresolved_cut_is_warned_in_the_job_log(tmp_path, small_base):
 _LIMITED_JOB = r"""
 import resource, sys
 import pyarrow.dataset, pandas          # mapped before the limit; no pyarrow thread started yet
-from umbrella import jobs, meshio as IO
+from umbrella.pipeline import jobs
+from umbrella.study import meshio as IO
 prefix, row, out = sys.argv[1:4]
 vm = int(next(l for l in open("/proc/self/status") if l.startswith("VmSize")).split()[1]) * 1024
 resource.setrlimit(resource.RLIMIT_AS, (vm + 4 * 2**20,) * 2)   # 4 MB left: no thread stack fits
@@ -601,8 +602,8 @@ def test_seeds_that_had_no_base_mesh_get_a_disc(seed):
     plane folded the same way each round).  The fold is removed with its neighbourhood and the
     larger hole filled; the result passes the disc and rim checks of every base mesh, drops a
     handful of points, and takes a cut."""
-    from umbrella.geometry import profiles
-    from umbrella.mesh import build_base_mesh, check_disc, triangulate, sample_surface, replicate_seeds
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import build_base_mesh, check_disc, triangulate, sample_surface, replicate_seeds
 
     P = profiles(None)
     base = build_base_mesh(P, 4000, seed, 0)                  # raises unless both are rim-bounded discs
@@ -622,8 +623,8 @@ def test_seeds_that_had_no_base_mesh_get_a_disc(seed):
 def test_meshes_that_worked_take_no_new_step():
     """The new step runs only where the rounds left a fold, so a mesh that worked before is
     built exactly as before (its report has no fold_rings)."""
-    from umbrella.geometry import profiles
-    from umbrella.mesh import replicate_seeds, sample_surface, triangulate
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import replicate_seeds, sample_surface, triangulate
 
     P = profiles(None)
     for s, rng in zip(("outer", "inner"), replicate_seeds(20251213, 0)):

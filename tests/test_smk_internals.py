@@ -1,10 +1,10 @@
-"""umbrella.smk: the few readings of Snakemake's internals, checked under a real snakemake.
+"""umbrella.pipeline.smk: the few readings of Snakemake's internals, checked under a real snakemake.
 
-Each function of umbrella.smk reads an undocumented attribute of Snakemake's ``workflow``
+Each function of umbrella.pipeline.smk reads an undocumented attribute of Snakemake's ``workflow``
 object.  These tests run the installed snakemake on a three-rule Snakefile that records what
 each function returns, at parse time and in ``onstart``, and compare it with what the command
 line asked for.  On another Snakemake version the first test fails until someone has re-run
-these and updated ``umbrella.smk.VERIFIED_VERSION``.
+these and updated ``umbrella.pipeline.smk.VERIFIED_VERSION``.
 """
 
 import json
@@ -14,12 +14,12 @@ from pathlib import Path
 
 import pytest
 
-from umbrella import smk as SMK
+from umbrella.pipeline import smk as SMK
 
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
 PROBE = '''
 import json
-from umbrella import smk as SMK
+from umbrella.pipeline import smk as SMK
 
 _files, _over = SMK.config_sources(workflow)
 _probe = dict(files=[str(f) for f in _files], overrides=_over, conda=SMK.deploys_with(workflow, "conda"),
@@ -72,7 +72,7 @@ def test_verified_version_is_installed():
     import snakemake
 
     assert snakemake.__version__ == SMK.VERIFIED_VERSION, (
-        f"snakemake {snakemake.__version__} is installed; umbrella.smk was checked against "
+        f"snakemake {snakemake.__version__} is installed; umbrella.pipeline.smk was checked against "
         f"{SMK.VERIFIED_VERSION}: run tests/test_smk_internals.py and update VERIFIED_VERSION")
 
 
@@ -84,7 +84,7 @@ def test_config_sources_are_the_command_lines(probe):
     got = read("p.json")
     assert [Path(f).resolve() for f in got["files"]] == [tmp / "c1.yaml", tmp / "c2.yaml"]
     # as Snakemake parsed them: a top-level value typed, a nested one kept as a string
-    # (which is why umbrella.config.load reads them again)
+    # (which is why umbrella.study.config.load reads them again)
     assert got["overrides"] == {"xx": 1, "nested": {"a": "1"}, "probe": "p.json"}
     assert not got["conda"] and not got["apptainer"]
     assert run("-n")("parse.json")["files"] == [] and run("-n")("parse.json")["overrides"] == {}

@@ -1,10 +1,11 @@
-"""The warm worker's per-mesh cache (umbrella.structure_cache): what it keeps gives the same
+"""The warm worker's per-mesh cache (umbrella.solve.structure_cache): what it keeps gives the same
 answers, bit for bit, as building it anew, and a mesh written again is read again."""
 
 import numpy as np
 import pytest
 
-from umbrella import meshio, run, structure_cache
+from umbrella.study import meshio, run
+from umbrella.solve import structure_cache
 
 
 @pytest.fixture
@@ -40,7 +41,7 @@ def test_on_builds_once_per_key_and_drops_the_least_recently_used(cache_on, monk
 
 def test_nbytes_counts_the_arrays_a_structure_holds(small_linear30):
     """The bytes a kept mesh and analysis hold: exactly their arrays' and tables' (shared once)."""
-    from umbrella.cholesky import CholeskyAnalysis
+    from umbrella.solve.cholesky import CholeskyAnalysis
 
     a = np.zeros(1000)
     assert structure_cache.nbytes(dict(x=a, y=[a, a[10:]], z=(1, "s"))) == 8000

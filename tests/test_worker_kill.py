@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 from worker_common import ROOT, env_without_worker, runs_table, snakemake_cmd, study, write_config
 
-from umbrella import paths
+from umbrella.study import paths
 
 # the same run, relaxed by an overdamped flow that takes hours: killed mid-job for sure
 ONE_RUN = study()
@@ -86,7 +86,7 @@ def test_worker_killed_mid_job(victim, sig, tmp_path, configs, clean_table):
         assert m and m.group(2) == "forked by the warm worker", log.read_text()
         child = int(m.group(1))
         worker = int(re.search(r"^PPid:\s+(\d+)", Path(f"/proc/{child}/status").read_text(), re.M).group(1))
-        assert "umbrella.relax_cli" in Path(f"/proc/{worker}/cmdline").read_text()
+        assert "umbrella.pipeline.relax_cli" in Path(f"/proc/{worker}/cmdline").read_text()
         time.sleep(0.5)  # well inside the solve
         os.kill(worker if victim == "worker" else smk.pid, sig)
         out, _ = smk.communicate(timeout=120)

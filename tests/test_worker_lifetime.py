@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from worker_common import ROOT, env_without_worker, snakemake_cmd, study, write_config
 
-from umbrella.relax_cli import THREAD_VARS, Worker
+from umbrella.pipeline.relax_cli import THREAD_VARS, Worker
 
 
 

@@ -23,9 +23,9 @@ import pandas as pd
 import pytest
 from worker_common import ROOT, env_without_worker, runs_table, snakemake_cmd, study, write_config
 
-from umbrella import meshio as IO
-from umbrella import paths
-from umbrella.relax_cli import ENV, THREAD_VARS, Worker, _source_dir
+from umbrella.study import meshio as IO
+from umbrella.study import paths
+from umbrella.pipeline.relax_cli import ENV, THREAD_VARS, Worker, _source_dir
 
 OTHER = "umbrella-other"
 SYSTEM_PYTHON = "/usr/bin/python3"
@@ -201,7 +201,7 @@ def _command(root, mesh):
     params = dict(scene={}, relax={"solver": "newton", "force_tol": 1e-6}, metrics={"tip_z": [0.02, 0.3]},
                   config_hash="test")
     (root / paths.run_log_file(RUN_KEY)).parent.mkdir(parents=True, exist_ok=True)
-    return [sys.executable, "-m", "umbrella.relax_cli", json.dumps(params), paths.run_file(RUN_KEY, "row")]
+    return [sys.executable, "-m", "umbrella.pipeline.relax_cli", json.dumps(params), paths.run_file(RUN_KEY, "row")]
 
 
 def _job_env(**extra):

@@ -28,9 +28,9 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from umbrella import jobs
-from umbrella import meshio as IO
-from umbrella.tables import RUN_COLUMNS, TIMING_COLUMNS
+from umbrella.pipeline import jobs
+from umbrella.study import meshio as IO
+from umbrella.study.tables import RUN_COLUMNS, TIMING_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
@@ -119,7 +119,7 @@ class _NS:
 
 
 def test_relax_job_failure_writes_no_outputs(tmp_path, monkeypatch, small_linear30):
-    import umbrella.run as R
+    import umbrella.study.run as R
 
     IO.save_mesh(small_linear30, tmp_path / "mesh0")
 
@@ -140,7 +140,7 @@ def test_relax_job_failure_writes_no_outputs(tmp_path, monkeypatch, small_linear
 
 
 def test_gather_rows_failure_writes_no_table(tmp_path, monkeypatch):
-    from umbrella.tables import row_table
+    from umbrella.study.tables import row_table
 
     rows = []
     for i in range(2):
@@ -161,8 +161,12 @@ def _code(path):
 WRITE = re.compile(r"\.to_parquet\(|write_table\(|\.to_csv\(|np\.save|write_text\(|"
                    r"write_bytes\(|open\([^)]*['\"][wa]b?['\"]|\.savefig\(|\.save\(|\.write_ply|"
                    r"write_triangle_mesh")
-FIGURE_AND_BENCH_WRITERS = {"draw.py", "scene_plots.py", "bench.py", "bench_summary.py", "refinement.py",
-                            "bench_solve.py"}
+PKG = ROOT / "workflow" / "umbrella"
+
+
+def _figure_or_bench_writer(p):
+    """The figure and benchmark layers (and the benchmark summary script) write their own files."""
+    return p.is_relative_to(PKG / "figures") or p.is_relative_to(PKG / "bench") or p.name == "bench_summary.py"
 
 
 def _writer_files():
@@ -170,19 +174,26 @@ def _writer_files():
         sorted((ROOT / "workflow" / "scripts").glob("*.py"))
 
 
+# direct writes that are right where they are
+ALLOWED_WRITES = {("jobs.py", 'open(path, "w")'),     # job logs are streamed on purpose
+                  ("overhead.py", "cfgfile.write_text("),   # a config in a TemporaryDirectory
+                  ("overhead.py", "floor_snakefile.write_text(")}   # a Snakefile in one
+
+
+def _allowed(p, line):
+    return any(p.name == f and s in line for f, s in ALLOWED_WRITES)
+
+
 def test_only_atomic_writers():
     """Outside meshio's atomic helper (and job logs) nothing in the package or scripts
     writes a file directly.  (Figures: see test_figure_save_is_atomic.)"""
-    allowed = {("jobs.py", 'open(path, "w")'),     # job logs are streamed on purpose
-               ("bench_overhead.py", "cfgfile.write_text("),   # a config in a TemporaryDirectory
-               ("bench_overhead.py", "floor_snakefile.write_text(")}   # a Snakefile in one
     hits = []
     for p in _writer_files():
-        if p.name == "meshio.py" or p.name in FIGURE_AND_BENCH_WRITERS:
+        if p.name == "meshio.py" or _figure_or_bench_writer(p):
             continue
         for i, line in enumerate(_code(p).splitlines(), 1):
             m = WRITE.search(line)
-            if m and not any(p.name == f and s in line for f, s in allowed):
+            if m and not _allowed(p, line):
                 hits.append(f"{p.relative_to(ROOT)}:{i}: {line.strip()}")
     assert not hits, "non-atomic writes:\n" + "\n".join(hits)
 
@@ -192,10 +203,10 @@ def test_figure_and_benchmark_writers_are_atomic():
     temporary name (then os.replace)."""
     hits = []
     for p in _writer_files():
-        if p.name not in FIGURE_AND_BENCH_WRITERS:
+        if not _figure_or_bench_writer(p):
             continue
         for i, line in enumerate(_code(p).splitlines(), 1):
-            if WRITE.search(line) and "tmp" not in line:
+            if WRITE.search(line) and "tmp" not in line and not _allowed(p, line):
                 hits.append(f"{p.relative_to(ROOT)}:{i}: {line.strip()}")
     assert not hits, "non-atomic writes:\n" + "\n".join(hits)
 
@@ -207,7 +218,7 @@ def test_figure_save_is_atomic(tmp_path, monkeypatch):
     import matplotlib.figure
     import matplotlib.pyplot as plt
 
-    from umbrella import plots
+    from umbrella import figures as plots
 
     real = matplotlib.figure.Figure.savefig
 
@@ -232,7 +243,7 @@ RUN_KEY = dict(scene="baseline", cut="linear", angle="30", mesh="0", lambda0="0.
 def test_run_paths_round_trip():
     """A run file names its run: parse_run_file inverts run_file, for every kind and under any
     root, and the rule templates give the same paths as the functions of a key."""
-    from umbrella import paths
+    from umbrella.study import paths
 
     keys = [RUN_KEY, dict(RUN_KEY, scene="pinned_apex", cut="spiral", angle="240", mesh="2",
                           lambda0="1.175", lambdaR="0.925", p="0.5")]
@@ -253,7 +264,7 @@ def test_fixed_signature_is_the_functions_own():
     stored signature, which is the function's own."""
     import inspect
 
-    from umbrella.rulefuncs import fixed_signature
+    from umbrella.pipeline.rulefuncs import fixed_signature
 
     def g(wildcards, input, attempt=1):
         return attempt
@@ -269,7 +280,7 @@ def test_lighter_gc_walks_the_parsed_workflow_no_more_and_still_frees_new_cycles
     import gc
     import weakref
 
-    from umbrella.rulefuncs import lighter_gc
+    from umbrella.pipeline.rulefuncs import lighter_gc
 
     class Node:
         pass
@@ -292,13 +303,13 @@ def test_lighter_gc_walks_the_parsed_workflow_no_more_and_still_frees_new_cycles
 
 
 def _command_setup(root, mesh, relax=None):
-    from umbrella import paths
+    from umbrella.study import paths
 
     IO.save_mesh(mesh, root / paths.mesh_prefix(RUN_KEY))
     params = dict(scene={}, relax=relax or {"solver": "newton", "force_tol": 1e-6},
                   metrics={"tip_z": [0.02, 0.3]}, config_hash="test")
     (root / paths.run_log_file(RUN_KEY)).parent.mkdir(parents=True, exist_ok=True)
-    return [sys.executable, "-m", "umbrella.relax_cli", json_dumps(params), paths.run_file(RUN_KEY, "row")]
+    return [sys.executable, "-m", "umbrella.pipeline.relax_cli", json_dumps(params), paths.run_file(RUN_KEY, "row")]
 
 
 def json_dumps(d):
@@ -309,7 +320,7 @@ def json_dumps(d):
 
 def _worker_env(tmp_path, warm):
     # one BLAS thread, as Snakemake sets for a threads: 1 job (threaded BLAS rounds differently)
-    from umbrella.relax_cli import ENV, THREAD_VARS
+    from umbrella.pipeline.relax_cli import ENV, THREAD_VARS
 
     env = dict(os.environ, UMBRELLA_WARM="1" if warm else "0", **{v: "1" for v in THREAD_VARS})
     env.pop("SLURM_JOB_ID", None)
@@ -328,7 +339,7 @@ def _stop_worker(env):
 def _start_worker(env, root, mesh):
     """A warm worker (as the Snakefile's onstart starts one), listening, its address in ``env``:
     ``(root, the job's command)``."""
-    from umbrella.relax_cli import Worker
+    from umbrella.pipeline.relax_cli import Worker
 
     cmd = _command_setup(root, mesh)
     worker = Worker(env=env)
@@ -339,7 +350,7 @@ def _start_worker(env, root, mesh):
 
 
 def _job_outputs(root):
-    from umbrella import paths
+    from umbrella.study import paths
 
     row = pd.read_parquet(root / paths.run_file(RUN_KEY, "row")).drop(columns=list(TIMING_COLUMNS))
     pos = pd.read_parquet(root / paths.run_file(RUN_KEY, "positions"))
@@ -407,7 +418,7 @@ def test_relax_command_failure_status_and_cancel(tmp_path, small_linear30):
     """Through the warm worker a failing job exits non-zero with its error in the log, and a
     cancelled command (SIGTERM, as Snakemake cancels a job) takes its forked child with it
     before it writes anything."""
-    from umbrella import paths
+    from umbrella.study import paths
 
     env = _worker_env(tmp_path, True)
     try:

@@ -10,8 +10,8 @@ from pathlib import Path
 import pandas as pd
 import yaml
 
-from umbrella.relax_cli import ENV
-from umbrella.tables import TIMING_COLUMNS
+from umbrella.pipeline.relax_cli import ENV
+from umbrella.study.tables import TIMING_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))

@@ -20,7 +20,7 @@ rerun-incomplete: true     # resuming: run the same command again
 show-failed-logs: true
 latency-wait: 60           # shared file system lag
 retries: 1                 # a retry asks for twice the memory and runtime:
-# the relaxation rules declare their first attempt's (umbrella.rulefuncs.JOB_RESOURCES,
+# the relaxation rules declare their first attempt's (umbrella.pipeline.rulefuncs.JOB_RESOURCES,
 # as plain values: fast to plan); here they grow with the attempt
 # (tests/cluster/test_profiles.py checks these against that table)
 set-resources:

@@ -17,7 +17,7 @@
       both (profiles/slurm's set-resources) and COMPLETED with 0:0.
   python tests/cluster/check_cluster.py runs LOCAL_DIR CLUSTER_DIR
       results/tables/runs.parquet of both runs are equal in every column but
-      umbrella.tables.TIMING_COLUMNS, row for row (matched on RUN_KEY).
+      umbrella.study.tables.TIMING_COLUMNS, row for row (matched on RUN_KEY).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from umbrella.rulefuncs import JOB_RESOURCES  # what the relaxation rules ask for at attempt 1
+from umbrella.pipeline.rulefuncs import JOB_RESOURCES  # what the relaxation rules ask for at attempt 1
 
 
 def scontrol_jobs():
@@ -142,7 +142,7 @@ def check_retry(rule, first, second):
 
 def check_runs(local_dir, cluster_dir):
     import pandas as pd
-    from umbrella.tables import RUN_COLUMNS, RUN_KEY, TIMING_COLUMNS
+    from umbrella.study.tables import RUN_COLUMNS, RUN_KEY, TIMING_COLUMNS
 
     tables = {}
     for name, d in (("local", local_dir), ("cluster", cluster_dir)):
@@ -160,7 +160,7 @@ def check_runs(local_dir, cluster_dir):
         print(f"FAIL column {c}: {int((a[c] != b[c]).sum())} rows differ")
     print(f"runs: {len(a)} rows x {len(a.columns)} columns (all but {', '.join(TIMING_COLUMNS)}) "
           f"{'identical' if not differ else 'DIFFER'} between local --cores 2 and SLURM")
-    # the SLURM run's Snakemake starts no warm worker (umbrella.smk.runs_jobs_here is false
+    # the SLURM run's Snakemake starts no warm worker (umbrella.pipeline.smk.runs_jobs_here is false
     # for a cluster executor): every relaxation ran in its own SLURM job, in-process
     logs = sorted((Path(cluster_dir) / "results/logs/runs").rglob("*.log"))
     modes = [m.group(1) for p in logs

@@ -62,8 +62,8 @@ def test_group_width_matches_how_the_plugin_runs_a_group():
 
 def test_a_retry_doubles_the_relaxations_resources():
     """profiles/slurm's set-resources (as Snakemake parses and evaluates them) ask for
-    umbrella.rulefuncs.JOB_RESOURCES x attempt, for every rule and resource there."""
-    from umbrella.rulefuncs import JOB_RESOURCES
+    umbrella.pipeline.rulefuncs.JOB_RESOURCES x attempt, for every rule and resource there."""
+    from umbrella.pipeline.rulefuncs import JOB_RESOURCES
 
     _, args = parse_args(["--profile", str(ROOT / "profiles" / "slurm"), "-n"])
     got = args.set_resources
@@ -84,7 +84,7 @@ def test_the_rules_declare_their_first_attempts_resources(tmp_path):
     import subprocess
     import sys
 
-    from umbrella.rulefuncs import JOB_RESOURCES
+    from umbrella.pipeline.rulefuncs import JOB_RESOURCES
 
     p = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--configfile", "config/test.yaml",
                         "--directory", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300)

@@ -5,9 +5,8 @@
 # to `threads`); two run side by side on 2 cores, except the scaling-only sizes,
 # which reserve both cores and run alone (still on one BLAS thread).
 
-from umbrella import (
-    bench_settings as BM,
-)  # not umbrella.bench: no numpy/pandas/scipy at parse time
+# not umbrella.bench.report: no numpy/pandas/scipy at parse time
+from umbrella.bench import settings as BM
 
 BENCH = BM.bench_config(config)
 BENCH_PROBLEMS = BENCH["problems"]
@@ -317,7 +316,7 @@ rule bench_study_cost:
 
 
 # study 5: the shipped study itself, run from empty in a temporary directory and
-# timed against its solve floor (umbrella.bench_overhead.study_wall).  It
+# timed against its solve floor (umbrella.bench.overhead.study_wall).  It
 # reserves every core, so nothing else of `benchmarks` runs beside it.
 rule bench_study_wall:
     output:

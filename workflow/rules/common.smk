@@ -1,16 +1,16 @@
 # Input functions and the run/mesh lists derived from the validated config.
 # (Only definitions here: snakemake --lint wants defs and rules apart.)
-# Path templates: umbrella.paths (the one definition, also used by the modules).
+# Path templates: umbrella.study.paths (the one definition, also used by the modules).
 
 import json
 import shlex
 import sys
 import tempfile
 
-from umbrella import paths as PATHS
-from umbrella.provenance import code_hash
-from umbrella.relax_cli import ENV as RELAX_WORKER_ENV, Worker as RelaxWorker
-from umbrella.rulefuncs import JOB_RESOURCES, fixed_signature, lighter_gc
+from umbrella.study import paths as PATHS
+from umbrella.study.provenance import code_hash
+from umbrella.pipeline.relax_cli import ENV as RELAX_WORKER_ENV, Worker as RelaxWorker
+from umbrella.pipeline.rulefuncs import JOB_RESOURCES, fixed_signature, lighter_gc
 
 RUNS = C.all_runs(config)
 MESHES = C.all_meshes(config, RUNS)
@@ -56,8 +56,8 @@ if SMK.deploys_with(workflow, "conda"):
     )
 PYTHON = shlex.quote(sys.executable)
 # (few fields: formatting the command is paid per job, also in a dry run; the row
-# file names the run, its mesh, positions and log follow from umbrella.paths)
-RELAX_CMD = f"{PYTHON} -m umbrella.relax_cli {{params.job:q}} {{output.row:q}}"
+# file names the run, its mesh, positions and log follow from umbrella.study.paths)
+RELAX_CMD = f"{PYTHON} -m umbrella.pipeline.relax_cli {{params.job:q}} {{output.row:q}}"
 # relax_trajectory: the same command, also writing the relaxation path
 RELAX_TRAJECTORY_CMD = f"{RELAX_CMD} {{output.frames:q}}"
 SYSTEM_TMPDIR = tempfile.gettempdir()
@@ -66,7 +66,7 @@ RELAX_RULES = ("relax", "relax_trajectory")  # the rules that run RELAX_CMD
 
 
 def relax_worker_start():
-    """onstart (Snakefile): this run's warm worker for RELAX_CMD (umbrella.relax_cli.Worker),
+    """onstart (Snakefile): this run's warm worker for RELAX_CMD (umbrella.pipeline.relax_cli.Worker),
     its address put into the environment the jobs inherit.  Only where the jobs run on this
     host in this interpreter: local execution, no conda or container deployment."""
     import os
@@ -104,7 +104,7 @@ def relax_worker_stop():
 _RELAX_PARAMS = {}
 
 
-@fixed_signature  # called for every relaxation job (umbrella.rulefuncs)
+@fixed_signature  # called for every relaxation job (umbrella.pipeline.rulefuncs)
 def relax_params(wc):
     """The relaxation job's parameters as one JSON argument (computed once per scene)."""
     if wc.scene not in _RELAX_PARAMS:
@@ -189,7 +189,7 @@ def export_targets():
     """
     if not config["export"]["vtu"]:
         return []
-    from umbrella import scene_plots as SP
+    from umbrella.figures import scenes as SP
 
     moving = set(SP.trajectory_scenes(config))
     return [PATHS.export_file(r, s) for r in RUNS for s in ("initial", "final")] + [
@@ -199,15 +199,15 @@ def export_targets():
 
 def figure_targets():
     """Every figure panel (PNG and PDF) the config's `figures` section can draw
-    (the panel registry, umbrella.plots.panels; imports no matplotlib)."""
-    from umbrella.plots import figure_files
+    (the panel registry, umbrella.figures.panels; imports no matplotlib)."""
+    from umbrella.figures import figure_files
 
     return figure_files(config)
 
 
 def scene_targets():
-    """Scene figures under results/figures/scenes/ (umbrella.scene_plots; see scenes.smk)."""
-    from umbrella import scene_plots as SP
+    """Scene figures under results/figures/scenes/ (umbrella.figures.scenes; see scenes.smk)."""
+    from umbrella.figures import scenes as SP
 
     # SCENE_FIGURES: scenes.smk's list (rule all asks after every include)
     return [path for fig in SCENE_FIGURES for path in SP.figure_outputs(fig)]

@@ -1,7 +1,7 @@
 # Export (config `export: {vtu: true}`; targets: export_targets() in common.smk): each
 # run's initial and final state as VTU with the data attached, and the relaxation path
 # of a `trajectory` scene's run as a PVD time series, next to the run's row
-# (umbrella.paths, umbrella.export; arrays in docs/outputs.md).  The residual force is
+# (umbrella.study.paths, umbrella.study.export; arrays in docs/outputs.md).  The residual force is
 # recomputed from the run's own model (its scene and strain: the relax job's params).
 
 

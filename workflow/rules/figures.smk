@@ -1,11 +1,11 @@
 # Figure panels: one local rule per entry of the panel registry
-# (umbrella.plots.panels.PANELS: the panel's sweep role, report place, the
+# (umbrella.figures.panels.PANELS: the panel's sweep role, report place, the
 # files it reads and its draw function; PNG + PDF, both in the report).
 # Which panels `all` asks for follows the config's `figures:` section
 # (figure_targets() in common.smk).  A new panel is a new registry entry:
 # docs/extending.md, "Adding a figure panel".
 
-from umbrella import plots as P
+from umbrella import figures as P
 
 for _panel in P.PANELS.values():
 
@@ -27,7 +27,7 @@ for _panel in P.PANELS.values():
             },
         log:
             f"results/logs/figures/{_panel.name}.log",
-        # the panel's own time (umbrella.bench_overhead.study_wall)
+        # the panel's own time (umbrella.bench.overhead.study_wall)
         benchmark:
             f"results/benchmarks/jobs/figures/{_panel.name}.tsv"
         localrule: True

@@ -3,8 +3,8 @@
 # resolution and replicate) are built by the same script as the study's; each
 # (resolution, mode, replicate) job cuts and relaxes every study point.
 
-from umbrella import plots as P
-from umbrella import refinement as R
+from umbrella import figures as P
+from umbrella.study import refinement as R
 
 REFINE = R.study(config)
 REFINE_JOBS = R.jobs(config)

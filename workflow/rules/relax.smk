@@ -1,5 +1,5 @@
 # Relaxation: one job per (scene, mesh, lambda0, lambdaR, p); sweeps that ask for
-# the same point share it.  The job is a command (umbrella.relax_cli), not a
+# the same point share it.  The job is a command (umbrella.pipeline.relax_cli), not a
 # `script:`: it hands its work to the run's warm worker (started by the
 # Snakefile's onstart hook), a process that has imported numpy/scipy/pyarrow
 # once and forks one child per job (docs/performance.md, docs/robustness.md);
@@ -23,7 +23,7 @@ rule relax:
     # (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
     threads: 1
     resources:
-        # plain values (umbrella.rulefuncs.JOB_RESOURCES); a retry doubles them
+        # plain values (umbrella.pipeline.rulefuncs.JOB_RESOURCES); a retry doubles them
         # through profiles/slurm's set-resources
         **JOB_RESOURCES["relax"],
         # Snakemake's defaults, as plain values: its default disk and tmpdir are

@@ -1,12 +1,12 @@
 # Scenes: questions the paper only raises in its Discussion (config `scenes:`).
 # A scene's runs go through rule `relax` like every run, with exactly the
-# scene's energy terms (umbrella.run.build_model).  Scenes with the
+# scene's energy terms (umbrella.study.run.build_model).  Scenes with the
 # `trajectory` effect are relaxed by `relax_trajectory` instead, which also
 # writes the path (<run>.frames.parquet).  Which scene figures `all` asks for
-# and what each reads come from umbrella.scene_plots (scene_targets() in
+# and what each reads come from umbrella.figures.scenes (scene_targets() in
 # common.smk); each figure is in the report under "Scenes".
 
-from umbrella import scene_plots as SP
+from umbrella.figures import scenes as SP
 
 SCENE_FIGURES = SP.scene_figures(config)
 TRAJECTORY_SCENES = SP.trajectory_scenes(config)
@@ -77,7 +77,7 @@ for _sfig in SCENE_FIGURES:
             "../scripts/scene_figure.py"
 
 
-# The gap profile of one run (umbrella.jobs.gap_job): asked for by the `gap` scene figures,
+# The gap profile of one run (umbrella.pipeline.jobs.gap_job): asked for by the `gap` scene figures,
 # or by name for any run (docs/outputs.md).
 rule gap_profile:
     input:

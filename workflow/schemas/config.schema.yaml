@@ -175,8 +175,8 @@ properties:
             wall (the strip between its outer and inner cut-edge curves) repels the points and
             edges of the opposite wall with the IPC barrier kappa/l^2 sum b(d^2, dhat^2), and
             continuous collision detection caps every solver step, so no face point ever
-            crosses the opposite wall (umbrella.contact). method penalty: the earlier cubic
-            penalty on the separation from the opposite face's plane (umbrella.effects), whose
+            crosses the opposite wall (umbrella.model.contact). method penalty: the earlier cubic
+            penalty on the separation from the opposite face's plane (umbrella.model.effects), whose
             answer follows distance
           type: object
           additionalProperties: false

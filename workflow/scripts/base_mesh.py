@@ -1,11 +1,11 @@
 """Snakemake adapter: build the uncut base mesh of one replicate."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.geometry import profiles
-    from umbrella.mesh import build_base_mesh
-    from umbrella.meshio import save_base
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import build_base_mesh
+    from umbrella.study.meshio import save_base
 
     mcfg = snakemake.params.mesh  # noqa: F821
     base = build_base_mesh(profiles(snakemake.params.geometry), mcfg["points_per_surface"],  # noqa: F821

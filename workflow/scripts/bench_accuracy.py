@@ -1,11 +1,11 @@
 """Snakemake adapter: study 1 (tolerance vs time vs error) on one parameter point."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
-    from umbrella.bench_accuracy import accuracy_study
-    from umbrella.jobs import mesh_prefix
-    from umbrella.meshio import atomic_write_parquet, load_mesh
+    from umbrella.bench.accuracy import accuracy_study
+    from umbrella.pipeline.jobs import mesh_prefix
+    from umbrella.study.meshio import atomic_write_parquet, load_mesh
 
     smk = snakemake  # noqa: F821
     mesh = load_mesh(mesh_prefix(smk.input.points))

@@ -5,19 +5,19 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # timed on one thread
     os.environ[_var] = "1"
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
-    from umbrella.bench_solve import contact_study
-    from umbrella.geometry import profiles
-    from umbrella.mesh import apply_cut, build_base_mesh
-    from umbrella.meshio import atomic_write_parquet
+    from umbrella.bench.solve import contact_study
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import apply_cut, build_base_mesh
+    from umbrella.study.meshio import atomic_write_parquet
 
     smk = snakemake  # noqa: F821
     if "table" in smk.output.keys():
         import pandas as pd
 
-        from umbrella.bench_solve import contact_figure, contact_limit_table
+        from umbrella.bench.solve import contact_figure, contact_limit_table
 
         runs = pd.concat([pd.read_parquet(f) for f in smk.input], ignore_index=True)
         atomic_write_parquet(runs, smk.output.runs)

@@ -3,9 +3,9 @@
 ``snakemake.params.study`` is 'accuracy', 'resolution', 'scaling' or 'cost'.
 """
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.bench import gather
+    from umbrella.bench.report import gather
 
     gather(snakemake.params.study, snakemake.input, snakemake.output, snakemake.params, log=log)  # noqa: F821

@@ -1,11 +1,11 @@
 """Snakemake adapter: build and cut one benchmark mesh (any resolution)."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.bench_problems import make_mesh
-    from umbrella.jobs import mesh_prefix
-    from umbrella.meshio import save_mesh
+    from umbrella.bench.problems import make_mesh
+    from umbrella.pipeline.jobs import mesh_prefix
+    from umbrella.study.meshio import save_mesh
 
     wc = snakemake.wildcards  # noqa: F821
     mesh = make_mesh(int(wc.npts), int(wc.mesh), wc.cut, float(wc.angle),

@@ -1,14 +1,14 @@
 """Snakemake adapter: study 4a, per-job overhead of a relaxation job."""
 from pathlib import Path
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
     import tempfile
 
-    from umbrella.bench import md_table
-    from umbrella.bench_overhead import overhead_study
-    from umbrella.meshio import atomic_write_parquet
+    from umbrella.bench.timing import md_table
+    from umbrella.bench.overhead import overhead_study
+    from umbrella.study.meshio import atomic_write_parquet
 
     smk = snakemake  # noqa: F821
     with tempfile.TemporaryDirectory() as tmp:

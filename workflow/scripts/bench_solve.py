@@ -8,14 +8,14 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     import pandas as pd
 
-    from umbrella.bench_solve import solve_benchmark
-    from umbrella.jobs import mesh_prefix
-    from umbrella.meshio import atomic_write_parquet, load_mesh
+    from umbrella.bench.solve import solve_benchmark
+    from umbrella.pipeline.jobs import mesh_prefix
+    from umbrella.study.meshio import atomic_write_parquet, load_mesh
 
     smk = snakemake  # noqa: F821
     scfg = smk.params.solve

@@ -1,11 +1,11 @@
 """Snakemake adapter: fit the closure law to the cut-angle series."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
     import pandas as pd
-    from umbrella.fit import fit_table
-    from umbrella.meshio import atomic_write_parquet
+    from umbrella.study.fit import fit_table
+    from umbrella.study.meshio import atomic_write_parquet
 
     runs = pd.read_parquet(snakemake.input[0])  # noqa: F821
     out = fit_table(runs, snakemake.params.runs)  # noqa: F821

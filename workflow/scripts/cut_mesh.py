@@ -1,11 +1,11 @@
 """Snakemake adapter: cut a base mesh and cross-connect its surfaces."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.geometry import profiles
-    from umbrella.mesh import apply_cut
-    from umbrella.meshio import load_base, save_mesh
+    from umbrella.model.geometry import profiles
+    from umbrella.model.mesh import apply_cut
+    from umbrella.study.meshio import load_base, save_mesh
 
     wc, mcfg = snakemake.wildcards, snakemake.params.mesh  # noqa: F821
     base = load_base(snakemake.input.points[: -len(".points.parquet")])  # noqa: F821

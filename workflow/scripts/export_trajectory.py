@@ -1,11 +1,11 @@
-"""Snakemake adapter: a run's relaxation path as a ParaView time series (umbrella.export)."""
+"""Snakemake adapter: a run's relaxation path as a ParaView time series (umbrella.study.export)."""
 
 import json
 
-from umbrella.jobs import mesh_prefix, open_log
+from umbrella.pipeline.jobs import mesh_prefix, open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.export import export_series, run_key
+    from umbrella.study.export import export_series, run_key
 
     smk = snakemake  # noqa: F821
     n = export_series(mesh_prefix(smk.input.points), smk.input.frames, json.loads(smk.params.job)["scene"],

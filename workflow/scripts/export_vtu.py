@@ -1,11 +1,11 @@
-"""Snakemake adapter: a run's initial and final state as VTU (umbrella.export)."""
+"""Snakemake adapter: a run's initial and final state as VTU (umbrella.study.export)."""
 
 import json
 
-from umbrella.jobs import mesh_prefix, open_log
+from umbrella.pipeline.jobs import mesh_prefix, open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.export import export_states, run_key
+    from umbrella.study.export import export_states, run_key
 
     smk = snakemake  # noqa: F821
     fmax = export_states(mesh_prefix(smk.input.points), smk.input.positions, json.loads(smk.params.job)["scene"],

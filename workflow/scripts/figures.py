@@ -1,9 +1,9 @@
 """Snakemake adapter: draw one figure panel (``params.panel``) as PNG and PDF."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.plots import render_panel
+    from umbrella.figures import render_panel
 
     smk = snakemake  # noqa: F821
     inputs = {k: v for k, v in smk.input.items()}

@@ -1,9 +1,9 @@
 """Snakemake adapter: concatenate the one-row run tables into runs.parquet."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.jobs import gather_rows
+    from umbrella.pipeline.jobs import gather_rows
 
     n = gather_rows(snakemake.input.rows, snakemake.output[0],  # noqa: F821
                     expect=dict(config_hash=dict(snakemake.params.config_hashes),  # noqa: F821

@@ -1,9 +1,9 @@
 """Snakemake adapter: say which deleted files of the study were rebuilt (rule rebuild)."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.meshio import atomic_write_str
+    from umbrella.study.meshio import atomic_write_str
 
     for f in snakemake.input:  # noqa: F821
         log(f"rebuilt {f}")

@@ -1,10 +1,10 @@
 """Snakemake adapter: every resolution-study point on one base mesh in one cut-face mode."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.meshio import atomic_write_parquet, load_base
-    from umbrella.refinement import run_replicate
+    from umbrella.study.meshio import atomic_write_parquet, load_base
+    from umbrella.study.refinement import run_replicate
 
     base = load_base(snakemake.input.points[: -len(".points.parquet")])  # noqa: F821
     rows = run_replicate(base, snakemake.params.cfg, snakemake.wildcards.faces, log=log)  # noqa: F821

@@ -1,15 +1,16 @@
 """Snakemake adapter: the resolution study's table (parquet, Markdown) and figure."""
 
-from umbrella.jobs import open_log
+from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
     import pandas as pd
 
-    from umbrella import refinement as R
+    from umbrella.figures import refinement as F
+    from umbrella.study import refinement as R
 
     smk = snakemake  # noqa: F821
     rows = pd.concat([pd.read_parquet(f) for f in smk.input], ignore_index=True)
-    table = R.write_study(rows, smk.output.table, smk.output.markdown, smk.output.figure,
-                          smk.params.tol, smk.params.points)
+    table = R.write_study(rows, smk.output.table, smk.output.markdown, smk.params.tol)
+    F.save_figure(F.figure(table, smk.params.tol, smk.params.points), smk.output.figure)
     log(f"{len(rows)} runs; alpha ratio within {smk.params.tol} per doubling from: "
         f"{R.converged_from(table, smk.params.tol)}")

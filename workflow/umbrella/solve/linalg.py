@@ -1,0 +1,330 @@
+"""Linear algebra of the implicit steps: the shifted free-DOF matrix and its solvers.
+
+Every linear solve of a :func:`umbrella.solve.solvers.relax_newton` step works on
+one matrix, ``H + shift I`` restricted to the free (unpinned) degrees of
+freedom (:func:`shifted_free`), and returns ``solve(rhs (n,3)) -> (n,3)`` or
+None (failed, not finite):
+
+* :class:`ShiftedFactoriser` -- sparse Cholesky (:mod:`umbrella.solve.cholesky`,
+  default) or SuperLU; says whether the matrix is positive definite;
+* :func:`cg_solver` -- preconditioned conjugate gradients (:func:`pcg`),
+  Jacobi or preconditioned by an earlier factorisation.
+
+Timing hook.  The solver and these wrappers report their phases to a
+``timer`` (default :data:`NO_TIMER`, which does nothing): ``timer.phase(name)``
+is a context manager around one call of a phase ('assembly', 'analysis',
+'factorisation', 'triangular_solve', 'cg', 'line_search', 'gradient',
+'energy'); ``timer.factored(nnz)`` is told of every factorisation that
+succeeded, ``nnz`` a callable giving its stored entries (evaluated only by
+timers that want it).  :class:`umbrella.bench.timing.PhaseTimer` is one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+PHASES = ("assembly", "analysis", "factorisation", "triangular_solve", "cg", "line_search", "gradient", "energy")
+
+
+class NoTimer:
+    """The default timer: every phase is a no-op context manager."""
+
+    _null = contextlib.nullcontext()
+
+    def phase(self, name):
+        return self._null
+
+    def factored(self, nnz):
+        pass
+
+
+NO_TIMER = NoTimer()
+
+
+def _timed_calls(fn, timer, phase):
+    """``fn`` with every call inside ``timer.phase(phase)`` (``fn`` itself when nothing times)."""
+    if timer is NO_TIMER:
+        return fn
+
+    def call(*a, **k):
+        with timer.phase(phase):
+            return fn(*a, **k)
+
+    return call
+
+
+def free_index(n, pinned):
+    """Boolean mask over the 3n DOFs of the points not ``pinned``, or None when none is pinned."""
+    if pinned is None or not np.any(pinned):
+        return None
+    return np.repeat(~np.asarray(pinned, bool), 3)
+
+
+def on_free_dofs(solve_free, free, n):
+    """Lift a solver of free-DOF vectors to (n,3) arrays (pinned DOFs stay 0)."""
+
+    def solve(rhs):
+        r = np.asarray(rhs, float).ravel()
+        out = solve_free(r if free is None else r[free])
+        if out is None:
+            return None
+        if free is None:
+            return out.reshape(n, 3)
+        d = np.zeros(3 * n)
+        d[free] = out
+        return d.reshape(n, 3)
+
+    return solve
+
+
+def shifted_free(H, shift, free=None, overwrite=False):
+    """``H + shift I`` restricted to the free DOFs (``free``: boolean over 3n, or None), as CSR.
+
+    The shift goes in place on a copy when every diagonal entry is stored
+    (the Hessian patterns store them), else through a sparse sum;
+    ``overwrite=True`` (a Hessian assembled for this step alone) adds it to
+    ``H``'s own values instead of a copy of them (at 50,000 points/surface
+    the copy was 0.03 s of every step).  Every linear solve of a step
+    (Jacobi PCG, PCG with an earlier factor, a factorisation) works on this
+    one matrix.
+    """
+    H = sp.csr_matrix(H)
+    N = H.shape[0]
+    slots = _diagonal_slots(H)
+    if slots is not None:
+        # new values on the same (shared, read-only) index arrays
+        A = sp.csr_matrix((H.data if overwrite else H.data.copy(), H.indices, H.indptr), shape=H.shape)
+        A.data[slots] += shift
+    else:
+        A = (H + shift * sp.identity(N, format="csr")).tocsr()
+    return A if free is None else A[free][:, free].tocsr()
+
+
+_SLOTS: list = [None, None, None]  # key and index arrays of the last pattern seen, its diagonal slots
+
+
+def _memory_key(*arrays):
+    return tuple((a.__array_interface__["data"][0], a.shape, a.strides, a.dtype.str) for a in arrays)
+
+
+def _diagonal_slots(H):
+    """Positions of the diagonal entries in ``H.data`` (CSR), or None if one is not stored.
+
+    Cached for the last pattern, keyed by the memory of its index arrays:
+    the Hessian patterns share them between assemblies, and the cache holds
+    them, so that memory cannot be reused for another pattern meanwhile.
+    """
+    key = _memory_key(H.indices, H.indptr)
+    if _SLOTS[0] == key:
+        return _SLOTS[2]
+    N = H.shape[0]
+    rows = np.repeat(np.arange(N, dtype=H.indices.dtype), np.diff(H.indptr))
+    on_diag = np.flatnonzero(H.indices == rows)
+    slots = on_diag if len(on_diag) == N and H.has_canonical_format else None
+    _SLOTS[:] = [key, (H.indices, H.indptr), slots]
+    return slots
+
+
+def hessian_diagonal(H):
+    """Diagonal of CSR ``H`` (through the cached diagonal slots when they exist)."""
+    H = sp.csr_matrix(H)
+    slots = _diagonal_slots(H)
+    return H.data[slots] if slots is not None else H.diagonal()
+
+
+def diagonal_scale(H):
+    """Mean |diagonal| of ``H`` (1 if it is 0): the scale of the rigid-body shift floor."""
+    return float(np.mean(np.abs(hessian_diagonal(H)))) or 1.0
+
+
+def _finite_or_none(solve):
+    """``solve`` returning None instead of a result with a NaN or inf."""
+
+    def checked(r):
+        out = solve(r)
+        return out if np.all(np.isfinite(out)) else None
+
+    return checked
+
+
+def splu_symmetric(A):
+    """SuperLU of ``A`` (CSC) in symmetric mode without pivoting, minimum-degree ordering on A + A^T.
+
+    ``P A P^T = L U`` with ``U``'s diagonal the pivots of ``L D L^T``.
+    Raises RuntimeError on an exactly singular pivot.
+    """
+    return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+
+
+LINEAR_SOLVERS = ("cholesky", "superlu")
+
+
+class ShiftedFactoriser:
+    """Factorises ``H + shift I`` on the free DOFs (:func:`shifted_free`) and says whether it is
+    positive definite.
+
+    ``method='cholesky'`` (default): the multifrontal sparse Cholesky of
+    :mod:`umbrella.solve.cholesky`; its symbolic analysis is done on the first
+    call and kept for every later matrix with a pattern inside it (the
+    Hessian's pattern is fixed by the springs and contact pairs), so each
+    Newton step pays only the numeric factorisation.  A completed
+    factorisation proves positive definiteness; a failed one stops at the
+    first non-positive front.
+    ``method='superlu'``: scipy's SuperLU in symmetric mode without pivoting
+    (``P A P^T = L U``, ``U``'s diagonal the pivots of ``L D L^T``: all
+    positive proves positive definiteness), the solver used before the
+    Cholesky; kept for comparison in the benchmarks.
+    Calling it on the shifted free-DOF matrix returns ``(solve,
+    positive_definite)`` with ``solve(rhs (n,3)) -> (n,3)`` or ``None``.
+    """
+
+    def __init__(self, method="cholesky", timer=NO_TIMER):
+        if method not in LINEAR_SOLVERS:
+            raise ValueError(f"unknown linear_solver {method!r}; accepted: {', '.join(LINEAR_SOLVERS)}")
+        self.method = method
+        self.timer = timer
+        self.analysis = None
+        self.n_analyses = 0
+        self.last = None  # free-DOF preconditioner of the last factorisation if it was positive definite (Cholesky: single precision)
+        self._factor = None  # the Cholesky factor behind ``last``
+
+    def __call__(self, A, free, n):
+        timer = self.timer
+        if self.method == "superlu":
+            solve, pd, raw = _superlu_shifted(A.tocsc(), free, n, timer)
+            if pd:
+                self.last = raw
+            return solve, pd
+        from umbrella.solve.cholesky import analysis_for, node_graph
+
+        if self._factor is not None:
+            # a new factorisation replaces the last one (a failed one is followed at once by the
+            # projected Hessian's): it takes the old factor's pages, float64 and float32, and
+            # until it succeeds there is no preconditioner to reuse
+            self._factor.release()
+            self._factor = self.last = None
+        try:
+            if self.analysis is None:
+                raise ValueError("no analysis yet")
+            with timer.phase("factorisation"):
+                F = self.analysis.factor(A)
+        except ValueError:  # first call, or a pattern outside the analysed one
+            graph = node_graph(A)
+            with timer.phase("analysis"):
+                self.analysis = analysis_for(graph)
+            self.n_analyses += 1
+            with timer.phase("factorisation"):
+                F = self.analysis.factor(A)
+        if F is None:
+            return None, False
+        timer.factored(lambda: F.nnz)
+        self._factor = F
+        self.last = _finite_or_none(lambda r: F.solve(r, single=True))
+        return on_free_dofs(_finite_or_none(_timed_calls(F.solve, timer, "triangular_solve")), free, n), True
+
+
+def _superlu_shifted(A, free, n, timer=NO_TIMER):
+    try:
+        with timer.phase("factorisation"):
+            lu = splu_symmetric(A)
+    except RuntimeError:  # exactly singular pivot
+        return None, False, None
+    timer.factored(lambda: int(lu.L.nnz + lu.U.nnz))
+    pd = bool(np.all(lu.U.diagonal() > 0)) and np.array_equal(lu.perm_r, lu.perm_c)
+    raw = _finite_or_none(lu.solve)
+    solve = _finite_or_none(_timed_calls(lu.solve, timer, "triangular_solve"))
+    return on_free_dofs(solve, free, n), pd, raw
+
+
+def gershgorin(H):
+    """Upper bound on the largest eigenvalue of symmetric ``H`` (max abs row sum)."""
+    if not H.shape[0]:
+        return 0.0
+    H = sp.csr_matrix(H)
+    # abs(H).sum(axis=1)'s row sums (scipy: reduceat over the non-empty rows), a block of rows
+    # at a time: abs(H) copies all of H (76 MB at 50,000 points/surface, new memory each call)
+    ptr = H.indptr
+    rows = np.flatnonzero(np.diff(ptr))
+    best = 0.0
+    for r in np.array_split(rows, max(1, len(rows) // 65536)) if len(rows) else ():
+        lo = ptr[r[0]]
+        best = max(best, float(np.add.reduceat(np.abs(H.data[lo:ptr[r[-1] + 1]]), ptr[r] - lo).max()))
+    return best
+
+
+def pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
+    """Preconditioned conjugate gradients for SPD ``A``; ``precond(r) ~ A^-1 r``.
+
+    Returns None on negative curvature (A not positive definite along a
+    search direction), a failed preconditioner, or when ``maxiter`` is
+    reached, so the caller falls back to a fresh factorisation.  With
+    ``truncate=True`` negative curvature or ``maxiter`` return the last
+    iterate instead (Steihaug: every CG iterate from 0 is a descent direction
+    for ``b = -g``); negative curvature at the first direction returns that
+    direction, ``M^-1 b``.  ``stats`` (a dict) receives the
+    iteration count ``it``, whether the tolerance was met (``met``) and
+    whether negative curvature stopped it (``curvature``).
+    """
+    stats = {} if stats is None else stats
+    stats.update(it=0, met=False, curvature=False)
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = precond(r)
+    if z is None:
+        return None
+    p = z.copy()
+    rz = float(r @ z)
+    bnorm = float(np.linalg.norm(b)) or 1.0
+    for k in range(maxiter):
+        Ap = A @ p
+        pAp = float(p @ Ap)
+        if not pAp > 0 or not rz > 0:
+            stats["curvature"] = True
+            if truncate and not k and rz > 0:
+                # negative curvature along the first direction: the
+                # preconditioned steepest-descent direction M^-1 b
+                # (truncated Newton, Nocedal & Wright Alg. 7.1)
+                return p.copy()
+            return x if truncate and k else None
+        a = rz / pAp
+        x += a * p
+        r_old = r.copy()
+        r -= a * Ap
+        stats["it"] = k + 1
+        if np.linalg.norm(r) <= rtol * bnorm:
+            stats["met"] = True
+            return x
+        if k == maxiter - 1:
+            break  # no next direction needed: skip its preconditioner solve
+        z = precond(r)
+        if z is None:
+            return None
+        rz_new = float(r @ z)
+        # Polak-Ribiere beta ("flexible" PCG): equal to Fletcher-Reeves'
+        # rz_new / rz for a fixed preconditioner, and robust when it varies
+        # slightly from call to call -- as a single-precision one does
+        beta = float((r - r_old) @ z) / rz
+        p = z + beta * p
+        rz = rz_new
+    return x if truncate else None
+
+
+def cg_solver(A, free, n, precond=None, maxiter=200, timer=NO_TIMER, **pcg_kw):
+    """A ``solve`` like :class:`ShiftedFactoriser`'s, by PCG (:func:`pcg`; ``pcg_kw`` passed on).
+
+    ``A`` is the shifted free-DOF matrix (:func:`shifted_free`); ``precond``
+    acts on free-DOF vectors (default Jacobi).  Used for the
+    well-conditioned early flow steps, and with an earlier step's Cholesky
+    factor as preconditioner for the next systems (``reuse_factor``).
+    Each call is one 'cg' phase of ``timer``.
+    """
+    if precond is None:
+        dinv = 1.0 / A.diagonal()
+        precond = lambda r: dinv * r  # noqa: E731
+
+    run = _timed_calls(pcg, timer, "cg")
+    return on_free_dofs(lambda r: run(A, r, precond, maxiter=maxiter, **pcg_kw), free, n)
