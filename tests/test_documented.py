@@ -236,7 +236,9 @@ def test_documented_command_is_run_by_ci_or_a_test(where, argv):
 
 def schema_keys():
     """Dotted paths of every key in the schema (``*`` for a named entry: a sweep, a scene)."""
-    schema = yaml.safe_load((ROOT / "workflow" / "schemas" / "config.schema.yaml").read_text())
+    from umbrella.study import config as C
+
+    schema = C.schema()
 
     def walk(node, path):
         for k, v in node.get("properties", {}).items():

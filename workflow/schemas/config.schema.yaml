@@ -92,32 +92,9 @@ properties:
     default: {}
     properties:
       solver: {enum: [newton, overdamped], default: newton}
-      force_tol: {type: number, exclusiveMinimum: 0, default: 1.0e-6}
-      path_rtol:
-        description: >
-          newton only: local error bound of each implicit flow step, as a
-          fraction of the median spring length, so the solver follows the
-          overdamped flow into the flow's minimum (2-5x more iterations);
-          null = growing-step implicit flow/Newton, which lands in the flow's
-          minimum in 387 of the shipped study's 418 runs (measured with
-          config/flow_check.yaml; README "Which minimum") and in another
-          minimum of the non-convex energy in the rest
-        type: [number, "null"]
-        exclusiveMinimum: 0
-        default: null
-      linear_solver:
-        description: >
-          newton only: how each implicit step's linear system is solved --
-          cholesky (multifrontal sparse Cholesky, proves positive
-          definiteness; default) or superlu (scipy's sparse LU, the slower
-          reference)
-        enum: [cholesky, superlu]
-        default: cholesky
-      max_iter: {type: integer, minimum: 1, default: 500}
-      dt: {type: number, exclusiveMinimum: 0, default: 0.01}
-      tol: {type: number, exclusiveMinimum: 0, default: 1.0e-6}
-      max_steps: {type: integer, minimum: 1, default: 2000000}
-      log_every: {type: integer, minimum: 1, default: 10000}
+      # the solvers' options (force_tol, max_iter, path_rtol, linear_solver, dt, tol, max_steps,
+      # log_every) are declared once, in umbrella.solve.options (NEWTON, OVERDAMPED: type, range,
+      # default, description), and added here by umbrella.study.config.schema()
 
   metrics:
     type: object

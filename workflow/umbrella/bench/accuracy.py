@@ -21,6 +21,9 @@ from umbrella.solve.baselines import relax_euler, relax_fire, relax_lbfgs
 from umbrella.bench.problems import metrics_of, newton_options, problem_model
 from umbrella.bench.timing import CLOCK, timed
 from umbrella.solve.solvers import max_force, relax_newton, relax_overdamped
+from umbrella.solve.options import default
+
+FORCE_TOL = default("newton", "force_tol")
 
 TRACE_METRICS = ("alpha_ratio", "height_ratio", "radius_rim_ratio", "radius_widest_ratio")
 
@@ -219,7 +222,7 @@ def accuracy_study(mesh, problem, cfg, relax_cfg=None, metrics_cfg=None, log=pri
     model, x0, _ = problem_model(mesh, problem)
     n = len(x0)
     alpha_tol = float(cfg.get("alpha_tol", 1e-4))
-    ftol = float(cfg.get("force_tol", 1e-6))
+    ftol = float(cfg.get("force_tol", FORCE_TOL))
     newton_tols = sorted((float(t) for t in cfg["newton_tols"]), reverse=True)
     repeats = max(int(cfg.get("repeats", 3)), 1)
     rows, traces = [], []

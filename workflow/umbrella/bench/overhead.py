@@ -48,6 +48,9 @@ import numpy as np
 import pandas as pd
 
 from umbrella.study import paths
+from umbrella.solve.options import default
+
+FORCE_TOL = default("newton", "force_tol")
 
 HEAVY = ("open3d", "matplotlib", "seaborn")
 RELAX_IMPORTS = "import umbrella.pipeline.relax_cli, umbrella.pipeline.jobs, umbrella.study.run, umbrella.study.meshio, umbrella.study.tables"
@@ -125,7 +128,7 @@ def command_overhead(points, workdir, relax_cfg=None, metrics_cfg=None, repeats=
     for part in paths.MESH_PARTS:
         shutil.copyfile(f"{prefix}.{part}.parquet", f"{dest}.{part}.parquet")
     (workdir / paths.run_log_file(RUN_KEY)).parent.mkdir(parents=True, exist_ok=True)
-    params = dict(scene={}, relax=dict(relax_cfg or {"solver": "newton", "force_tol": 1e-6}),
+    params = dict(scene={}, relax=dict(relax_cfg or {"solver": "newton", "force_tol": FORCE_TOL}),
                   metrics=dict(metrics_cfg or {}), config_hash="bench")
     cmd = [sys.executable, "-m", "umbrella.pipeline.relax_cli", json.dumps(params), paths.run_file(RUN_KEY, "row")]
     base_env = dict(os.environ, **{v: "1" for v in THREAD_VARS})  # what a threads: 1 job gets

@@ -7,9 +7,11 @@ import time
 from umbrella.study import config as C
 from umbrella.study.metrics import compute as compute_metrics
 from umbrella.study.run import build_model, positions, strain_field, widest_radius
+from umbrella.solve.options import NEWTON
 
-# relax options the benchmarks pass on to relax_newton (force_tol is the study's own)
-NEWTON_KEYS = ("max_iter", "h0", "grow", "shrink", "max_rel_step", "cg_cond", "linear_solver")
+# relax options the benchmarks pass on to relax_newton (force_tol is the study's own; path_rtol
+# is passed on unless plain Newton is asked for)
+NEWTON_KEYS = tuple(o.name for o in NEWTON if o.name not in ("force_tol", "path_rtol"))
 
 
 def newton_options(relax_cfg, plain=False):

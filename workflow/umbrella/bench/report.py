@@ -35,6 +35,10 @@ from umbrella.bench.timing import md_table
 from umbrella.bench.solve import resolution_table, scaling_table
 from umbrella.bench.settings import DEFAULTS, angle_str, bench_config  # noqa: F401 (re-exported)
 from umbrella.study.meshio import atomic_path, atomic_write_parquet
+from umbrella.solve.options import default
+
+FORCE_TOL = default("newton", "force_tol")
+OVERDAMPED_TOL = default("overdamped", "tol")
 
 
 # ----------------------------------------------------------------------------- text
@@ -61,7 +65,7 @@ def _mpl():
     return plt
 
 
-def plot_accuracy(summary, trace, path, alpha_tol=1e-4, force_tol=1e-6, paper_tol=1e-6):
+def plot_accuracy(summary, trace, path, alpha_tol=1e-4, force_tol=FORCE_TOL, paper_tol=OVERDAMPED_TOL):
     """Wall time against |alpha ratio - ref|, energy gap and max|F| (log-log), per problem."""
     plt = _mpl()
     probs = list(dict.fromkeys(trace["problem"]))

@@ -21,6 +21,9 @@ from umbrella.bench.problems import metrics_of, newton_options, problem_model
 from umbrella.bench.timing import CLOCK, PhaseTimer, machine_speed, peak_rss_mb, rss_mb, timed
 from umbrella.solve.linalg import diagonal_scale, shifted_free, splu_symmetric
 from umbrella.solve.solvers import RelaxResult, max_force, relax_newton
+from umbrella.solve.options import default
+
+FORCE_TOL = default("newton", "force_tol")
 
 
 class _CPUCap(Exception):
@@ -65,7 +68,7 @@ def linear_solver_comparison(model, x, shift_rel=1e-9, seed=0):
     return out
 
 
-def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=1e-6, repeats=1, metrics_cfg=None, log=print,
+def solve_benchmark(mesh, problem, relax_cfg=None, force_tol=FORCE_TOL, repeats=1, metrics_cfg=None, log=print,
                     cpu_cap_s=None, compare_linear_solvers=False):
     """One default solve of ``mesh`` at ``problem``: CPU and wall time, phases, memory, metrics.
 

@@ -59,6 +59,7 @@ from umbrella.solve.compiled import heap_kept
 from umbrella.solve.linalg import (
     NO_TIMER, ShiftedFactoriser, cg_solver, diagonal_scale, free_index, gershgorin, shifted_free
 )
+from umbrella.solve.options import NEWTON, OVERDAMPED, settings, takes
 
 SOLVERS = ("newton", "overdamped")
 
@@ -145,9 +146,8 @@ def _record(hist, **kw):
         hist.setdefault(k, []).append(v)
 
 
-def relax_overdamped(model, x0, dt=0.01, tol=1e-6, max_steps=1_000_000, check_every=1000,
-                     log=None, log_every=10_000, record_every=None, wall_limit=None, cpu_limit=None,
-                     callback=None):
+@takes(OVERDAMPED)
+def relax_overdamped(model, x0, *, log=None, callback=None, **options):
     """The paper's overdamped explicit flow ``x += dt F`` until mean step < tol.
 
     Parameters
@@ -164,8 +164,12 @@ def relax_overdamped(model, x0, dt=0.01, tol=1e-6, max_steps=1_000_000, check_ev
         (trajectory frames).
     wall_limit, cpu_limit : optional seconds of wall / CPU time after which
         the run stops (``success=False``).
+    The options and their defaults: :data:`umbrella.solve.options.OVERDAMPED`.
     """
-    clock = Clock(wall_limit, cpu_limit)
+    o = settings(OVERDAMPED, options, "overdamped")
+    dt, tol, max_steps, check_every = o["dt"], o["tol"], o["max_steps"], o["check_every"]
+    log_every, record_every = o["log_every"], o["record_every"]
+    clock = Clock(o["wall_limit"], o["cpu_limit"])
     x = np.array(x0, dtype=float)
     hist: dict = {}
     E = model.energy(x)
@@ -224,20 +228,21 @@ def relax_overdamped(model, x0, dt=0.01, tol=1e-6, max_steps=1_000_000, check_ev
 
 @dataclass(frozen=True)
 class NewtonSettings:
-    """The options of :func:`relax_newton` (see there), ``path_tol`` in length units."""
+    """The options of :func:`relax_newton` as the iteration reads them (their defaults:
+    :data:`umbrella.solve.options.NEWTON`), ``path_tol`` in length units."""
 
-    force_tol: float = 1e-6
-    max_iter: int = 500
-    h0: float = 1.0
-    grow: float = 8.0
-    shrink: float = 0.25
-    h_max: float = 1e12
-    rigid_shift: float = 1e-9
-    max_rel_step: float | None = None
-    path_tol: float | None = None
-    cg_cond: float = 1e3
-    reuse_factor: bool = True
-    reuse_maxiter: int = 8
+    force_tol: float
+    max_iter: int
+    h0: float
+    grow: float
+    shrink: float
+    h_max: float
+    rigid_shift: float
+    max_rel_step: float | None
+    path_tol: float | None
+    cg_cond: float
+    reuse_factor: bool
+    reuse_maxiter: int
 
 
 @dataclass
@@ -425,10 +430,8 @@ def _newton_message(s, msg):
     return msg
 
 
-def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shrink=0.25,
-                 h_max=1e12, rigid_shift=1e-9, max_rel_step=None, path_rtol=None, cg_cond=1e3,
-                 linear_solver="cholesky", reuse_factor=True, reuse_maxiter=8, log=None, callback=None,
-                 timer=NO_TIMER):
+@takes(NEWTON)
+def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, **options):
     """Implicit gradient flow with growing step, ending as Newton's method.
 
     Solves ``(H + I/h) d = -g`` (sparse Cholesky) and accepts ``x + t d`` for the
@@ -481,15 +484,17 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
     (a capped step is not a full one: h does not grow); without it the
     iteration runs exactly the operations it runs without contact.
     Stops with ``success=True`` when max|F| <= force_tol.
+    The options and their defaults: :data:`umbrella.solve.options.NEWTON`.
     """
+    opt = settings(NEWTON, options, "newton")
+    path_rtol, linear_solver = opt["path_rtol"], opt["linear_solver"]
     clock = Clock()
     if path_rtol is not None and not path_rtol > 0:
         raise ValueError(f"newton: path_rtol must be > 0 or None, got {path_rtol!r}")
     x = np.array(x0, dtype=float)
     path_tol = None if path_rtol is None else float(path_rtol) * _median_spring_length(model, x)
-    o = NewtonSettings(force_tol=force_tol, max_iter=max_iter, h0=h0, grow=grow, shrink=shrink, h_max=h_max,
-                       rigid_shift=rigid_shift, max_rel_step=max_rel_step, path_tol=path_tol, cg_cond=cg_cond,
-                       reuse_factor=reuse_factor, reuse_maxiter=reuse_maxiter)
+    o = NewtonSettings(**{f: opt[f] for f in NewtonSettings.__dataclass_fields__ if f != "path_tol"},
+                       path_tol=path_tol)
     # large problems: freed memory stays in the process (compiled.heap_kept)
     with heap_kept(x.size):
         factorise = ShiftedFactoriser(linear_solver, timer)
@@ -500,7 +505,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             raise ValueError("newton: initial energy is not finite")
         with timer.phase("gradient"):
             g = model.gradient(x)
-        s = NewtonState(x=x, E=E, g=g, h=h0, g0=float(np.linalg.norm(g)) or 1.0)
+        s = NewtonState(x=x, E=E, g=g, h=o.h0, g0=float(np.linalg.norm(g)) or 1.0)
         limit = getattr(model, "step_limit", None)  # None unless a term caps steps (contact CCD)
         hist: dict = {}
         while True:
@@ -508,19 +513,19 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
             _record(hist, iteration=s.it, **clock.stamp(), energy=s.E, max_force=fmax, h=s.h)
             if log is not None:
                 log(f"newton it {s.it}: energy {s.E:.10e}, max|F| {fmax:.3e}, h {s.h:.3g}")
-            if fmax <= force_tol:
-                ok, msg = True, f"max|F| {fmax:.3e} <= force_tol {force_tol:g} after {s.it} iterations"
+            if fmax <= o.force_tol:
+                ok, msg = True, f"max|F| {fmax:.3e} <= force_tol {o.force_tol:g} after {s.it} iterations"
                 break
-            if s.it >= max_iter:
-                ok, msg = False, f"iteration cap {max_iter} hit with max|F| {fmax:.3e} > force_tol {force_tol:g}"
+            if s.it >= o.max_iter:
+                ok, msg = False, f"iteration cap {o.max_iter} hit with max|F| {fmax:.3e} > force_tol {o.force_tol:g}"
                 break
             d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer)
             if log is not None:
                 log(f"  step {s.it + 1}: {how}")
             eta, err = 0.0, 0.0
-            if d is not None and max_rel_step is not None and hasattr(model, "max_relative_step"):
+            if d is not None and o.max_rel_step is not None and hasattr(model, "max_relative_step"):
                 eta = model.max_relative_step(s.x, d)
-                if not eta > max_rel_step:
+                if not eta > o.max_rel_step:
                     eta = 0.0  # short enough
             t_max = 1.0
             if limit is not None and d is not None and not eta:
@@ -547,7 +552,7 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
                 s.stale = True
             if s.h < 1e-14:
                 ok, msg = False, (f"stalled: no acceptable step (round-off level) at "
-                                  f"max|F| {max_force(s.g):.3e} > force_tol {force_tol:g}")
+                                  f"max|F| {max_force(s.g):.3e} > force_tol {o.force_tol:g}")
                 break
         with timer.phase("energy"):
             E = model.energy(s.x)

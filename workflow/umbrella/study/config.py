@@ -171,10 +171,15 @@ _SCHEMA = None
 
 def schema():
     """The config schema, parsed once per process (validate() and the benchmark
-    settings each ask for it while the Snakefile is read); a copy each call."""
+    settings each ask for it while the Snakefile is read); a copy each call.  The
+    ``relax`` section's solver options come from their one declaration,
+    :func:`umbrella.solve.options.schema_properties`."""
     global _SCHEMA
     if _SCHEMA is None:
+        from umbrella.solve.options import schema_properties
+
         _SCHEMA = load_yaml(SCHEMA_PATH, fast=True)
+        _SCHEMA["properties"]["relax"]["properties"].update(schema_properties())
     return copy.deepcopy(_SCHEMA)
 
 
