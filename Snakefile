@@ -77,6 +77,6 @@ onerror:
     relax_worker_stop()
 
 
-# Snakemake's process: the parsed workflow frozen, full garbage collections 10x rarer
-# (a 4,000-relaxation dry run spent 1.2 s of ~7 s in them: umbrella.pipeline.rulefuncs)
+# Snakemake's process: the parsed workflow frozen, full garbage collections rarer (a large
+# dry run spent a sixth of its time in them: docs/performance.md, umbrella.pipeline.rulefuncs)
 lighter_gc()

@@ -165,7 +165,7 @@ rule bench_solve_large:
     conda:
         "../envs/umbrella.yaml"
     # both cores reserved, so nothing runs beside these longest, memory-bound
-    # solves (a neighbour slowed them by up to ~15 %); still one BLAS thread
+    # solves (a neighbour slows them: docs/performance.md); still one BLAS thread
     # (bench_solve.py sets it before numpy loads)
     threads: 2
     params:
@@ -196,7 +196,7 @@ rule bench_overhead:
         "../envs/umbrella.yaml"
     # both cores reserved: its timings are of one process each (the dry runs against
     # Snakemake's floor, the job overheads); beside a long solve on the other core the
-    # same dry runs took 10-11 s instead of 6.5-8.6 s (2026-12-20, docs/performance.md)
+    # same dry runs take much longer (docs/performance.md)
     threads: 2
     params:
         relax=config["relax"],

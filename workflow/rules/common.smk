@@ -17,7 +17,7 @@ MESHES = C.all_meshes(config, RUNS)
 N_REPLICATES = C.max_replicates(config)
 # a run's cut mesh, as input templates of the run's own wildcards (cut, angle, mesh):
 # plain patterns, not an input function, which Snakemake would call (and inspect)
-# for every job.  All three parts, though one declared file would plan ~7 % faster
+# for every job.  All three parts, though one declared file would plan a little faster
 # (docs/performance.md): a storage plugin stages only declared inputs.
 MESH_INPUT = {part: PATHS.mesh_output(part) for part in PATHS.MESH_PARTS}
 # what each scene's runs are asked with (written by tables.smk's provenance job): a stamp

@@ -6,7 +6,7 @@
 # keeps the samples away from the cut, adds samples on the cut faces and
 # triangulates them (no open3d), so replicate i has the same samples there.
 # Local rules on a cluster too: few (base + cuts per replicate), seconds each
-# (<= 15 s, <= 340 MB at 2,000 points/surface), and every relaxation waits for
+# (docs/performance.md), and every relaxation waits for
 # them, so they run on the submit host at once instead of waiting in a queue.
 
 
