@@ -42,7 +42,15 @@ default-resources:
 #   snakemake --profile profiles/slurm --slurm-status-command squeue
 # or uncomment:
 # slurm-status-command: squeue
-# Relaxations take seconds: bundle `group-components` of them per SLURM job;
+# Relaxations take seconds: 40 of them per SLURM job, relaxed one after another in ONE
+# process (config `relax_batch`, rules relax_batch_<i>): no Python or Snakemake start per run.
+# A batch job's time limit is the sum of its members' runtimes, its memory the largest
+# member's, both times the attempt (umbrella.rulefuncs.batch_resources).  A `--config` on the
+# command line replaces this line: add relax_batch=40 to it (without, the relaxations run as
+# the group jobs below, correct but ~3x slower through SLURM).
+config: ["relax_batch=40"]
+# Without batches (relax_batch=0), and for the exports:
+# bundle `group-components` of them per SLURM job;
 # its time limit is the sum of its members' runtimes (2 min per relaxation,
 # workflow/rules/relax.smk) and its memory the largest member's.
 groups:

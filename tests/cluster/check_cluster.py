@@ -1,20 +1,29 @@
 """Checks of tests/cluster/slurm_local.sh; each prints one line per check, exits 1 on failure.
 
-  python tests/cluster/check_cluster.py jobs ACCOUNT PARTITION PROFILE_YAML
+  python tests/cluster/check_cluster.py jobs ACCOUNT PARTITION PROFILE_YAML [LAST_JOB]
       every job SLURM knows (`scontrol show job -o`; a fresh one-node cluster
       with MinJobAge=3600, so exactly the jobs the runs submitted) carries the
       account and partition, asked for memory and a time limit, and COMPLETED
-      with exit code 0:0.  Group jobs (their kept logs name the members): the
-      job reserved the profile's `cores` CPUs, its time limit is what its
-      members' runtimes add up to when packed `cores` wide (sum over layers
-      of the longest member), its memory the largest member's (the plugin runs
-      members one at a time); prints how much of RunTime x CPUs the members'
-      own wall time (benchmark files) filled.
+      with exit code 0:0.  Batch jobs (rules relax_batch_<i>, config
+      relax_batch; their kept SLURM logs list the outputs): 1 CPU, the time limit
+      the sum of the members' runtimes and the memory the largest member's
+      (JOB_RESOURCES); prints the fraction of RunTime x CPUs that the
+      relaxations' own wall time filled (the batch process times each member
+      from its start to its staged outputs written, imports excluded, and
+      prints the sum in the job's log) and, for the jobs up to LAST_JOB (the
+      first, full run), fails below TARGET_BUSY.  Group jobs (their kept logs
+      name the members): the job reserved the profile's `cores` CPUs, its time
+      limit is what its members' runtimes add up to when packed `cores` wide
+      (sum over layers of the longest member), its memory the largest member's
+      (the plugin runs members one at a time); prints how much of RunTime x
+      CPUs the members' own wall time (benchmark files) filled.
   python tests/cluster/check_cluster.py retry RULE FIRST SECOND
-      a group job FIRST of one RULE job, cancelled while pending (as if the
-      cluster had killed it), and its resubmission SECOND (retries: 1): FIRST
-      asked for RULE's memory and runtime (JOB_RESOURCES), SECOND for twice
-      both (profiles/slurm's set-resources) and COMPLETED with 0:0.
+      a job FIRST of one RULE job (RULE `batch`: a batch job), cancelled while
+      pending (as if the cluster had killed it), and its resubmission SECOND
+      (retries: 1): FIRST asked for RULE's memory and runtime (JOB_RESOURCES;
+      a batch's as check_jobs computes them), SECOND for twice both
+      (profiles/slurm's set-resources; umbrella.rulefuncs.batch_resources) and
+      COMPLETED with 0:0.
   python tests/cluster/check_cluster.py runs LOCAL_DIR CLUSTER_DIR
       results/tables/runs.parquet of both runs are equal in every column but
       umbrella.tables.TIMING_COLUMNS, row for row (matched on RUN_KEY).
@@ -66,7 +75,58 @@ def group_members(log: Path, workdir: Path):
     return list(members.values())
 
 
-def check_jobs(account, partition, profile_yaml):
+#: issue 31: a SLURM job that relaxes spends at least this much of its run time relaxing
+TARGET_BUSY = 0.70
+BATCH_SUMMARY = re.compile(r"batch: (\d+) of (\d+) runs relaxed, (\d+) kept; the relaxations' own wall "
+                           r"time ([0-9.]+) s of ([0-9.]+) s in this process")
+
+
+def batch_request(log: Path):
+    """(mem_mb, runtime minutes) a batch job's first attempt asks for, from the outputs its
+    SLURM log lists (a run with a .frames output is a relax_trajectory member), and the
+    member count."""
+    m = re.search(r"^\s*output: (.*)$", log.read_text(), re.M)
+    outs = m.group(1).split(", ") if m else []
+    rows = sum(o.split()[0].endswith(".row.parquet") for o in outs)
+    frames = sum(o.split()[0].endswith(".frames.parquet") for o in outs)
+    kinds = ["relax"] * (rows - frames) + ["relax_trajectory"] * frames
+    if not kinds:
+        return None
+    return (max(JOB_RESOURCES[k]["mem_mb"] for k in kinds), sum(JOB_RESOURCES[k]["runtime"] for k in kinds),
+            len(kinds))
+
+
+def check_batch(j, log: Path, full: bool):
+    """The problems of one batch job (its log read); prints its line."""
+    jid, failures = j["JobId"], []
+    req = batch_request(log)
+    summary = BATCH_SUMMARY.search(log.read_text())
+    if req is None or summary is None:
+        return [f"batch job {jid}: no outputs or no batch summary in its log {log}"]
+    mem, runtime, n = req
+    relaxed, members, kept, busy, process = (float(x) for x in summary.groups())
+    run_s, ncpu = seconds(j["RunTime"]), int(j["NumCPUs"])
+    frac = busy / (run_s * ncpu) if run_s else 0.0
+    print(f"  batch job {jid} ({log.parent.name}): {n} members, {relaxed:.0f} relaxed, {kept:.0f} kept; "
+          f"{ncpu} CPU, TimeLimit {j['TimeLimit']} (members' sum {runtime} min), mem {j['MinMemoryNode']}; "
+          f"RunTime {j['RunTime']} = {run_s} s, of which the relaxations' own wall time {busy:.1f} s "
+          f"= {frac:.0%} (batch process {process:.1f} s)"
+          + (f"; target >= {TARGET_BUSY:.0%}" if full else ""))
+    if members != n:
+        failures.append(f"batch job {jid}: {members:.0f} members in its summary, {n} in its outputs")
+    if ncpu != 1:
+        failures.append(f"batch job {jid}: {ncpu} CPUs, its members run one at a time")
+    if minutes(j["TimeLimit"]) != runtime:
+        failures.append(f"batch job {jid}: TimeLimit {j['TimeLimit']}, members add up to {runtime} min")
+    if j["MinMemoryNode"] != f"{mem}M":
+        failures.append(f"batch job {jid}: memory {j['MinMemoryNode']}, largest member {mem}M")
+    if full and (kept or frac < TARGET_BUSY):
+        failures.append(f"batch job {jid}: {kept:.0f} kept, relaxing {frac:.0%} of its run time "
+                        f"(target >= {TARGET_BUSY:.0%})")
+    return failures
+
+
+def check_jobs(account, partition, profile_yaml, last_job=None):
     import yaml
 
     cores = int(yaml.safe_load(Path(profile_yaml).read_text())["cores"])
@@ -74,7 +134,7 @@ def check_jobs(account, partition, profile_yaml):
     failures = []
     if not jobs:
         failures.append("no SLURM job at all")
-    groups = 0
+    groups = batches = 0
     for j in jobs:
         jid = j["JobId"]
         for key, want in (("Account", account), ("Partition", partition), ("JobState", "COMPLETED"),
@@ -84,6 +144,11 @@ def check_jobs(account, partition, profile_yaml):
         if j.get("TimeLimit") in (None, "UNLIMITED") or j.get("MinMemoryNode") in (None, "0"):
             failures.append(f"job {jid}: TimeLimit={j.get('TimeLimit')} MinMemoryNode={j.get('MinMemoryNode')}")
         log = Path(j.get("StdOut", ""))
+        if "rule_relax_batch_" in str(log):
+            batches += 1
+            full = last_job is not None and int(jid) <= int(last_job)
+            failures += check_batch(j, log, full) if log.is_file() else [f"batch job {jid}: no log {log}"]
+            continue
         if "group_" not in str(log):
             continue
         groups += 1
@@ -113,14 +178,22 @@ def check_jobs(account, partition, profile_yaml):
             failures.append(f"group job {jid}: memory {j['MinMemoryNode']}, largest member {want_mem}M")
     for f in failures:
         print("FAIL", f)
-    print(f"jobs: {len(jobs)} SLURM jobs ({groups} group jobs), account {account}, partition {partition}: "
+    print(f"jobs: {len(jobs)} SLURM jobs ({batches} batch jobs, {groups} group jobs), account {account}, "
+          f"partition {partition}: "
           f"{'ok' if not failures else f'{len(failures)} problems'}")
     return not failures
 
 
 def check_retry(rule, first, second):
     jobs = {j["JobId"]: j for j in scontrol_jobs()}
-    base = JOB_RESOURCES[rule]
+    if rule == "batch":  # the retry's log lists the batch's outputs (the first never ran)
+        req = batch_request(Path(jobs[second]["StdOut"])) if second in jobs else None
+        if req is None:
+            print(f"FAIL job {second}: no batch outputs in its log")
+            return False
+        base = dict(mem_mb=req[0], runtime=req[1])
+    else:
+        base = JOB_RESOURCES[rule]
     want = {first: ("CANCELLED", 1), second: ("COMPLETED", 2)}
     failures = []
     for jid, (state, attempt) in want.items():
@@ -161,14 +234,17 @@ def check_runs(local_dir, cluster_dir):
     print(f"runs: {len(a)} rows x {len(a.columns)} columns (all but {', '.join(TIMING_COLUMNS)}) "
           f"{'identical' if not differ else 'DIFFER'} between local --cores 2 and SLURM")
     # the SLURM run's Snakemake starts no warm worker (umbrella.smk.runs_jobs_here is false
-    # for a cluster executor): every relaxation ran in its own SLURM job, in-process
+    # for a cluster executor): every relaxation ran in-process, as a member of a batch job
     logs = sorted((Path(cluster_dir) / "results/logs/runs").rglob("*.log"))
     modes = [m.group(1) for p in logs
-             for m in [re.search(r"job process \d+ \((forked by the warm worker|in-process)\)", p.read_text())] if m]
+             for m in [re.search(r"job process \d+ \((forked by the warm worker|in-process)[,)]", p.read_text())]
+             if m]
     warm = modes.count("forked by the warm worker")
-    print(f"runs: {len(modes)} relaxation logs under SLURM, {warm} forked by a warm worker")
-    if warm or not modes:
-        print("FAIL a relaxation under SLURM was forked by a warm worker (or no log says)")
+    batched = sum("batch member" in p.read_text() for p in logs)
+    print(f"runs: {len(modes)} relaxation logs under SLURM, {warm} forked by a warm worker, "
+          f"{batched} batch members")
+    if warm or not modes or batched != len(logs):
+        print("FAIL a relaxation under SLURM was forked by a warm worker or not in a batch (or no log says)")
         return False
     return not differ
 

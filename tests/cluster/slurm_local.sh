@@ -8,10 +8,12 @@
 #   2. no job failed and snakemake exited 0;
 #   3. results/tables/runs.parquet equals a local `--cores 2` run of the same
 #      config in every column but timing (tests/cluster/compare_runs.py);
-#   4. a second invocation after deleting one run's outputs resubmits only that
-#      run (the docs' "resuming" step);
-#   5. a relaxation job the cluster cancels is resubmitted with twice its memory
-#      and time limit (retries: 1 and the profile's set-resources).
+#   4. a second invocation after deleting one run's outputs resubmits only the
+#      batch job holding that run, which relaxes it alone (the docs' "resuming" step);
+#   5. a relaxation (batch) job the cluster cancels is resubmitted with twice its
+#      memory and time limit (retries: 1, umbrella.rulefuncs.batch_resources);
+#   6. each batch job of the full run spent >= 70 % of its run time in its
+#      relaxations' own work (check_cluster.py jobs, TARGET_BUSY).
 # Needs root (munged runs as user munge, slurmd as root); installs slurm-wlm and
 # munge from Debian when missing.  Daemons, state and logs live in one temp dir
 # (SLURM_CONF points there, own ports, own munge socket); the daemons it started
@@ -251,6 +253,9 @@ main() {
         timed slurm snakemake --profile "$prof" --configfile "$cfg" --directory "$cluster_dir" \
         --slurm-status-command squeue --slurm-keep-successful-logs
     check "SLURM run's outputs (tests/check_outputs.py)" python tests/check_outputs.py "$cluster_dir"
+    # the jobs of this first, full run (the relaxing-time target applies to them)
+    local last_full
+    last_full=$(scontrol show job -o | sed -n 's/^JobId=\([0-9]*\) .*/\1/p' | sort -n | tail -1)
 
     # docs/cluster.md step 5, resuming: as if one relaxation and everything
     # after it had not run (a lone missing intermediate whose products are up
@@ -266,19 +271,22 @@ main() {
     after=$(scontrol show job -o | grep -c '^JobId=' || true)
     check "resume submitted exactly 1 SLURM job ($before -> $after)" test "$after" -eq $((before + 1))
     check "resume rewrote the lost run" test -s "$row"
+    check "the resumed batch relaxed only the lost run and kept its other members" \
+        grep -q -E "batch: 1 of [0-9]+ runs relaxed, [1-9][0-9]* kept" \
+        $(grep -l -F "${row#"$cluster_dir"/}: relaxed" "$cluster_dir"/results/logs/batches/*.log)
 
     check "every SLURM job: account, partition, memory, time limit, COMPLETED 0:0; group jobs' size" \
-        python tests/cluster/check_cluster.py jobs "$ACCOUNT" "$PARTITION" "$prof/config.yaml"
+        python tests/cluster/check_cluster.py jobs "$ACCOUNT" "$PARTITION" "$prof/config.yaml" "$last_full"
     check "runs.parquet: SLURM == local in every column but timing" \
         python tests/cluster/check_cluster.py runs "$local_dir" "$cluster_dir"
 
     # step 5 (after the checks of every job: this one ends CANCELLED on purpose)
-    row=$(find "$cluster_dir/results/runs/baseline" -name '*.row.parquet' | sort | tail -1)  # rule relax
+    row=$(find "$cluster_dir/results/runs/baseline" -name '*.row.parquet' | sort | tail -1)  # a batch member
     rm -f "$row" "${row%.row.parquet}.positions.parquet"
     check "a cancelled relaxation job is resubmitted (retries: 1) and its retry completes" \
         cancelled_once "$prof" "$cfg" "$cluster_dir" "${row#"$cluster_dir"/}"
     check "the retry asked for twice the memory and time limit" \
-        python tests/cluster/check_cluster.py retry relax $(cat "$d/retry.jobs" 2>/dev/null || echo none none)
+        python tests/cluster/check_cluster.py retry batch $(cat "$d/retry.jobs" 2>/dev/null || echo none none)
 
     cat "$d/times" >&2
     log "tiny study wall time: local --cores 2 $(cat "$d/local.seconds") s, SLURM $(cat "$d/slurm.seconds") s"

@@ -96,3 +96,15 @@ def test_the_rules_declare_their_first_attempts_resources(tmp_path):
             seen.setdefault(rule, set()).add(tuple(vals[k] for k in JOB_RESOURCES[rule]))
     # config/test.yaml has both kinds of relaxation (its trajectory scene: relax_trajectory)
     assert seen == {rule: {tuple(str(v) for v in base.values())} for rule, base in JOB_RESOURCES.items()}
+
+
+def test_slurm_profile_batches_the_relaxations(monkeypatch):
+    """profiles/slurm asks for batches (config relax_batch; docs/cluster.md), and the value it
+    sets is one the config schema accepts and reads as that integer."""
+    from umbrella import config as C
+
+    monkeypatch.chdir(ROOT)
+    _, args = parse_args(["--profile", "profiles/slurm", "-n"])
+    assert list(args.config) == ["relax_batch=40"]
+    cfg = C.load(ROOT / "config" / "config.yaml", overrides=dict(a.split("=", 1) for a in args.config))
+    assert cfg["relax_batch"] == 40

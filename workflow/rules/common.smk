@@ -10,7 +10,13 @@ import tempfile
 from umbrella import paths as PATHS
 from umbrella.provenance import code_hash
 from umbrella.relax_cli import ENV as RELAX_WORKER_ENV, Worker as RelaxWorker
-from umbrella.rulefuncs import JOB_RESOURCES, fixed_signature, lighter_gc
+from umbrella.rulefuncs import (
+    JOB_RESOURCES,
+    batch_resources,
+    fixed_signature,
+    lighter_gc,
+    relax_batches,
+)
 
 RUNS = C.all_runs(config)
 MESHES = C.all_meshes(config, RUNS)
@@ -60,6 +66,10 @@ PYTHON = shlex.quote(sys.executable)
 RELAX_CMD = f"{PYTHON} -m umbrella.relax_cli {{params.job:q}} {{output.row:q}}"
 # relax_trajectory: the same command, also writing the relaxation path
 RELAX_TRAJECTORY_CMD = f"{RELAX_CMD} {{output.frames:q}}"
+# a batch of runs in one process (config relax_batch; umbrella.relax_cli.run_batch)
+RELAX_BATCH_CMD = (
+    f"{PYTHON} -m umbrella.relax_cli --batch {{log:q}} {{params.job:q}} {{params.rows}}"
+)
 SYSTEM_TMPDIR = tempfile.gettempdir()
 _RELAX_WORKERS = []
 RELAX_RULES = ("relax", "relax_trajectory")  # the rules that run RELAX_CMD
@@ -118,6 +128,76 @@ def relax_params(wc):
             sort_keys=True,
         )
     return _RELAX_PARAMS[wc.scene]
+
+
+def relax_batch_rules():
+    """Config `relax_batch` N >= 1: the relaxations as batch jobs of N runs each (the rules
+    `relax_batch_<i>` of relax.smk; umbrella.relax_cli.run_batch), one dict per batch with
+    the rule's name, input, output, log, benchmark, resources and params; [] for N = 0 (one
+    job per run: rules relax, relax_trajectory).  The batch rules name their files, so
+    Snakemake prefers them to the wildcard rules.  Outputs are flagged `update`: Snakemake
+    leaves a member's files in place when it reruns a batch, so the batch keeps members whose
+    rows are current instead of relaxing them again (docs/cluster.md, *Resuming*)."""
+    from umbrella import scene_plots as SP
+
+    if not config["relax_batch"]:
+        return []
+    moving = set(SP.trajectory_scenes(config))
+    # the study's runs and those only a scene figure compares with (its baseline runs)
+    runs = {PATHS.run_stem(r): r for r in RUNS}
+    for fig in SP.scene_figures(config):
+        for row in SP.figure_inputs(config, fig)["rows"]:
+            key = PATHS.parse_run_file(row)[0]
+            runs.setdefault(PATHS.run_stem(key), key)
+    out = []
+    for i, members in enumerate(
+        relax_batches(list(runs.values()), config["relax_batch"])
+    ):
+        name = f"relax_batch_{i}"
+        scenes = sorted({r["scene"] for r in members})
+        params = {
+            s: dict(
+                scene=config["scenes"][s],
+                relax=config["relax"],
+                metrics=config["metrics"],
+                config_hash=CONFIG_HASHES[s],
+                frames=s in moving,
+            )
+            for s in scenes
+        }
+        kinds = lambda r: (
+            ("row", "positions", "frames")
+            if r["scene"] in moving
+            else ("row", "positions")
+        )
+        rows = run_files("row", members)
+        out.append(
+            dict(
+                name=name,
+                input=list(
+                    dict.fromkeys(
+                        [f for r in members for f in PATHS.mesh_files(r).values()]
+                        + [PROVENANCE_FILES[s] for s in scenes]
+                    )
+                ),
+                output=[
+                    update(PATHS.run_file(r, k)) for r in members for k in kinds(r)
+                ],
+                log=f"results/logs/batches/{name}.log",
+                benchmark=f"results/benchmarks/jobs/batches/{name}.tsv",
+                resources=batch_resources(
+                    [
+                        "relax_trajectory" if r["scene"] in moving else "relax"
+                        for r in members
+                    ]
+                ),
+                params=dict(
+                    job=json.dumps(params, sort_keys=True),
+                    rows=" ".join(shlex.quote(f) for f in rows),
+                ),
+            )
+        )
+    return out
 
 
 @fixed_signature  # called for every relaxation job

@@ -35,3 +35,34 @@ rule relax:
         job=relax_params,
     shell:
         RELAX_CMD
+
+
+# Config `relax_batch` N >= 1 (profiles/slurm): batches of N relaxations, each one job that
+# relaxes its runs one after another in one process (umbrella.relax_cli.run_batch), so that
+# a SLURM job spends its time relaxing, not starting Python and Snakemake per run
+# (docs/cluster.md).  Explicit outputs: Snakemake prefers these rules to relax /
+# relax_trajectory for every run file.  Same rows as the per-run jobs (same code).
+for _batch in relax_batch_rules():
+
+    rule:
+        name:
+            _batch["name"]
+        input:
+            _batch["input"],
+        output:
+            _batch["output"],
+        log:
+            _batch["log"],
+        benchmark:
+            _batch["benchmark"]
+        conda:
+            "../envs/umbrella.yaml"
+        threads: 1
+        resources:
+            **_batch["resources"],
+            disk_mb=1000,
+            tmpdir=SYSTEM_TMPDIR,
+        params:
+            **_batch["params"],
+        shell:
+            RELAX_BATCH_CMD

@@ -331,6 +331,18 @@ properties:
     maximum: 10000000
     default: 20000
 
+  relax_batch:
+    description: >
+      an execution setting (not part of any run's config hash: rows are the same either way):
+      0 runs one job per relaxation (rules relax, relax_trajectory; local runs); N >= 1 runs
+      the relaxations as jobs of N runs each (rules relax_batch_<i>), relaxed one after another
+      in one process, so a cluster job spends its time relaxing instead of starting Python and
+      Snakemake per run.  profiles/slurm sets 40 (docs/cluster.md)
+    type: integer
+    minimum: 0
+    maximum: 100000
+    default: 0
+
   workdir:
     description: >
       directory (relative to where snakemake is started, or absolute) that holds this study's

@@ -48,34 +48,38 @@ def open_log(path, echo=False):
 mesh_prefix = mesh_prefix_of
 
 
-def relax_job(smk, log):
-    """Relax the run named by the wildcards; write its row and final positions."""
+def relax_job(job, log):
+    """Relax the run ``job`` names (a :class:`umbrella.jobspec.RelaxJob`, or a ``snakemake``-like
+    object it is made of); write its row and final positions (and path, with ``job.frames``)."""
     import pandas as pd
 
+    from .jobspec import RelaxJob
     from .meshio import atomic_write_parquet, load_mesh_kept
     from .run import relax_run
     from .tables import row_table
 
-    wc = smk.wildcards
-    mesh = load_mesh_kept(mesh_prefix(smk.input.points))  # the warm worker's copy, when it has one
-    key = dict(scene=wc.scene, cut=wc.cut, angle=float(wc.angle), mesh=int(wc.mesh),
-               lambda0=float(wc.lambda0), lambdaR=float(wc.lambdaR), p=float(wc.p))
-    if mesh["meta"].get("cut") not in (None, wc.cut):
-        raise ValueError(f"{smk.input.points}: mesh cut {mesh['meta'].get('cut')!r} != wildcard {wc.cut!r}")
+    if not isinstance(job, RelaxJob):
+        job = RelaxJob.of(job)
+    wc = job.key
+    mesh = load_mesh_kept(mesh_prefix(job.points))  # the warm worker's copy, when it has one
+    key = dict(scene=wc["scene"], cut=wc["cut"], angle=float(wc["angle"]), mesh=int(wc["mesh"]),
+               lambda0=float(wc["lambda0"]), lambdaR=float(wc["lambdaR"]), p=float(wc["p"]))
+    if mesh["meta"].get("cut") not in (None, wc["cut"]):
+        raise ValueError(f"{job.points}: mesh cut {mesh['meta'].get('cut')!r} != wildcard {wc['cut']!r}")
     log(f"run {key}: {len(mesh['points'])} points, {len(mesh['springs'])} springs")
-    relax_cfg = dict(smk.params.relax)
+    relax_cfg = dict(job.relax)
     every = relax_cfg.pop("log_every", 10000)
     if relax_cfg.get("solver") == "overdamped":
         relax_cfg["log_every"] = every
     recorder = None
-    if hasattr(smk.output, "frames"):  # scenes with `trajectory` (rule relax_trajectory)
+    if job.frames is not None:  # scenes with `trajectory` (rule relax_trajectory)
         from .effects import FrameRecorder
 
         recorder = FrameRecorder()
-    row, res = relax_run(mesh, smk.params.scene, key, relax_cfg, smk.params.metrics, log=log,
+    row, res = relax_run(mesh, job.scene, key, relax_cfg, job.metrics, log=log,
                          callback=recorder)
     row.update(key)
-    row["config_hash"] = smk.params.config_hash
+    row["config_hash"] = job.config_hash
     row["code_hash"] = code_hash()  # of the code this process imported
     log(f"{res.solver}: converged={res.success} ({res.message}); energy {res.energy:.6e}, "
         f"max|F| {res.max_force:.3e}, {res.wall_s:.2f}s; alpha ratio {row['alpha_ratio']:.4f}")
@@ -88,15 +92,42 @@ def relax_job(smk, log):
             "fits and phase diagrams")
     pos = pd.DataFrame({"id": mesh["points"]["id"].to_numpy(), "x": res.x[:, 0], "y": res.x[:, 1],
                         "z": res.x[:, 2]})
-    atomic_write_parquet(pos, smk.output.positions)
+    atomic_write_parquet(pos, job.positions)
     if recorder is not None:
-        traj = smk.params.scene.get("trajectory", {})
+        traj = job.scene.get("trajectory", {})
         pts = mesh["points"]
         frames = recorder.table(pts["id"].to_numpy(), pts[["x", "y", "z"]].to_numpy(float), res,
                                 frames=int(traj.get("frames", 40)), dt=relax_cfg.get("dt"))
-        atomic_write_parquet(frames, smk.output.frames)
+        atomic_write_parquet(frames, job.frames)
         log(f"trajectory: {frames['frame'].nunique()} frames of {len(recorder.steps) + 1} recorded states")
-    atomic_write_parquet(row_table(row), smk.output.row)
+    atomic_write_parquet(row_table(row), job.row)
+
+
+def row_is_current(job):
+    """True when every output of ``job`` (a :class:`umbrella.jobspec.RelaxJob`) exists and its
+    row is the run's, passes the table contract, and was made for the job's config hash, by
+    this code (code hash) from the mesh now at its path (mesh hash): the checks
+    :func:`gather_rows` makes, so a kept row is one gather accepts.  A batch job keeps such a
+    member instead of relaxing it again (:func:`umbrella.relax_cli.run_batch`)."""
+    import os
+
+    from .meshio import HASH_KEY, read_table
+    from .tables import RUN_KEY, arrow_schema, check_row, row_key
+
+    if not all(os.path.isfile(p) for p in job.outputs().values()):
+        return False
+    try:
+        t = read_table(job.row)
+        if t.schema.names != arrow_schema().names or t.num_rows != 1:
+            return False
+        row = t.to_pylist()[0]
+        check_row(row, job.row)
+        stored = _stored_hash(job.points, HASH_KEY)
+    except Exception:  # noqa: BLE001 - an unreadable or foreign row is not current: relax again
+        return False
+    expect = dict(config_hash={job.key["scene"]: job.config_hash}, code_hash=code_hash())
+    return (row_key(row) == tuple(job.key[k] for k in RUN_KEY) and not _unexpected(row, expect)
+            and stored is not None and row["mesh_hash"] == stored)
 
 
 def write_provenance(path, scene, config_hash, code_hash_, log=None):

@@ -85,82 +85,166 @@ PR_SET_PDEATHSIG = 1
 USAGE = "usage: python -m umbrella.relax_cli PARAMS_JSON RUN_ROW_FILE [FRAMES_FILE]"
 
 
-class _NS:
-    def __init__(self, **kw):
-        self.__dict__.update(kw)
-
-
 def job_spec(argv):
-    """The ``snakemake``-like object :func:`umbrella.jobs.relax_job` reads, from the command line.
+    """The :class:`umbrella.jobspec.RelaxJob` of a command line ``PARAMS_JSON ROW [FRAMES]``.
 
     The row file names the run (:func:`umbrella.paths.parse_run_file`); its
     mesh, positions file and log follow from the same templates the rule uses.
     """
-    from . import paths
+    from .jobspec import RelaxJob
 
     if len(argv) not in (2, 3):
         raise SystemExit(f"{USAGE}\ngot {len(argv)} arguments: {argv}")
-    params, row = argv[:2]
     try:
-        par = json.loads(params)
-        scene, relax, metrics, config_hash = (par[k] for k in ("scene", "relax", "metrics", "config_hash"))
-    except (ValueError, KeyError, TypeError) as err:
-        raise SystemExit(f"PARAMS_JSON must be a JSON object with scene, relax, metrics, config_hash: "
-                         f"{err}") from None
-    try:
-        key, kind = paths.parse_run_file(row)
+        return RelaxJob.from_row(argv[1], argv[0], frames=argv[2] if len(argv) == 3 else None)
     except ValueError as err:
         raise SystemExit(str(err)) from None
-    if kind != "row":
-        raise SystemExit(f"ROW must be a run's .row.parquet file, got {row}")
-    root = row[: row.index(paths.run_file(key, "row"))]  # "" for the usual relative paths
-    out = dict(row=row, positions=root + paths.run_file(key, "positions"))
-    if len(argv) == 3:
-        out["frames"] = argv[2]
-    return _NS(input=_NS(points=root + paths.mesh_files(key)["points"]), output=_NS(**out),
-               log=[root + paths.run_log_file(key)], wildcards=_NS(**key),
-               params=_NS(scene=scene, relax=relax, metrics=metrics, config_hash=config_hash))
 
 
 def staged(path, tag):
     """Where a forked job writes the output ``path`` (renamed into place by the command)."""
-    head, name = os.path.split(path)
-    return os.path.join(head, f".{name}.{tag}.tmp")
+    from .jobspec import staged_name
+
+    return staged_name(path, tag)
 
 
 def _outputs(argv):
     """The job's output paths (final names; :func:`staged` gives each one's staged name), the
     row last (it says the run is done)."""
-    out = vars(job_spec(argv).output)
-    return [out[k] for k in sorted(out, key=lambda k: k == "row")]
+    return list(job_spec(argv).outputs().values())
 
 
 def run_job(argv, warm=False, tag=None):
     """Run the job in this process; its log ends with the process's CPU time and peak RSS.
     With ``tag`` the outputs go to their :func:`staged` names."""
+    job = job_spec(argv)
+    return _run(job if tag is None else job.staged(tag), "forked by the warm worker" if warm else "in-process")
+
+
+def _run(job, how):
+    """Relax ``job`` (a :class:`umbrella.jobspec.RelaxJob`) here, with its own log."""
     import resource
     import time
 
     t0 = time.process_time()
-    smk = job_spec(argv)
-    if tag is not None:
-        smk.output = _NS(**{k: staged(v, tag) for k, v in vars(smk.output).items()})
     from . import structure_cache
     from .jobs import open_log
 
     kept0 = structure_cache.stats()
-    with open_log(smk.log[0]) as log:
-        log(f"job process {os.getpid()} ({'forked by the warm worker' if warm else 'in-process'})")
+    with open_log(job.log) as log:
+        log(f"job process {os.getpid()} ({how})")
         from .jobs import relax_job
 
-        relax_job(smk, log)
+        relax_job(job, log)
         if structure_cache.enabled():
             kept = structure_cache.stats()
-            log(f"mesh structure: {kept['hits'] - kept0['hits']} parts kept by the warm worker, "
+            log(f"mesh structure: {kept['hits'] - kept0['hits']} parts kept by the "
+                f"{'warm worker' if how.startswith('forked') else 'batch process'}, "
                 f"{kept['builds'] - kept0['builds']} built here")
         ru = resource.getrusage(resource.RUSAGE_SELF)
         log(f"job process: {time.process_time() - t0:.3f} s CPU in the job, "
             f"{ru.ru_utime + ru.ru_stime:.3f} s CPU in the process, max RSS {ru.ru_maxrss / 1024:.0f} MB")
+    return 0
+
+
+# ----------------------------------------------------------------------------- a batch of runs
+
+BATCH_USAGE = "usage: python -m umbrella.relax_cli --batch BATCH_LOG PARAMS_BY_SCENE_JSON ROW [ROW ...]"
+
+
+def batch_jobs(params, rows):
+    """The :class:`umbrella.jobspec.RelaxJob` of each row file of a batch; ``params``: JSON of
+    ``{scene: {scene, relax, metrics, config_hash, frames}}`` (``frames``: the scene's runs
+    also write their relaxation path, as rule ``relax_trajectory``'s do)."""
+    from . import paths
+    from .jobspec import RelaxJob
+
+    try:
+        by_scene = json.loads(params)
+    except ValueError as err:
+        raise SystemExit(f"{BATCH_USAGE}\nPARAMS_BY_SCENE_JSON is not JSON: {err}") from None
+    out = []
+    for row in rows:
+        try:
+            key, kind = paths.parse_run_file(row)
+            par = by_scene[key["scene"]]
+            root = row[: row.index(paths.run_file(key, "row"))]
+            frames = root + paths.run_file(key, "frames") if par.get("frames") else None
+            out.append(RelaxJob.from_row(row, par, frames=frames))
+        except (ValueError, KeyError, TypeError) as err:
+            raise SystemExit(f"batch member {row}: {type(err).__name__}: {err}") from None
+    return out
+
+
+def _leftovers(jobs):
+    """Staged outputs of earlier batches of ``jobs``' runs (``staged(p, "b…")``)."""
+    import glob
+
+    for job in jobs:
+        for p in job.outputs().values():
+            head, name = os.path.split(p)
+            yield from glob.glob(os.path.join(glob.escape(head), f".{glob.escape(name)}.b*.tmp"))
+
+
+def run_batch(argv):
+    """Relax a batch of runs one after another in this one process (the rules
+    ``relax_batch_*``, config ``relax_batch``): each member exactly as a per-run job would
+    (:func:`umbrella.jobs.relax_job`, its own log), its outputs staged under one tag.
+
+    A member whose outputs exist and whose row is current (:func:`umbrella.jobs.row_is_current`:
+    this config, code and mesh) is kept, not recomputed (its files are touched, so they are newer
+    than the inputs that made Snakemake run the batch); the rules flag the outputs ``update`` so
+    Snakemake leaves them in place.  Only when every member succeeded are the staged outputs
+    renamed into place (rows last): a batch that fails -- a member raises, the process is killed --
+    writes no row.  The batch log has one line per member with its own wall time, and the sum."""
+    import time
+
+    t_batch = time.perf_counter()
+    if len(argv) < 3:
+        raise SystemExit(f"{BATCH_USAGE}\ngot {len(argv)} arguments")
+    batch_log, params, rows = argv[0], argv[1], argv[2:]
+    jobs = batch_jobs(params, rows)
+    from . import structure_cache
+    from .jobs import open_log, row_is_current
+
+    _preload()  # what every member imports, once and before the members' clocks start
+    structure_cache.enable()  # one process, many runs: each mesh read and analysed once
+    tag = f"b{os.getpid()}-{os.urandom(6).hex()}"
+    _discard(_leftovers(jobs))  # what a killed batch of these runs staged and never renamed
+    n, done, work, job = len(jobs), [], 0.0, None
+    with open_log(batch_log) as blog:
+        blog(f"batch process {os.getpid()}: {n} runs")
+        try:
+            for i, job in enumerate(jobs, 1):
+                t0 = time.perf_counter()
+                if row_is_current(job):
+                    for p in job.outputs().values():
+                        os.utime(p)
+                    blog(f"member {i}/{n} {job.row}: kept (its outputs exist; row of this config, "
+                         "code and mesh)")
+                    continue
+                os.makedirs(os.path.dirname(job.log) or ".", exist_ok=True)
+                _run(job.staged(tag), f"in-process, batch member {i}/{n}")
+                done.append(job)
+                wall = time.perf_counter() - t0
+                work += wall
+                blog(f"member {i}/{n} {job.row}: relaxed in {wall:.3f} s")
+        except BaseException as err:
+            _discard(staged(p, tag) for j in jobs for p in j.outputs().values())
+            msg = (f"batch member {job.row} failed: {type(err).__name__}: {err} (its log: {job.log}); "
+                   f"no row of this batch's {n} runs was written")
+            blog(msg)
+            print(f"umbrella.relax_cli: {msg}", file=sys.stderr, flush=True)
+            return 1
+        for job in done:  # the commit, rows last
+            for p in job.outputs().values():
+                os.replace(staged(p, tag), p)
+        total = time.perf_counter() - t_batch
+        msg = (f"batch: {len(done)} of {n} runs relaxed, {n - len(done)} kept; the relaxations' own wall "
+               f"time {work:.3f} s of {total:.3f} s in this process")
+        blog(msg)
+        # also in the job's own output (a SLURM job's log: tests/cluster/check_cluster.py reads it)
+        print(f"umbrella.relax_cli {msg}", file=sys.stderr, flush=True)
     return 0
 
 
@@ -332,6 +416,8 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["--serve"] and len(argv) == 3:
         return serve(argv[1], int(argv[2]))
+    if argv[:1] == ["--batch"]:
+        return run_batch(argv[1:])
     address = worker_address()
     if address is not None:
         code = via_worker(argv, address)
@@ -582,7 +668,7 @@ def _prime(req, cwd):
     alone, once per mesh (:func:`umbrella.run.prime_structure`); the forked job inherits them.
     Any problem is left to the job, which reports it in its own log."""
     try:
-        smk = job_spec(req["argv"])
+        job = job_spec(req["argv"])
     except SystemExit:  # a malformed command line: the job says so
         return
     try:
@@ -591,7 +677,7 @@ def _prime(req, cwd):
         from .run import prime_structure
 
         os.fchdir(cwd)  # the command's directory, as the job will see it
-        prime_structure(load_mesh_kept(mesh_prefix(smk.input.points)), smk.params.scene)
+        prime_structure(load_mesh_kept(mesh_prefix(job.points)), job.scene)
     except Exception as err:  # noqa: BLE001 - the job meets the same error and reports it
         # (the worker's stderr is Snakemake's log: a priming bug shows there, not as a slower job only)
         print(f"umbrella.relax_cli worker: priming {req['argv'][1:2]} failed: {type(err).__name__}: {err}",

@@ -48,3 +48,31 @@ def lighter_gc(full_every=100):
     gc.freeze()
     young, middle, _ = gc.get_threshold()
     gc.set_threshold(young, middle, full_every)
+
+
+def relax_batches(runs, size, mesh_of=None):
+    """The runs cut into batches of at most ``size`` (config ``relax_batch``), the runs of one
+    mesh next to each other (a batch process reads and analyses each mesh once), in a fixed
+    order: ``[[run, ...], ...]``.  ``mesh_of``: a run's mesh key (default cut, angle, mesh)."""
+    if size < 1:
+        raise ValueError(f"relax_batch must be >= 1 to batch, got {size}")
+    mesh_of = mesh_of or (lambda r: (r["cut"], float(r["angle"]), int(r["mesh"])))
+    order = sorted(runs, key=lambda r: (mesh_of(r), r["scene"], float(r["lambda0"]), float(r["lambdaR"]),
+                                        float(r["p"])))
+    return [order[i:i + size] for i in range(0, len(order), size)]
+
+
+def batch_resources(rules):
+    """Resources of a batch job whose members are jobs of ``rules`` (one rule name per member):
+    the largest member's memory and the sum of their runtimes (the members run one after
+    another), both times the attempt, as profiles/slurm's set-resources grow a per-run job's."""
+    mem = max(JOB_RESOURCES[r]["mem_mb"] for r in rules)
+    runtime = sum(JOB_RESOURCES[r]["runtime"] for r in rules)
+
+    def mem_mb(wildcards, attempt):
+        return mem * attempt
+
+    def runtime_min(wildcards, attempt):
+        return runtime * attempt
+
+    return dict(mem_mb=fixed_signature(mem_mb), runtime=fixed_signature(runtime_min))
