@@ -1,6 +1,10 @@
 """CI check of a finished tiny end-to-end run (config/test.yaml) in DIR.
 
-    python tests/check_outputs.py DIR
+    python tests/check_outputs.py DIR [SNAKEMAKE_ARG ...]
+
+(SNAKEMAKE_ARGs: the run's execution settings for the dry runs, e.g. the SLURM
+check's ``--config relax_batch=40``: a run's outputs are up to date for the rules
+that made them.)
 
 - the tables exist with exactly the documented columns (umbrella.tables);
 - converged rows have no NaN in their metric columns;
@@ -25,16 +29,16 @@ ALWAYS_DEFINED = ["max_force", "energy", "height_ratio", "radius_rim_ratio", "ra
 CUT_METRICS = ["alpha_initial", "alpha_final", "alpha_ratio", "d3d_ratio", "d2d_ratio"]
 
 
-def planned(outdir, configfile):
+def planned(outdir, configfile, extra=()):
     out = subprocess.run(["snakemake", "-n", "--quiet", "rules", "--configfile", str(configfile),
-                          "--directory", str(outdir)], cwd=ROOT, capture_output=True, text=True)
+                          "--directory", str(outdir), *extra], cwd=ROOT, capture_output=True, text=True)
     if out.returncode != 0:
         sys.exit(f"dry run failed:\n{out.stdout}\n{out.stderr}")
     counts = dict(re.findall(r"^(\w+)\s+(\d+)$", out.stdout, flags=re.M))
     return {k: int(v) for k, v in counts.items() if k != "total"}
 
 
-def main(outdir):
+def main(outdir, *extra):
     outdir = Path(outdir)
     tables = outdir / "results" / "tables"
     runs = pd.read_parquet(tables / "runs.parquet")
@@ -57,20 +61,24 @@ def main(outdir):
         assert f.stat().st_size > 1000, f"empty figure {f}"
 
     cfgfile = ROOT / "config" / "test.yaml"
-    again = planned(outdir, cfgfile)
+    again = planned(outdir, cfgfile, extra)
     assert not again, f"rerun after a finished run plans {again}"
     cfg = yaml.safe_load(cfgfile.read_text())
     sweep = cfg["sweeps"]["extensile_linear30"]
     sweep["lambda0"] = sweep["lambda0"] + [1.3]
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
         yaml.safe_dump(cfg, fh)
-    plan = planned(outdir, fh.name)
+    plan = planned(outdir, fh.name, extra)
     new = len(sweep["lambdaR"]) * len(sweep["p"]) * len(sweep["angle"])
-    assert plan.get("relax") == new, f"adding one lambda0 plans {plan}"
+    if any(a.startswith("relax_batch=") and a != "relax_batch=0" for a in extra):
+        # batches (docs/cluster.md): the re-formed batches run again, relaxing only the new runs
+        assert "relax" not in plan and any(k.startswith("relax_batch_") for k in plan), plan
+    else:
+        assert plan.get("relax") == new, f"adding one lambda0 plans {plan}"
     assert "base_mesh" not in plan and "cut_mesh" not in plan, plan
     print(f"outputs ok: {len(runs)} runs, {len(summ)} summary rows, {len(fitt)} fits, {len(figs)} figures; "
           f"rerun plans nothing; one more lambda0 plans {plan}")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:])

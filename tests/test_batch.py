@@ -123,7 +123,7 @@ def test_rerun_batch_relaxes_only_the_lost_member(batched, cfgfile):
     for rel, data in kept.items():  # the others' rows were not written again
         assert (work / rel).read_bytes() == data
     pd.testing.assert_frame_equal(_table(work), before, check_exact=True)
-    # touched, so the next run has nothing to do
+    # and the next run has nothing to do
     p = _snakemake(work, cfgfile, "--config", f"relax_batch={BATCH}", "-n")
     assert "Nothing to be done" in p.stdout + p.stderr, (p.stdout + p.stderr)[-2000:]
 
@@ -189,5 +189,6 @@ def test_bad_batch_size_is_refused_naming_the_key(tmp_path, value):
     p = subprocess.run([*SNAKEMAKE, "-n", "--directory", str(tmp_path), "--config", f"relax_batch={value}"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode != 0
-    assert "relax_batch" in p.stdout + p.stderr, (p.stdout + p.stderr)[-2000:]
+    out = p.stdout + p.stderr
+    assert "invalid config" in out and "relax_batch" in out, out[-2000:]  # the schema, before any job
     assert not (tmp_path / "results").exists()

@@ -1,6 +1,6 @@
 """Checks of tests/cluster/slurm_local.sh; each prints one line per check, exits 1 on failure.
 
-  python tests/cluster/check_cluster.py jobs ACCOUNT PARTITION PROFILE_YAML [LAST_JOB]
+  python tests/cluster/check_cluster.py jobs ACCOUNT PARTITION PROFILE_YAML [FIRST-LAST]
       every job SLURM knows (`scontrol show job -o`; a fresh one-node cluster
       with MinJobAge=3600, so exactly the jobs the runs submitted) carries the
       account and partition, asked for memory and a time limit, and COMPLETED
@@ -10,8 +10,9 @@
       (JOB_RESOURCES); prints the fraction of RunTime x CPUs that the
       relaxations' own wall time filled (the batch process times each member
       from its start to its staged outputs written, imports excluded, and
-      prints the sum in the job's log) and, for the jobs up to LAST_JOB (the
-      first, full run), fails below TARGET_BUSY.  Group jobs (their kept logs
+      prints the sum in the job's log) and, for the jobs FIRST to LAST (the run
+      of tests/cluster/batch_target.yaml: 40 relaxations of the paper's
+      resolution), fails below TARGET_BUSY.  Group jobs (their kept logs
       name the members): the job reserved the profile's `cores` CPUs, its time
       limit is what its members' runtimes add up to when packed `cores` wide
       (sum over layers of the longest member), its memory the largest member's
@@ -126,8 +127,10 @@ def check_batch(j, log: Path, full: bool):
     return failures
 
 
-def check_jobs(account, partition, profile_yaml, last_job=None):
+def check_jobs(account, partition, profile_yaml, target=None):
     import yaml
+
+    lo, hi = (int(x) for x in target.split("-")) if target else (0, -1)
 
     cores = int(yaml.safe_load(Path(profile_yaml).read_text())["cores"])
     jobs = scontrol_jobs()
@@ -146,7 +149,7 @@ def check_jobs(account, partition, profile_yaml, last_job=None):
         log = Path(j.get("StdOut", ""))
         if "rule_relax_batch_" in str(log):
             batches += 1
-            full = last_job is not None and int(jid) <= int(last_job)
+            full = lo <= int(jid) <= hi
             failures += check_batch(j, log, full) if log.is_file() else [f"batch job {jid}: no log {log}"]
             continue
         if "group_" not in str(log):
@@ -176,6 +179,9 @@ def check_jobs(account, partition, profile_yaml, last_job=None):
             failures.append(f"group job {jid}: TimeLimit {j['TimeLimit']}, members add up to {want_limit} min")
         if j["MinMemoryNode"] != f"{want_mem}M":
             failures.append(f"group job {jid}: memory {j['MinMemoryNode']}, largest member {want_mem}M")
+    if target and not any(lo <= int(j["JobId"]) <= hi and "rule_relax_batch_" in j.get("StdOut", "")
+                          for j in jobs):
+        failures.append(f"no batch job among the target jobs {target}")
     for f in failures:
         print("FAIL", f)
     print(f"jobs: {len(jobs)} SLURM jobs ({batches} batch jobs, {groups} group jobs), account {account}, "

@@ -192,8 +192,7 @@ def run_batch(argv):
     (:func:`umbrella.jobs.relax_job`, its own log), its outputs staged under one tag.
 
     A member whose outputs exist and whose row is current (:func:`umbrella.jobs.row_is_current`:
-    this config, code and mesh) is kept, not recomputed (its files are touched, so they are newer
-    than the inputs that made Snakemake run the batch); the rules flag the outputs ``update`` so
+    this config, code and mesh) is kept, not recomputed; the rules flag the outputs ``update`` so
     Snakemake leaves them in place.  Only when every member succeeded are the staged outputs
     renamed into place (rows last): a batch that fails -- a member raises, the process is killed --
     writes no row.  The batch log has one line per member with its own wall time, and the sum."""
@@ -217,9 +216,7 @@ def run_batch(argv):
         try:
             for i, job in enumerate(jobs, 1):
                 t0 = time.perf_counter()
-                if row_is_current(job):
-                    for p in job.outputs().values():
-                        os.utime(p)
+                if row_is_current(job):  # (Snakemake touches it with the batch's other outputs)
                     blog(f"member {i}/{n} {job.row}: kept (its outputs exist; row of this config, "
                          "code and mesh)")
                     continue
