@@ -134,7 +134,7 @@ def test_failing_member_fails_the_batch_and_leaves_no_row(tmp_path, cfgfile):
     # before it have relaxed and staged their outputs when it raises
     last = dict(scene="baseline", cut="linear", angle="60", mesh="0", lambda0="0.85", lambdaR="0.95", p="2")
     (work / paths.run_log_file(last)).mkdir(parents=True)
-    p = _snakemake(work, cfgfile, "--config", f"relax_batch={N_RUNS}", check=False)
+    p = _snakemake(work, cfgfile, "--config", f"relax_batch={N_RUNS}", "--printshellcmds", check=False)
     out = p.stdout + p.stderr
     assert p.returncode != 0
     assert f"batch member {paths.run_file(last, 'row')} failed" in out, out[-3000:]
@@ -143,6 +143,13 @@ def test_failing_member_fails_the_batch_and_leaves_no_row(tmp_path, cfgfile):
     # the three relaxed before it (their logs say so), yet wrote nothing
     log = (work / "results/logs/batches/relax_batch_0.log").read_text()
     assert len(re.findall(r": relaxed in ", log)) == N_RUNS - 1, log
+    # the batch itself wrote nothing (not only Snakemake's clean-up of a failed job): its
+    # command again, outside Snakemake
+    cmd = re.search(r"(\S+ -m umbrella\.relax_cli --batch .*)$", out, re.M).group(1)
+    q = subprocess.run(cmd, shell=True, cwd=work, capture_output=True, text=True, timeout=300)
+    assert q.returncode == 1 and f"batch member {paths.run_file(last, 'row')} failed" in q.stderr, q.stderr
+    assert not _files(work, "*.row.parquet") and not _files(work, "*.positions.parquet")
+    assert not [f for f in work.rglob("*.tmp")]
 
 
 def _dry_run(*extra):
