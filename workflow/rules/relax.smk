@@ -18,17 +18,15 @@ rule relax:
         PATHS.run_benchmark()
     conda:
         "../envs/umbrella.yaml"
-    # one BLAS thread; the paper study's 418 relaxations (2,000 points/surface)
-    # took <= 46 s and <= 281 MB RSS on a loaded 2-core machine
-    # (results/benchmarks/jobs/runs/**.tsv); a retry doubles both
+    # one BLAS thread; what a relaxation takes: docs/performance.md (What the rules reserve)
     threads: 1
     resources:
         # plain values (umbrella.pipeline.rulefuncs.JOB_RESOURCES); a retry doubles them
         # through profiles/slurm's set-resources
         **JOB_RESOURCES["relax"],
         # Snakemake's defaults, as plain values: its default disk and tmpdir are
-        # expressions (input.size_mb, system_tmpdir) evaluated per job, 40 % of a
-        # 4,000-job dry run
+        # expressions (input.size_mb, system_tmpdir) evaluated per job, most of a large
+        # dry run (docs/performance.md, Dry run of a large sweep)
         disk_mb=1000,
         tmpdir=SYSTEM_TMPDIR,
     params:

@@ -3,8 +3,7 @@ Snakemake's own process collects its garbage (:func:`lighter_gc`).
 
 For every job, Snakemake asks ``inspect.signature`` which arguments a params
 or resources function takes (it passes only those), and it does so again on
-each call: for a 4,000-relaxation dry run that was ~15,000 signatures of our
-functions.  :func:`fixed_signature` computes a function's signature once and
+each call: for a large dry run, several per job of our functions.  :func:`fixed_signature` computes a function's signature once and
 stores it as ``__signature__``, which ``inspect.signature`` returns as it is
 (Python's documented override), so the function is called with the same
 arguments as before.  This module imports only the standard library.
@@ -24,8 +23,7 @@ def fixed_signature(func):
 
 # Memory (MB) and runtime (minutes) of one relaxation job at its first attempt: the
 # one place for these numbers.  The rules declare them as plain values (a function
-# of ``attempt`` would cost Snakemake ~8 % of a large dry run in resource
-# evaluation); where jobs are retried (profiles/slurm, ``retries: 1``) its
+# of ``attempt`` costs Snakemake a resource evaluation per job: docs/performance.md); where jobs are retried (profiles/slurm, ``retries: 1``) its
 # ``set-resources`` ask for ``base * attempt``, and tests/cluster/test_profiles.py
 # checks those against this table.
 JOB_RESOURCES = {
@@ -38,8 +36,8 @@ def lighter_gc(full_every=100):
     """Fewer full garbage collections in Snakemake's own process, from the end of the Snakefile.
 
     Snakemake keeps one object graph per job; each full collection walks all of them (and all
-    modules and config read while parsing): 9 full collections took 1.2-1.3 s of a
-    4,000-relaxation dry run of ~7 s (docs/performance.md, *Dry run of a large sweep*).  The
+    modules and config read while parsing), a sixth of a large dry run (docs/performance.md,
+    *Dry run of a large sweep*, has the measurement).  The
     objects alive when the Snakefile is parsed live as long as the process, so they are frozen
     (never walked again), and a full collection comes after ``full_every`` (Python: 10)
     collections of the middle generation; the young ones run as before, so reference cycles
