@@ -127,7 +127,8 @@ figures:
   example: [0.825, 0.975, 1.0]                          # Fig. 2b: lambda0, lambdaR, p
 
 # `snakemake --cores 2 benchmarks` (not part of `all`): what accuracy costs.  Its problems,
-# study sizes, caps and targets have their defaults in one place, the schema (workflow/schemas/config.schema.yaml, section benchmarks)
-# (workflow/umbrella/bench/report.py); a `benchmarks:` section here overrides them key by key, e.g.
+# study sizes, caps and targets have their defaults in one place, the schema
+# (workflow/schemas/config.schema.yaml, section benchmarks); a `benchmarks:` section here
+# overrides them key by key, e.g.
 #   benchmarks:
 #     scaling: {points_per_surface: [1000, 2000, 4000]}
