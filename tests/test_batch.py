@@ -145,7 +145,7 @@ def test_failing_member_fails_the_batch_and_leaves_no_row(tmp_path, cfgfile):
     assert len(re.findall(r": relaxed in ", log)) == N_RUNS - 1, log
     # the batch itself wrote nothing (not only Snakemake's clean-up of a failed job): its
     # command again, outside Snakemake
-    cmd = re.search(r"(\S+ -m umbrella\.relax_cli --batch .*)$", out, re.M).group(1)
+    cmd = re.search(r"(\S+ -m umbrella\.pipeline\.relax_cli --batch .*)$", out, re.M).group(1)
     q = subprocess.run(cmd, shell=True, cwd=work, capture_output=True, text=True, timeout=300)
     assert q.returncode == 1 and f"batch member {paths.run_file(last, 'row')} failed" in q.stderr, q.stderr
     assert not _files(work, "*.row.parquet") and not _files(work, "*.positions.parquet")
