@@ -56,7 +56,7 @@ import scipy.sparse as sp
 from .metrics import SURFACES
 
 _APEX_TOL = 1e-9  # apex: projected radius below this fraction of R (the cut's axis)
-CCD_TOLERANCE = 1e-6       # Tight-Inclusion CCD: tolerance on the time of impact
+CCD_TOLERANCE = 1e-4       # Tight-Inclusion CCD: tolerance of the (conservative) time of impact
 CCD_MAX_ITERATIONS = 10_000  # and its iteration cap (conservative when hit)
 
 
@@ -313,6 +313,15 @@ class BarrierContact:
         Hc = self.potential.hessian(c, self.mesh, V, how).tocoo()
         dof = (3 * self.verts[:, None] + np.arange(3)[None]).ravel()
         return sp.csr_matrix((Hc.data, (dof[Hc.row], dof[Hc.col])), shape=(N3, N3))
+
+    def pair_graph(self):
+        """Every pair of points the barrier's Hessian may ever couple: all points of the kept
+        walls with each other (n x n boolean CSR, a clique of ``len(verts)`` points).  The Newton
+        solver's first re-analysis reserves it, so the Cholesky's pattern stays fixed as pairs
+        come and go (:class:`umbrella.linalg.ShiftedFactoriser`)."""
+        v = self.verts
+        r, c = np.repeat(v, len(v)), np.tile(v, len(v))
+        return sp.csr_matrix((np.ones(len(r), bool), (r, c)), shape=(self.n, self.n))
 
     # -- continuous collision detection ------------------------------------------
     def max_step(self, x, d):

@@ -180,13 +180,21 @@ class ShiftedFactoriser:
     Cholesky; kept for comparison in the benchmarks.
     Calling it on the shifted free-DOF matrix returns ``(solve,
     positive_definite)`` with ``solve(rhs (n,3)) -> (n,3)`` or ``None``.
+    ``reserve``: a callable giving a boolean point graph (free-DOF points x
+    points) that a *re*-analysis -- a matrix whose pattern left the analysed
+    one -- adds to the new pattern, so that later patterns stay inside it (a
+    barrier contact's pairs, which come and go between the walls' points:
+    one re-analysis when the first pairs appear instead of one at every new
+    pair).  The first analysis never uses it: a model whose pattern never
+    changes factorises exactly as without it.
     """
 
-    def __init__(self, method="cholesky", timer=NO_TIMER):
+    def __init__(self, method="cholesky", timer=NO_TIMER, reserve=None):
         if method not in LINEAR_SOLVERS:
             raise ValueError(f"unknown linear_solver {method!r}; accepted: {', '.join(LINEAR_SOLVERS)}")
         self.method = method
         self.timer = timer
+        self.reserve = reserve
         self.analysis = None
         self.n_analyses = 0
         self.last = None  # free-DOF preconditioner of the last factorisation if it was positive definite (Cholesky: single precision)
@@ -214,6 +222,10 @@ class ShiftedFactoriser:
                 F = self.analysis.factor(A)
         except ValueError:  # first call, or a pattern outside the analysed one
             graph = node_graph(A)
+            if self.analysis is not None and self.reserve is not None:
+                graph = (graph + self.reserve()).tocsr()   # the pairs to come stay inside
+                graph.setdiag(False)
+                graph.eliminate_zeros()
             with timer.phase("analysis"):
                 self.analysis = analysis_for(graph)
             self.n_analyses += 1

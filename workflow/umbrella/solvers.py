@@ -424,6 +424,26 @@ def _newton_message(s, msg):
     return msg
 
 
+def _reserved_graph(model, free):
+    """The point graph a re-analysis reserves (:class:`umbrella.linalg.ShiftedFactoriser`):
+    every pair of points a term's Hessian may couple later (a barrier contact's
+    ``pair_graph``), on the free points; None when no term has one."""
+    graphs = [t.pair_graph for t in getattr(model, "terms", ()) if hasattr(t, "pair_graph")]
+    if not graphs:
+        return None
+
+    def reserve():
+        G = graphs[0]()
+        for g in graphs[1:]:
+            G = G + g()
+        if free is not None:
+            pts = free[::3]
+            G = G[pts][:, pts]
+        return G.tocsr()
+
+    return reserve
+
+
 def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shrink=0.25,
                  h_max=1e12, rigid_shift=1e-9, max_rel_step=None, path_rtol=None, cg_cond=1e3,
                  linear_solver="cholesky", reuse_factor=True, reuse_maxiter=8, log=None, callback=None,
@@ -491,8 +511,8 @@ def relax_newton(model, x0, force_tol=1e-6, max_iter=500, h0=1.0, grow=8.0, shri
                        reuse_factor=reuse_factor, reuse_maxiter=reuse_maxiter)
     # large problems: freed memory stays in the process (compiled.heap_kept)
     with heap_kept(x.size):
-        factorise = ShiftedFactoriser(linear_solver, timer)
         free = free_index(len(x), getattr(model, "pinned", None))
+        factorise = ShiftedFactoriser(linear_solver, timer, reserve=_reserved_graph(model, free))
         with timer.phase("energy"):
             E = model.energy(x)
         if not np.isfinite(E):
