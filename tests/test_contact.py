@@ -373,3 +373,55 @@ def test_overdamped_steps_are_capped_too():
                     and exact_toi(xa, xb, np.flatnonzero(~up), walls.tri[walls.tside > 0]) == np.inf
                     for xa, xb in zip(seen[:-1], seen[1:]) if np.all(np.isfinite(xb)))
         assert apart == expect_apart
+
+
+# ----------------------------------------------------------------------------- fixed pattern
+
+def test_reanalysis_reserves_the_pattern_to_come():
+    """ShiftedFactoriser(reserve=...): the first analysis is of the matrix alone; a matrix whose
+    pattern leaves it is re-analysed with the reserved point graph added, so a later matrix inside
+    that graph needs no third analysis (without the reserve it does), and every solve is exact."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from umbrella.linalg import ShiftedFactoriser
+
+    n = 400
+    rng = np.random.default_rng(0)
+
+    def spd(pairs):   # path graph of n points + the point pairs given, 3x3 blocks, diagonally dominant
+        G = sp.lil_matrix((n, n))   # (long enough for a sparse analysis: each pair is outside the last)
+        for i, j in [(i, i + 1) for i in range(n - 1)] + pairs:
+            G[i, j] = G[j, i] = 1
+        B = sp.kron(G, np.ones((3, 3))).tocoo()
+        A = sp.csr_matrix((rng.uniform(-0.1, 0.1, B.nnz), (B.row, B.col)), shape=(3 * n, 3 * n))
+        A = A + A.T
+        return (A + sp.diags(np.abs(A).sum(axis=1).A1 + 1.0)).tocsr()
+
+    clique = [0, 100, 200, 300]
+    reserve = sp.csr_matrix((np.ones(16, bool), (np.repeat(clique, 4), np.tile(clique, 4))), shape=(n, n))
+    mats = [spd([]), spd([(0, 200)]), spd([(100, 300), (0, 300), (100, 200)])]
+    for res, analyses in ((lambda: reserve, [1, 2, 2]), (None, [1, 2, 3])):
+        fz = ShiftedFactoriser(reserve=res)
+        for A, k in zip(mats, analyses):
+            solve, pd = fz(A, None, n)
+            b = rng.normal(size=(n, 3))
+            assert pd and fz.n_analyses == k
+            assert np.allclose(solve(b).ravel(), spla.spsolve(A.tocsc(), b.ravel()), rtol=1e-10, atol=1e-12)
+
+
+def test_contact_solve_analyses_once_more_than_the_baseline(exact_mesh):
+    """An over-closing contact solve: pairs come and go at many steps, yet the Cholesky is
+    analysed at most twice (the springs' pattern, then once with every wall pair reserved)."""
+    from umbrella.bench_timing import PhaseTimer
+
+    over = dict(lambda0=0.8, lambdaR=0.975, p=1.0)
+    model = build_model(exact_mesh, _scene(0.0625), strain_field({}, **over), exact_mesh["meta"]["R"])
+    timer = PhaseTimer()
+    seen = []
+    term = model.terms[1]
+    res = relax_newton(model, positions(exact_mesh), force_tol=1e-6, timer=timer,
+                       callback=lambda it, x: seen.append(len(term._collisions(x)[1])))
+    assert res.success, res.message
+    assert len(set(seen) - {0}) > 2          # the collision set changed several times
+    assert timer.n["analysis"] <= 2, timer.n
