@@ -221,11 +221,15 @@ def contact_study(mesh, point, distances, stiffness, relax_cfg, metrics_cfg, log
     0 where the faces crossed), ``contact_points`` (face points within the range), the message.
     """
     from .contact import Walls, contact_state
-    from .run import build_model, relax_run, strain_field
+    from .run import build_model, positions, relax_run, strain_field
 
     key = dict(cut=point["cut"], angle=float(point["angle"]),
                **{k: float(point[k]) for k in ("lambda0", "lambdaR", "p")})
     walls = Walls.of(mesh)
+    # warm-up, untimed: the first solve of a process loads the compiled kernels (meshes of
+    # >= 60,000 unknowns, umbrella.compiled), which would otherwise be charged to the baseline
+    warm = build_model(mesh, {}, strain_field({}, key["lambda0"], key["lambdaR"], key["p"]), mesh["meta"]["R"])
+    relax_newton(warm, positions(mesh), max_iter=4)
     rows = []
     for dist in [None, *distances]:
         scene = {} if dist is None else {"effects": ["contact"],

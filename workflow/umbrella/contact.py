@@ -58,6 +58,7 @@ from .metrics import SURFACES
 _APEX_TOL = 1e-9  # apex: projected radius below this fraction of R (the cut's axis)
 CCD_TOLERANCE = 1e-4       # Tight-Inclusion CCD: tolerance of the (conservative) time of impact
 CCD_MAX_ITERATIONS = 10_000  # and its iteration cap (conservative when hit)
+RESERVE_WIDTH = 3.0        # BarrierContact.pair_graph: pairs within this many spring lengths in (r, z)
 
 
 def _zip_strip(a, b, xa, xb):
@@ -225,6 +226,7 @@ class BarrierContact:
                 break
             keep &= ~np.isin(walls.tri, list(near)).any(axis=1)
         self.removed = int((~keep).sum())   # wall triangles left out near the apex
+        self._rz = np.stack([np.hypot(V0[self.verts, 0], V0[self.verts, 1]), V0[self.verts, 2]], axis=1)
         self.potential = ipctk.BarrierPotential(self.dhat, self.kappa / self.ell ** 2)
         self._cache = []
         if self.n_pairs and ipctk.has_intersections(self.mesh, self._V(V0)):
@@ -314,14 +316,22 @@ class BarrierContact:
         dof = (3 * self.verts[:, None] + np.arange(3)[None]).ravel()
         return sp.csr_matrix((Hc.data, (dof[Hc.row], dof[Hc.col])), shape=(N3, N3))
 
-    def pair_graph(self):
-        """Every pair of points the barrier's Hessian may ever couple: all points of the kept
-        walls with each other (n x n boolean CSR, a clique of ``len(verts)`` points).  The Newton
-        solver's first re-analysis reserves it, so the Cholesky's pattern stays fixed as pairs
-        come and go (:class:`umbrella.linalg.ShiftedFactoriser`)."""
+    def pair_graph(self, width=None):
+        """The pairs of points the barrier's Hessian is expected to couple (n x n boolean CSR):
+        every two points of the kept walls whose initial meridional positions ``(r, z)`` lie
+        within ``width`` mean spring lengths (default :data:`RESERVE_WIDTH`) of each other --
+        the two faces of a cut close by turning about the axis, so a point meets the opposite
+        wall near its own ``(r, z)``; ``width=inf``: all of them.  The Newton solver's
+        re-analysis reserves it, so the Cholesky's pattern stays fixed as pairs come and go
+        (:class:`umbrella.linalg.ShiftedFactoriser`; a pair outside it costs one more analysis,
+        not a wrong answer)."""
+        w = (RESERVE_WIDTH if width is None else width) * self.ell
         v = self.verts
-        r, c = np.repeat(v, len(v)), np.tile(v, len(v))
-        return sp.csr_matrix((np.ones(len(r), bool), (r, c)), shape=(self.n, self.n))
+        i, j = np.triu_indices(len(v))
+        near = np.hypot(*(self._rz[i] - self._rz[j]).T) <= w
+        r, c = v[i[near]], v[j[near]]
+        G = sp.csr_matrix((np.ones(len(r), bool), (r, c)), shape=(self.n, self.n))
+        return (G + G.T).tocsr()
 
     # -- continuous collision detection ------------------------------------------
     def max_step(self, x, d):
