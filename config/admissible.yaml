@@ -32,7 +32,7 @@ metrics:
 
 scenes:
   baseline: {}
-  contact:                      # barrier contact within ~0.014 of its range -> 0 limit at 2,000
+  contact:                      # barrier contact within 0.02 of its range -> 0 limit at 2,000
     effects: [contact]          # points (docs/benchmarks.md, Contact convergence)
     contact: {method: barrier, distance: 0.03125, stiffness: 1.0}
 

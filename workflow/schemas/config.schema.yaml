@@ -193,8 +193,8 @@ properties:
                 contact range as a fraction of the mean spring length l: barrier -- the
                 activation distance dhat (pairs closer than dhat l repel; the faces stop
                 between 0 and dhat l apart, and the answer tends to hard contact as it is
-                halved; the default 0.03125 is within 0.014 of the limit at 2,000 points for the
-                paper's example, docs/benchmarks.md *Contact convergence*); penalty -- its range
+                halved; the default 0.03125 is within 0.02 of the limit at 2,000 points at every
+                point of the contact study, docs/benchmarks.md *Contact convergence*); penalty -- its range
                 delta (the faces stop about this far apart)
               type: number
               exclusiveMinimum: 0
@@ -508,7 +508,7 @@ properties:
             type: array
             minItems: 2
             items: {type: number, exclusiveMinimum: 0, maximum: 2}
-            default: [0.25, 0.125, 0.0625, 0.03125]
+            default: [0.25, 0.125, 0.0625, 0.03125, 0.015625]
             description: contact ranges dhat in mean spring lengths (the limit is extrapolated from the two smallest)
           stiffness: {type: number, exclusiveMinimum: 0, default: 1.0, description: barrier kappa of every run}
           points:
