@@ -430,6 +430,26 @@ def _newton_message(s, msg):
     return msg
 
 
+def _reserved_graph(model, free):
+    """The point graph a re-analysis reserves (:class:`umbrella.solve.linalg.ShiftedFactoriser`):
+    every pair of points a term's Hessian may couple later (a barrier contact's
+    ``pair_graph``), on the free points; None when no term has one."""
+    graphs = [t.pair_graph for t in getattr(model, "terms", ()) if hasattr(t, "pair_graph")]
+    if not graphs:
+        return None
+
+    def reserve():
+        G = graphs[0]()
+        for g in graphs[1:]:
+            G = G + g()
+        if free is not None:
+            pts = free[::3]
+            G = G[pts][:, pts]
+        return G.tocsr()
+
+    return reserve
+
+
 @takes(NEWTON)
 def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, **options):
     """Implicit gradient flow with growing step, ending as Newton's method.
@@ -497,8 +517,8 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, **option
                        path_tol=path_tol)
     # large problems: freed memory stays in the process (compiled.heap_kept)
     with heap_kept(x.size):
-        factorise = ShiftedFactoriser(linear_solver, timer)
         free = free_index(len(x), getattr(model, "pinned", None))
+        factorise = ShiftedFactoriser(linear_solver, timer, reserve=_reserved_graph(model, free))
         with timer.phase("energy"):
             E = model.energy(x)
         if not np.isfinite(E):
