@@ -559,16 +559,17 @@ def test_yaml_is_read_with_safe_load_only():
 
 def test_no_shell_rules():
     """No config value can reach a shell: the only shell: rules run the relaxation command
-    (common.smk's RELAX_CMD / RELAX_TRAJECTORY_CMD), whose every interpolation is quoted
-    with Snakemake's ``:q`` (shlex.quote); no rule calls shell()."""
+    (common.smk's RELAX_CMD / RELAX_TRAJECTORY_CMD / RELAX_BATCH_CMD), whose every
+    interpolation is quoted with Snakemake's ``:q`` (shlex.quote); no rule calls shell()."""
     for p in SMK_FILES:
         code = _code(p)
         for m in re.finditer(r"^\s*shell\s*:\s*\n\s*(\S+)", code, re.M):
-            assert m.group(1) in ("RELAX_CMD", "RELAX_TRAJECTORY_CMD"), f"{p.name} runs shell: {m.group(1)}"
+            assert m.group(1) in ("RELAX_CMD", "RELAX_TRAJECTORY_CMD", "RELAX_BATCH_CMD"), \
+                f"{p.name} runs shell: {m.group(1)}"
         assert "shell(" not in code, f"{p.name} calls shell()"
     common = _code(ROOT / "workflow" / "rules" / "common.smk")
-    cmds = re.findall(r'^RELAX(?:_TRAJECTORY)?_CMD = f"(.*)"$', common, re.M)
-    assert len(cmds) == 2, cmds
+    cmds = re.findall(r'^RELAX(?:_TRAJECTORY|_BATCH)?_CMD = \(?\s*f"(.*)"$', common, re.M)
+    assert len(cmds) == 3, cmds
     for cmd in cmds:
         fields = re.findall(r"\{\{([^{}]*)\}\}", cmd)  # {{...}}: Snakemake's placeholders in the f-string
         assert fields and all(f.endswith(":q") for f in fields), f"unquoted placeholder in {cmd!r}"

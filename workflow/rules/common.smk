@@ -67,9 +67,7 @@ RELAX_CMD = f"{PYTHON} -m umbrella.pipeline.relax_cli {{params.job:q}} {{output.
 # relax_trajectory: the same command, also writing the relaxation path
 RELAX_TRAJECTORY_CMD = f"{RELAX_CMD} {{output.frames:q}}"
 # a batch of runs in one process (config relax_batch; umbrella.pipeline.relax_cli.run_batch)
-RELAX_BATCH_CMD = (
-    f"{PYTHON} -m umbrella.pipeline.relax_cli --batch {{log:q}} {{params.job:q}} {{params.rows}}"
-)
+RELAX_BATCH_CMD = f"{PYTHON} -m umbrella.pipeline.relax_cli --batch {{log:q}} {{params.job:q}} {{params.rows:q}}"
 SYSTEM_TMPDIR = tempfile.gettempdir()
 _RELAX_WORKERS = []
 RELAX_RULES = ("relax", "relax_trajectory")  # the rules that run RELAX_CMD
@@ -193,7 +191,7 @@ def relax_batch_rules():
                 ),
                 params=dict(
                     job=json.dumps(params, sort_keys=True),
-                    rows=" ".join(shlex.quote(f) for f in rows),
+                    rows=list(rows),
                 ),
             )
         )
