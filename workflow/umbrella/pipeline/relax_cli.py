@@ -69,6 +69,7 @@ max_rss are the command's own; its wall time ``s`` is the job's).
 from __future__ import annotations
 
 import json
+import gc
 import os
 import socket
 import struct
@@ -783,6 +784,9 @@ def _serve(directory, parent_pid):
                         conn.close()
                         continue
                     _prime(req, fds[3])
+                    # what the worker holds now lives as long as it does: frozen, a collection
+                    # in the forked job neither walks it nor writes to its pages (copy-on-write)
+                    gc.freeze()
                     pid = os.fork()
                     if pid == 0:
                         _child(req, fds, [listener.fileno(), conn.fileno(), sel.fileno(),
