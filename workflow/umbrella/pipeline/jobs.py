@@ -48,11 +48,9 @@ def open_log(path, echo=False):
 mesh_prefix = mesh_prefix_of
 
 
-def relax_job(job, log, cache=None):
+def relax_job(job, log):
     """Relax the run ``job`` names (a :class:`umbrella.pipeline.jobspec.RelaxJob`, or a ``snakemake``-like
-    object it is made of); write its row and final positions (and path, with ``job.frames``).
-    ``cache``: the process's :class:`umbrella.solve.structure_cache.StructureCache` (a warm
-    worker's or a batch's), or None."""
+    object it is made of); write its row and final positions (and path, with ``job.frames``)."""
     import pandas as pd
 
     from umbrella.pipeline.jobspec import RelaxJob
@@ -63,7 +61,7 @@ def relax_job(job, log, cache=None):
     if not isinstance(job, RelaxJob):
         job = RelaxJob.of(job)
     wc = job.key
-    mesh = load_mesh_kept(mesh_prefix(job.points), cache)  # the warm worker's copy, when it has one
+    mesh = load_mesh_kept(mesh_prefix(job.points))  # the warm worker's copy, when it has one
     key = dict(scene=wc["scene"], cut=wc["cut"], angle=float(wc["angle"]), mesh=int(wc["mesh"]),
                lambda0=float(wc["lambda0"]), lambdaR=float(wc["lambdaR"]), p=float(wc["p"]))
     if mesh["meta"].get("cut") not in (None, wc["cut"]):
@@ -79,7 +77,7 @@ def relax_job(job, log, cache=None):
 
         recorder = FrameRecorder()
     row, res = relax_run(mesh, job.scene, key, relax_cfg, job.metrics, log=log,
-                         callback=recorder, cache=cache)
+                         callback=recorder)
     row.update(key)
     row["config_hash"] = job.config_hash
     row["code_hash"] = code_hash()  # of the code this process imported

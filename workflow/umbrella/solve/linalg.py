@@ -189,12 +189,11 @@ class ShiftedFactoriser:
     changes factorises exactly as without it.
     """
 
-    def __init__(self, method="cholesky", timer=NO_TIMER, reserve=None, cache=None):
+    def __init__(self, method="cholesky", timer=NO_TIMER, reserve=None):
         if method not in LINEAR_SOLVERS:
             raise ValueError(f"unknown linear_solver {method!r}; accepted: {', '.join(LINEAR_SOLVERS)}")
         self.method = method
         self.timer = timer
-        self.cache = cache  # where analyses are kept across runs (structure_cache), or None
         self.reserve = reserve
         self.analysis = None
         self.n_analyses = 0
@@ -228,7 +227,7 @@ class ShiftedFactoriser:
                 graph.setdiag(False)
                 graph.eliminate_zeros()
             with timer.phase("analysis"):
-                self.analysis = analysis_for(graph, cache=self.cache)
+                self.analysis = analysis_for(graph)
             self.n_analyses += 1
             with timer.phase("factorisation"):
                 F = self.analysis.factor(A)

@@ -45,9 +45,8 @@ def strain_field(scene, lambda0, lambdaR, p):
                               scene.get("lambda_thetatheta", 1.0), scene.get("lambda_zz", 1.0))
 
 
-def spring_term(mesh, field, R, stiffness=None, cache=None):
-    """Springs of the mesh with rest lengths from the pre-strain field (their Hessian
-    pattern kept in ``cache``, a :class:`umbrella.solve.structure_cache.StructureCache`)."""
+def spring_term(mesh, field, R, stiffness=None):
+    """Springs of the mesh with rest lengths from the pre-strain field."""
     x0 = positions(mesh)
     sp = mesh["springs"]
     i = np.asarray(sp["i"], dtype=np.int64)
@@ -61,12 +60,12 @@ def spring_term(mesh, field, R, stiffness=None, cache=None):
     for name in KINDS:
         k[kind == name] = float(stiffness.get(name, 1.0))
     L = rest_lengths(x0, i, j, field, R)
-    return Springs.create(i, j, L, k, len(x0), cache=cache)
+    return Springs.create(i, j, L, k, len(x0))
 
 
-def build_model(mesh, scene, field, R, cache=None):
-    """Model with exactly the scene's active terms (``cache``: :func:`spring_term`)."""
-    terms = [spring_term(mesh, field, R, scene.get("stiffness"), cache)]
+def build_model(mesh, scene, field, R):
+    """Model with exactly the scene's active terms."""
+    terms = [spring_term(mesh, field, R, scene.get("stiffness"))]
     effects = scene.get("effects", [])
     pinned = None
     if "contact" in effects or "pin" in effects:
@@ -79,12 +78,11 @@ def build_model(mesh, scene, field, R, cache=None):
     return Model(terms=terms, n=len(mesh["points"]), pinned=pinned)
 
 
-def prime_structure(mesh, scene, cache):
+def prime_structure(mesh, scene):
     """Build what every run of ``mesh`` in ``scene`` computes from the mesh alone -- the
     Hessian pattern of its terms and the Cholesky analysis of its free-DOF matrix, with
-    the analysis' assembly map -- into ``cache`` (a
-    :class:`umbrella.solve.structure_cache.StructureCache`; the warm worker calls this
-    before it forks a job; a no-op without a cache).
+    the analysis' assembly map -- so that :mod:`umbrella.solve.structure_cache` holds them
+    (the warm worker calls this before it forks a job; a no-op while the cache is off).
 
     The strain only sets rest lengths, not the pattern, so any strain will do; a
     run whose pattern turns out different (contact pairs that moved) builds its own.
@@ -93,17 +91,18 @@ def prime_structure(mesh, scene, cache):
     from umbrella.solve.cholesky import analysis_for, node_graph
     from umbrella.solve.linalg import free_index, shifted_free
 
-    if cache is None or len(mesh["points"]) > structure_cache.MAX_POINTS:
+    if not structure_cache.enabled() or len(mesh["points"]) > structure_cache.MAX_POINTS:
         return
 
     def build():
-        model = build_model(mesh, scene, strain_field(scene, 1.0, 1.0, 1.0), widest_radius(mesh), cache)
+        model = build_model(mesh, scene, strain_field(scene, 1.0, 1.0, 1.0), widest_radius(mesh))
         x0 = positions(mesh)
         A = shifted_free(model.hessian(x0), 1.0, free_index(len(x0), model.pinned))
-        return analysis_for(node_graph(A), cache=cache).covers(A)
+        return analysis_for(node_graph(A)).covers(A)
 
     # once per (mesh, scene): the scene's effects, pins and contact settings shape the pattern
-    cache.get_or_build(lambda: ("primed", mesh_hash(mesh), json.dumps(scene, sort_keys=True, default=str)), build)
+    structure_cache.get_or_build(
+        lambda: ("primed", mesh_hash(mesh), json.dumps(scene, sort_keys=True, default=str)), build)
 
 
 def contact_of(model):
@@ -123,20 +122,18 @@ def gap_of(mesh, scene, model, x, R):
     return profile, gap_metrics(profile, state)
 
 
-def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None, cache=None):
+def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None):
     """Relax one (mesh, scene, lambda0, lambdaR, p) point.
 
     Returns ``(row, result)``: ``row`` holds every column of
     :data:`umbrella.study.tables.RUN_COLUMNS` except provenance and identity keys
     that the caller adds; ``result`` is the :class:`RelaxResult`.
     A run whose solver did not converge still gets its metrics (of the last
-    state) but ``converged=False`` and the solver's message.  ``cache``: where what the
-    run computes from its mesh alone is kept (a
-    :class:`umbrella.solve.structure_cache.StructureCache`, or None).
+    state) but ``converged=False`` and the solver's message.
     """
     R = widest_radius(mesh)
     field = strain_field(scene, key["lambda0"], key["lambdaR"], key["p"])
-    model = build_model(mesh, scene, field, R, cache)
+    model = build_model(mesh, scene, field, R)
     x0 = positions(mesh)
     E0 = model.energy(x0)
     opts = dict(relax_cfg)
@@ -146,7 +143,7 @@ def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None,
 
         opts = trajectory_options(opts, solver, scene.get("trajectory", {}))
     cpu0 = time.process_time()
-    res = relax(model, x0, solver=solver, log=log, callback=callback, cache=cache, **opts)
+    res = relax(model, x0, solver=solver, log=log, callback=callback, **opts)
     if log is not None:  # what the job costs outside its solve (umbrella.bench.overhead reads it)
         log(f"solver CPU {time.process_time() - cpu0:.3f} s")
     meta = mesh["meta"]
