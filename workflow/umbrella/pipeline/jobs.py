@@ -111,17 +111,13 @@ def row_is_current(job):
     member instead of relaxing it again (:func:`umbrella.pipeline.relax_cli.run_batch`)."""
     import os
 
-    from umbrella.study.meshio import HASH_KEY, read_table
-    from umbrella.study.tables import RUN_KEY, arrow_schema, check_row, row_key
+    from umbrella.study.meshio import HASH_KEY
+    from umbrella.study.tables import RUN_KEY, arrow_schema, row_key
 
     if not all(os.path.isfile(p) for p in job.outputs().values()):
         return False
     try:
-        t = read_table(job.row)
-        if t.schema.names != arrow_schema().names or t.num_rows != 1:
-            return False
-        row = t.to_pylist()[0]
-        check_row(row, job.row)
+        _, row = _read_run_row(job.row, arrow_schema())
         stored = _stored_hash(job.points, HASH_KEY)
     except Exception:  # noqa: BLE001 - an unreadable or foreign row is not current: relax again
         return False
@@ -184,23 +180,13 @@ def gather_rows(paths, out_path, expect=None):
     import pyarrow as pa
 
     from umbrella.study.config import mesh_stem, parse_run_path
-    from umbrella.study.meshio import HASH_KEY, atomic_write_parquet, read_table
-    from umbrella.study.tables import RUN_KEY, arrow_schema, check_row, row_key
+    from umbrella.study.meshio import HASH_KEY, atomic_write_parquet
+    from umbrella.study.tables import RUN_KEY, arrow_schema, row_key
 
     want = arrow_schema()
     tables, seen, stale = [], {}, []
     for p in paths:
-        try:
-            t = read_table(p)
-        except Exception as err:  # noqa: BLE001 - report which file is bad
-            raise ValueError(f"run table {p} is missing or corrupt: {err}") from err
-        if t.schema.names != want.names:
-            raise ValueError(f"run table {p} has columns {t.schema.names}, expected {want.names} "
-                             "(a row of an older version: delete it and rerun its relaxation)")
-        if t.num_rows != 1:
-            raise ValueError(f"run table {p} has {t.num_rows} rows, expected 1")
-        row = t.to_pylist()[0]
-        check_row(row, p)
+        t, row = _read_run_row(p, want)
         key = row_key(row)
         parsed = parse_run_path(p)
         if parsed is not None:
@@ -225,6 +211,27 @@ def gather_rows(paths, out_path, expect=None):
     table = pa.concat_tables(tables) if tables else want.empty_table()
     atomic_write_parquet(table, out_path)
     return table.num_rows
+
+
+def _read_run_row(p, want):
+    """``(table, row)`` of the one-row run table ``p``, checked against the schema ``want`` and
+    the table contract (:func:`umbrella.study.tables.check_row`); a ValueError naming the file
+    otherwise."""
+    from umbrella.study.meshio import read_table
+    from umbrella.study.tables import check_row
+
+    try:
+        t = read_table(p)
+    except Exception as err:  # noqa: BLE001 - report which file is bad
+        raise ValueError(f"run table {p} is missing or corrupt: {err}") from err
+    if t.schema.names != want.names:
+        raise ValueError(f"run table {p} has columns {t.schema.names}, expected {want.names} "
+                         "(a row of an older version: delete it and rerun its relaxation)")
+    if t.num_rows != 1:
+        raise ValueError(f"run table {p} has {t.num_rows} rows, expected 1")
+    row = t.to_pylist()[0]
+    check_row(row, p)
+    return t, row
 
 
 def _unexpected(row, expect):

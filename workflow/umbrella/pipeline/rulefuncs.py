@@ -3,8 +3,9 @@ Snakemake's own process collects its garbage (:func:`lighter_gc`).
 
 For every job, Snakemake asks ``inspect.signature`` which arguments a params
 or resources function takes (it passes only those), and it does so again on
-each call: for a large dry run, several per job of our functions.  :func:`fixed_signature` computes a function's signature once and
-stores it as ``__signature__``, which ``inspect.signature`` returns as it is
+each call: for a large dry run, several per job of our functions.
+:func:`fixed_signature` computes a function's signature once and stores it as
+``__signature__``, which ``inspect.signature`` returns as it is
 (Python's documented override), so the function is called with the same
 arguments as before.  This module imports only the standard library.
 """
@@ -23,9 +24,9 @@ def fixed_signature(func):
 
 # Memory (MB) and runtime (minutes) of one relaxation job at its first attempt: the
 # one place for these numbers.  The rules declare them as plain values (a function
-# of ``attempt`` costs Snakemake a resource evaluation per job: docs/performance.md); where jobs are retried (profiles/slurm, ``retries: 1``) its
-# ``set-resources`` ask for ``base * attempt``, and tests/cluster/test_profiles.py
-# checks those against this table.
+# of ``attempt`` costs Snakemake a resource evaluation per job: docs/performance.md);
+# where jobs are retried (profiles/slurm, ``retries: 1``) its ``set-resources`` ask for
+# ``base * attempt``, and tests/cluster/test_profiles.py checks those against this table.
 JOB_RESOURCES = {
     "relax": dict(mem_mb=1000, runtime=2),
     "relax_trajectory": dict(mem_mb=1000, runtime=5),
