@@ -69,7 +69,7 @@ def tiny_exports(d):
     from umbrella.model.geometry import profiles
     from umbrella.model.mesh import apply_cut, build_base_mesh
     from umbrella.study.meshio import atomic_write_parquet, save_mesh
-    from umbrella.study.run import relax_run
+    from umbrella.study.run import RunSpec
 
     mesh = apply_cut(build_base_mesh(profiles(None), 200, 7, 0), "linear", 60.0)
     save_mesh(mesh, d / "mesh0")
@@ -77,8 +77,7 @@ def tiny_exports(d):
     key = dict(cut="linear", angle=60.0, mesh=0, lambda0=0.8, lambdaR=0.95, p=1.0)
     scene = {"effects": ["trajectory"], "trajectory": {"frames": 6}}
     rec = FrameRecorder()
-    _, res = relax_run(mesh, scene, {**key, "scene": "moving"}, dict(solver="newton"), {"tip_z": [0.02, 0.3]},
-                       callback=rec)
+    _, res = RunSpec({**key, "scene": "moving"}, scene, dict(solver="newton"), {"tip_z": [0.02, 0.3]}).run(mesh, callback=rec)
     atomic_write_parquet(pd.DataFrame({"id": ids, "x": res.x[:, 0], "y": res.x[:, 1], "z": res.x[:, 2]}),
                          d / "positions.parquet")
     atomic_write_parquet(rec.table(ids, x0, res, frames=6), d / "frames.parquet")

@@ -56,7 +56,7 @@ def _keep(res):
 
 def cases():
     from umbrella.solve import baselines as B
-    from umbrella.study.run import positions, relax_run
+    from umbrella.study.run import RunSpec, positions
     from umbrella.solve.solvers import relax
 
     m = _meshes()
@@ -91,9 +91,9 @@ def cases():
              dict(solver="newton", force_tol=1e-6))]:
         mesh = m[mk]
         key = dict(cut=mesh["meta"]["cut"], angle=mesh["meta"]["alpha0_deg"], lambda0=0.825, lambdaR=0.975, p=1.0)
-        row, res = relax_run(mesh, scene, key, cfg, METRICS)
+        row, res = RunSpec(key, scene, cfg, METRICS).run(mesh)
         kept = _keep(res)
-        kept["row"] = {k: v for k, v in row.items() if k != "wall_s"}
+        kept["row"] = {k: v for k, v in row.items() if k != "wall_s" and k not in key}  # the key: asked, not computed
         out[name] = kept
     # the classic baselines
     model = _model(m["lin60_100"], {}, 0.85, 0.95, 1.0)

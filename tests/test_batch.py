@@ -104,6 +104,14 @@ def test_batched_study_equals_per_run_study(per_run, batched):
         key = paths.parse_run_file(str(rel))[0]
         assert "batch member" in (work / paths.run_log_file(key)).read_text()
     assert not [p for p in work.rglob("*.tmp")]
+    # each member's benchmark TSV is its share of its batch process, which Snakemake measured:
+    # the members' CPU times add up to no more than their batch's (each member runs in it)
+    for blog in logs:
+        members = re.findall(r"member \d/\d (\S+): relaxed", blog.read_text())
+        cpu = [pd.read_csv(work / paths.run_benchmark_file(paths.parse_run_file(r)[0]), sep="\t")["cpu_time"][0]
+               for r in members]
+        batch = pd.read_csv(work / "results/benchmarks/jobs/batches" / f"{blog.stem}.tsv", sep="\t")
+        assert members and min(cpu) > 0 and sum(cpu) <= batch["cpu_time"][0] + 0.02 * len(cpu)
 
 
 def test_rerun_batch_relaxes_only_the_lost_member(batched, cfgfile):

@@ -10,7 +10,7 @@ from umbrella.model import contact as C
 from umbrella.model import mesh as M
 from umbrella.model.energy import Model, Springs
 from umbrella.model.geometry import profiles
-from umbrella.study.run import build_model, positions, relax_run, strain_field
+from umbrella.study.run import RunSpec, build_model, positions, strain_field
 from umbrella.solve.solvers import relax_newton
 
 RELAX = dict(solver="newton", force_tol=1e-6)
@@ -254,8 +254,8 @@ def test_symmetric_closing_stays_mirror_symmetric():
 
 
 def test_faces_that_never_meet_give_exactly_the_baseline(exact_mesh):
-    row_b, res_b = relax_run(exact_mesh, {}, dict(UNDER, cut="linear", angle=30.0), RELAX, {})
-    row_c, res_c = relax_run(exact_mesh, _scene(), dict(UNDER, cut="linear", angle=30.0), RELAX, {})
+    row_b, res_b = RunSpec(dict(UNDER, cut="linear", angle=30.0), {}, RELAX, {}).run(exact_mesh)
+    row_c, res_c = RunSpec(dict(UNDER, cut="linear", angle=30.0), _scene(), RELAX, {}).run(exact_mesh)
     model = build_model(exact_mesh, _scene(), strain_field({}, **UNDER), exact_mesh["meta"]["R"])
     term = model.terms[1]
     assert term.n_pairs > 20 and term.energy(res_c.x) == 0.0
@@ -296,8 +296,8 @@ def test_barrier_on_jagged_and_spiral_cuts(prof):
     base = M.build_base_mesh(prof, 600, 7, 0, method="delaunay")
     mesh = M.apply_cut(base, "linear", 30.0)
     over = dict(lambda0=0.75, lambdaR=0.9, p=1.0)
-    free, _ = relax_run(mesh, {}, over, RELAX, {})
-    row, res = relax_run(mesh, _scene(), over, RELAX, {})
+    free, _ = RunSpec(over, {}, RELAX, {}).run(mesh)
+    row, res = RunSpec(over, _scene(), RELAX, {}).run(mesh)
     term = build_model(mesh, _scene(), strain_field({}, **over), mesh["meta"]["R"]).terms[1]
     assert free["alpha_ratio"] < -0.1
     assert row["converged"], row["message"]

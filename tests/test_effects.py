@@ -14,7 +14,7 @@ from umbrella.model import effects as fx
 from umbrella.model import mesh as M
 from umbrella.model.energy import Model
 from umbrella.model.geometry import profiles
-from umbrella.study.run import build_model, positions, relax_run, spring_term, strain_field
+from umbrella.study.run import RunSpec, build_model, positions, spring_term, strain_field
 from umbrella.solve.solvers import relax
 
 N = 600  # points per surface (Delaunay: no open3d, ~0.1 s)
@@ -46,7 +46,7 @@ def contact(mesh):
 @pytest.fixture(scope="module")
 def over_runs(mesh):
     """The over-closing point without and with contact (shared by two tests)."""
-    return {name: relax_run(mesh, sc, OVER, PIPELINE, {}) for name, sc in
+    return {name: RunSpec(OVER, sc, PIPELINE, {}).run(mesh) for name, sc in
             (("free", {}), ("contact", CONTACT))}
 
 
@@ -158,11 +158,11 @@ def test_contact_off_is_bit_identical_to_the_baseline_engine(mesh):
     R = mesh["meta"]["R"]
     field = strain_field({}, **PROPER)
     plain = relax(Model([spring_term(mesh, field, R)], len(mesh["points"])), positions(mesh), **RELAX)
-    row, res = relax_run(mesh, {"lambda_thetatheta": 1.0, "effects": []}, PROPER, RELAX, {})
+    row, res = RunSpec(PROPER, {"lambda_thetatheta": 1.0, "effects": []}, RELAX, {}).run(mesh)
     assert np.array_equal(res.x, plain.x) and res.nit == plain.nit
     # a contact term that never engages changes nothing either, to the bit
-    base_row, base_res = relax_run(mesh, {}, UNDER, RELAX, {})
-    c_row, c_res = relax_run(mesh, CONTACT, UNDER, RELAX, {})
+    base_row, base_res = RunSpec(UNDER, {}, RELAX, {}).run(mesh)
+    c_row, c_res = RunSpec(UNDER, CONTACT, RELAX, {}).run(mesh)
     assert np.array_equal(c_res.x, base_res.x)
     assert c_row["alpha_ratio"] == base_row["alpha_ratio"]
 
@@ -195,11 +195,11 @@ def test_baseline_run_never_imports_effects(tmp_path):
         import sys
         from umbrella.model import mesh as M
         from umbrella.model.geometry import profiles
-        from umbrella.study.run import relax_run
+        from umbrella.study.run import RunSpec
         m = M.apply_cut(M.build_base_mesh(profiles(None), 150, seed=1, index=0, method="delaunay"),
                         "linear", 30.0)
-        relax_run(m, {{"lambda_thetatheta": 1.0}}, dict(lambda0=0.9, lambdaR=1.0, p=1.0),
-                  dict(solver="newton", force_tol=1e-4), {{}})
+        RunSpec(dict(lambda0=0.9, lambdaR=1.0, p=1.0), {{"lambda_thetatheta": 1.0}},
+                dict(solver="newton", force_tol=1e-4), {{}}).run(m)
         assert "umbrella.model.effects" not in sys.modules, "effects imported"
         assert "matplotlib" not in sys.modules and "open3d" not in sys.modules
         print("ok")
@@ -225,7 +225,7 @@ def test_pin_mask(mesh):
 def test_pinned_points_do_not_move(mesh, solver):
     scene = {"effects": ["pin"], "pin": {"apex_fraction": 0.1}}
     cfg = RELAX if solver == "newton" else dict(solver="overdamped", dt=0.05, max_steps=300)
-    row, res = relax_run(mesh, scene, PROPER, cfg, {})
+    row, res = RunSpec(PROPER, scene, cfg, {}).run(mesh)
     x0 = positions(mesh)
     pinned = fx.pin_mask(mesh, mesh["meta"]["R"], apex_fraction=0.1)
     assert np.array_equal(res.x[pinned], x0[pinned])            # bit-exact
@@ -243,8 +243,8 @@ def test_trajectory_frames_and_gif(mesh, tmp_path):
 
     scene = {"effects": ["trajectory"], "trajectory": {"frames": 6, "grow": 2.0}}
     rec = fx.FrameRecorder()
-    row, res = relax_run(mesh, scene, PROPER, RELAX, {}, callback=rec)
-    base_row, _ = relax_run(mesh, {}, PROPER, RELAX, {})
+    row, res = RunSpec(PROPER, scene, RELAX, {}).run(mesh, callback=rec)
+    base_row, _ = RunSpec(PROPER, {}, RELAX, {}).run(mesh)
     assert row["converged"]
     assert row["alpha_ratio"] == pytest.approx(base_row["alpha_ratio"], abs=2e-3)  # same equilibrium
     ids = mesh["points"]["id"].to_numpy()

@@ -189,7 +189,7 @@ def test_exact_closure_converges_faster_than_jagged(profs):
     """Cheap convergence property at the paper's example point (one replicate, 600 vs
     1200 points): the exact faces' alpha ratio moves less than the jagged one's
     (measured here: exact 0.042, jagged 0.128; docs/refinement.md for the full study)."""
-    from umbrella.study.run import relax_run
+    from umbrella.study.run import RunSpec
 
     key = dict(lambda0=0.825, lambdaR=0.975, p=1.0)
     relax_cfg = dict(solver="newton", force_tol=1e-6)
@@ -198,7 +198,7 @@ def test_exact_closure_converges_faster_than_jagged(profs):
         b = M.build_base_mesh(profs, n, seed=20251213, index=0, method="delaunay")
         for mode in ("jagged", "exact"):
             m = M.apply_cut(b, "linear", 30.0, cut_faces=mode, profiles=profs)
-            row, res = relax_run(m, {}, key, relax_cfg, dict(tip_z=(0.02, 0.3)))
+            row, res = RunSpec(key, {}, relax_cfg, dict(tip_z=(0.02, 0.3))).run(m)
             assert res.success
             ratio[mode, n] = row["alpha_ratio"]
     d_exact = abs(ratio["exact", 600] - ratio["exact", 1200])

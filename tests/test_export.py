@@ -32,7 +32,7 @@ from umbrella.study import paths
 from umbrella.study.config import fmt
 from umbrella.model.effects import FrameRecorder
 from umbrella.study.meshio import atomic_write_parquet, load_mesh, save_mesh
-from umbrella.study.run import relax_run
+from umbrella.study.run import RunSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
@@ -66,7 +66,7 @@ def _xyz(df):
 
 def _run_files(tmp_path, mesh, scene, key, recorder=None):
     """Relax ``key`` on ``mesh`` as the relax job does; write the mesh and positions files."""
-    row, res = relax_run(mesh, scene, key, dict(RELAX), METRICS, callback=recorder)
+    row, res = RunSpec(key, scene, dict(RELAX), METRICS).run(mesh, callback=recorder)
     assert row["converged"], row["message"]
     prefix = tmp_path / "mesh0"
     save_mesh(mesh, prefix)

@@ -13,7 +13,7 @@ import pytest
 from umbrella.model import mesh as M
 from umbrella.study import metrics
 from umbrella.model.geometry import profiles
-from umbrella.study.run import build_model, gap_of, relax_run, strain_field, widest_radius
+from umbrella.study.run import RunSpec, build_model, gap_of, strain_field, widest_radius
 from umbrella.study.tables import GAP_COLUMNS, frame_table
 
 N = 400
@@ -136,14 +136,14 @@ def test_relaxed_row_carries_the_gap_columns_of_its_profile(cut, tmp_path):
     round-trips through the file contract (GAP_COLUMNS)."""
     m = cut()
     key = dict(lambda0=0.8, lambdaR=0.925, p=1.0, cut="linear", angle=30.0)
-    row, res = relax_run(m, CONTACT, key, {"solver": "newton", "force_tol": 1e-6}, {"tip_z": [0.02, 0.3]})
+    row, res = RunSpec(key, CONTACT, {"solver": "newton", "force_tol": 1e-6}, {"tip_z": [0.02, 0.3]}).run(m)
     assert row["converged"]
     model, R = build_model(m, CONTACT, strain_field(CONTACT, 0.8, 0.925, 1.0), widest_radius(m)), widest_radius(m)
     prof, g = gap_of(m, CONTACT, model, res.x, R)
     for k, v in g.items():
         assert row[k] == v
     assert 0 < row["contact_fraction"] <= 1 and row["contact_force"] > 0
-    base_row, _ = relax_run(m, {}, key, {"solver": "newton", "force_tol": 1e-6}, {"tip_z": [0.02, 0.3]})
+    base_row, _ = RunSpec(key, {}, {"solver": "newton", "force_tol": 1e-6}, {"tip_z": [0.02, 0.3]}).run(m)
     assert np.isnan(base_row["contact_fraction"]) and np.isnan(base_row["contact_force"])
     assert np.isfinite(base_row["rim_gap"])
     t = frame_table(prof, GAP_COLUMNS)

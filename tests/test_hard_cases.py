@@ -32,7 +32,7 @@ from hypothesis import strategies as st
 
 from umbrella.model.geometry import profiles
 from umbrella.model.mesh import MeshError, apply_cut, build_base_mesh
-from umbrella.study.run import build_model, positions, relax_run, strain_field, widest_radius
+from umbrella.study.run import RunSpec, build_model, positions, strain_field, widest_radius
 from umbrella.solve.solvers import max_force, relax
 from umbrella.model.strain import StrainField, rest_lengths
 from umbrella.study.tables import RUN_COLUMNS
@@ -135,7 +135,7 @@ def run_case(mesh, lambda0, lambdaR, p, scene=None, relax_cfg=None, x_start=None
                lambdaR=lambdaR, p=p)
     model = build_model(mesh, scene, strain_field(scene, lambda0, lambdaR, p), widest_radius(mesh))
     if x_start is None:
-        row, res = relax_run(mesh, scene, key, relax_cfg, METRICS)
+        row, res = RunSpec(key, scene, relax_cfg, METRICS).run(mesh)
         x0 = positions(mesh)
     else:
         opts = dict(relax_cfg)

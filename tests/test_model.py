@@ -9,7 +9,7 @@ import pytest
 from umbrella.study import fit, metrics
 from umbrella.model.energy import Model, Springs
 from umbrella.model.geometry import clytia_profile, fit_profile
-from umbrella.study.run import build_model, positions, relax_run, widest_radius
+from umbrella.study.run import RunSpec, build_model, positions, widest_radius
 from umbrella.solve.solvers import options_of, relax, relax_newton, relax_overdamped
 from umbrella.model.strain import PowerLaw, StrainField, rest_lengths
 
@@ -176,9 +176,9 @@ def test_flow_following_newton_and_overdamped_reach_the_same_equilibrium(mesh200
     must land where the paper's flow does; plain Newton does not."""
     key = dict(lambda0=0.825, lambdaR=0.975, p=1.0)
     wide = {**METRICS, "tip_z": [0.02, 0.5]}
-    row_a, a = relax_run(mesh200, BASELINE, key, _default_relax(force_tol=1e-9, path_rtol=0.1), wide)
-    row_b, b = relax_run(mesh200, BASELINE, key, _default_relax(solver="overdamped", dt=0.15, tol=1e-8,
-                                                                 max_steps=300_000), wide)
+    row_a, a = RunSpec(key, BASELINE, _default_relax(force_tol=1e-9, path_rtol=0.1), wide).run(mesh200)
+    row_b, b = RunSpec(key, BASELINE, _default_relax(solver="overdamped", dt=0.15, tol=1e-8,
+                                                                 max_steps=300_000), wide).run(mesh200)
     assert a.success and b.success, (a.message, b.message)
     assert row_a["alpha_ratio"] == pytest.approx(row_b["alpha_ratio"], abs=1e-3)
     assert a.energy == pytest.approx(b.energy, rel=1e-6)
@@ -219,7 +219,7 @@ def test_contractile_closes_and_extensile_opens(small_linear30):
     rows = {}
     for name, (l0, lR) in {"contractile": (0.85, 0.95), "extensile": (1.15, 1.05)}.items():
         key = dict(lambda0=l0, lambdaR=lR, p=1.0)
-        row, res = relax_run(small_linear30, BASELINE, key, {"solver": "newton", "force_tol": 1e-8}, METRICS)
+        row, res = RunSpec(key, BASELINE, {"solver": "newton", "force_tol": 1e-8}, METRICS).run(small_linear30)
         assert res.success and row["converged"]
         rows[name] = row
     assert rows["contractile"]["alpha_ratio"] < 1.0

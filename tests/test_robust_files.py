@@ -23,7 +23,7 @@ from umbrella.pipeline import jobs
 from umbrella.study import meshio as IO
 from umbrella.study import metrics as MX
 from umbrella.model.mesh import apply_cut
-from umbrella.study.run import relax_run
+from umbrella.study.run import RunSpec
 from umbrella.study.tables import RUN_COLUMNS, UNCONVERGED, row_table, summarise
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,8 +113,7 @@ def test_base_mesh_hash(tmp_path, small_base):
 @pytest.fixture(scope="module")
 def unconverged(small_linear30):
     """One Newton iteration: certainly not converged."""
-    return relax_run(small_linear30, {}, KEY, {"solver": "newton", "max_iter": 1},
-                     {"tip_z": [0.02, 0.3]})
+    return RunSpec(KEY, {}, {"solver": "newton", "max_iter": 1}, {"tip_z": [0.02, 0.3]}).run(small_linear30)
 
 
 def test_unconverged_row_has_no_class(unconverged, small_linear30):

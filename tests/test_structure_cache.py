@@ -72,7 +72,7 @@ def test_array_key_names_content_not_identity():
 
 def _relax(mesh, lam0):
     key = dict(scene="baseline", cut="linear", angle=30.0, mesh=0, lambda0=lam0, lambdaR=0.975, p=1.0)
-    return run.relax_run(mesh, {}, key, {"solver": "newton", "force_tol": 1e-6}, {"tip_z": [0.02, 0.3]})
+    return run.RunSpec(key, {}, {"solver": "newton", "force_tol": 1e-6}, {"tip_z": [0.02, 0.3]}).run(mesh)
 
 
 def test_kept_structure_gives_bit_identical_relaxations(small_linear30):

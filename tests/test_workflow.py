@@ -126,7 +126,7 @@ def test_relax_job_failure_writes_no_outputs(tmp_path, monkeypatch, small_linear
     def boom(*a, **kw):
         raise Boom("solver crashed")
 
-    monkeypatch.setattr(R, "relax_run", boom)
+    monkeypatch.setattr(R.RunSpec, "run", boom)
     out = _NS(row=str(tmp_path / "r.row.parquet"), positions=str(tmp_path / "r.positions.parquet"))
     smk = _NS(input=_NS(points=str(tmp_path / "mesh0.points.parquet")), output=out,
               wildcards=_NS(scene="baseline", cut="linear", angle="30", mesh="0", lambda0="0.8",
@@ -189,7 +189,7 @@ def test_only_atomic_writers():
     writes a file directly.  (Figures: see test_figure_save_is_atomic.)"""
     hits = []
     for p in _writer_files():
-        if p.name == "meshio.py" or _figure_or_bench_writer(p):
+        if p.name in ("atomic.py", "meshio.py") or _figure_or_bench_writer(p):
             continue
         for i, line in enumerate(_code(p).splitlines(), 1):
             m = WRITE.search(line)
@@ -358,11 +358,28 @@ def _job_outputs(root):
     return row, pos, log
 
 
+def _check_job_benchmark(root, log):
+    """The run's benchmark TSV is Snakemake's format and measures the process that relaxed: its
+    CPU time and peak RSS are the ones that process wrote in the job's log (in warm mode the
+    forked child's, not the command's ~0.02 s and ~15 MB)."""
+    from snakemake.benchmark import BenchmarkRecord
+
+    from umbrella.study import paths
+
+    tsv = pd.read_csv(root / paths.run_benchmark_file(RUN_KEY), sep="\t")
+    assert list(tsv.columns) == BenchmarkRecord.get_header() and len(tsv) == 1
+    cpu, rss = re.search(r"job process: [\d.]+ s CPU in the job, ([\d.]+) s CPU in the process, "
+                         r"max RSS (\d+) MB", log).groups()
+    assert float(cpu) - 0.01 <= tsv["cpu_time"][0] <= float(cpu) + 0.5
+    assert abs(tsv["max_rss"][0] - float(rss)) <= 2.0
+    assert tsv["s"][0] >= tsv["cpu_time"][0] - 0.02  # one thread: no more CPU than wall time
+
+
 def test_relax_command_same_outputs_in_process_and_warm(tmp_path, small_linear30):
     """The command run in-process (UMBRELLA_WARM=0), warm but with no worker (in-process: the
     first jobs of a run, before the worker listens) and by the warm worker's forked child writes
     identical rows (timings aside) and bit-identical final positions; each log says which
-    process ran it."""
+    process ran it, and each benchmark TSV measures that process."""
     results = {}
     env = _worker_env(tmp_path, True)
     try:
@@ -377,6 +394,7 @@ def test_relax_command_same_outputs_in_process_and_warm(tmp_path, small_linear30
                                text=True, timeout=300)
             assert p.returncode == 0, p.stdout + p.stderr
             results[mode] = _job_outputs(root)
+            _check_job_benchmark(root, results[mode][2])
     finally:
         _stop_worker(env)
     assert "(in-process)" in results["cold"][2] and "(in-process)" in results["first"][2]

@@ -14,8 +14,9 @@ rule relax:
         positions=PATHS.run_output("positions"),
     log:
         PATHS.run_log(),
-    benchmark:
-        PATHS.run_benchmark()
+    # no benchmark: directive: the command writes the run's benchmark TSV (PATHS.run_benchmark(),
+    # Snakemake's format) of the process that relaxed, which in warm mode is the worker's
+    # child, not a descendant of the command Snakemake would measure
     conda:
         "../envs/umbrella.yaml"
     # one BLAS thread; what a relaxation takes: docs/performance.md (What the rules reserve)

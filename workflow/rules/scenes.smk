@@ -25,8 +25,7 @@ if TRAJECTORY_SCENES:
             frames=PATHS.run_output("frames"),
         log:
             PATHS.run_log(),
-        benchmark:
-            PATHS.run_benchmark()
+        # no benchmark: as rule relax, the command writes the run's benchmark TSV
         wildcard_constraints:
             scene="|".join(TRAJECTORY_SCENES),
         conda:

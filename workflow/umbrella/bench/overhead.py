@@ -388,9 +388,8 @@ def study_cost(n_runs, n_meshes, n_base, per_job_overhead_s, solve_s, base_mesh_
             if sel.any():
                 n_meas = int(sel.sum())
                 wall_m = float(tsv.loc[sel, "s"].mean())
-                # a relaxation forked by the warm worker is not the command's
-                # descendant: its TSV cpu_time is the command's own (umbrella.pipeline.relax_cli)
-                if "cpu_time" in tsv and kind != "relax":
+                # a relaxation's TSV is the relaxing process's (umbrella.pipeline.jobs.write_job_benchmark)
+                if "cpu_time" in tsv:
                     cpu_m = float(pd.to_numeric(tsv.loc[sel, "cpu_time"], errors="coerce").mean())
         model_s = per_job_overhead_s + work
         per = cpu_m if np.isfinite(cpu_m) else model_s

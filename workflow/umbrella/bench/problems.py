@@ -6,7 +6,7 @@ import time
 
 from umbrella.study import config as C
 from umbrella.study.metrics import compute as compute_metrics
-from umbrella.study.run import build_model, positions, strain_field, widest_radius
+from umbrella.study.run import RunSpec, positions, widest_radius
 from umbrella.solve.options import NEWTON
 
 # relax options the benchmarks pass on to relax_newton (force_tol is the study's own; path_rtol
@@ -45,15 +45,13 @@ def make_mesh(points_per_surface, replicate, cut, angle, mesh_cfg=None, geometry
 
 
 def problem_model(mesh, problem, scene=None):
-    """``(model, x0, R)`` of a parameter point ``problem`` (lambda0, lambdaR, p)."""
-    scene = scene or {}
-    R = widest_radius(mesh)
-    field = strain_field(scene, problem["lambda0"], problem["lambdaR"], problem["p"])
-    return build_model(mesh, scene, field, R), positions(mesh), R
+    """``(model, x0, R)`` of a parameter point ``problem`` (lambda0, lambdaR, p): the model of
+    its :class:`umbrella.study.run.RunSpec`, as a relaxation job builds it."""
+    return RunSpec(problem, scene or {}).model(mesh), positions(mesh), widest_radius(mesh)
 
 
 def metrics_of(mesh, x, metrics_cfg=None):
-    """The run-table metrics of state ``x`` (as :func:`umbrella.study.run.relax_run` computes them)."""
+    """The run-table metrics of state ``x`` (as :meth:`umbrella.study.run.RunSpec.run` computes them)."""
     mc = metrics_cfg or {}
     meta = mesh["meta"]
     return compute_metrics(mesh["points"], x, cut=meta["cut"], alpha0_deg=float(meta["alpha0_deg"]),

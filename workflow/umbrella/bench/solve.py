@@ -224,26 +224,24 @@ def contact_study(mesh, point, distances, stiffness, relax_cfg, metrics_cfg, log
     0 where the faces crossed), ``contact_points`` (face points within the range), the message.
     """
     from umbrella.model.contact import Walls, contact_state
-    from umbrella.study.run import build_model, positions, relax_run, strain_field
+    from umbrella.study.run import RunSpec, positions
 
     key = dict(cut=point["cut"], angle=float(point["angle"]),
                **{k: float(point[k]) for k in ("lambda0", "lambdaR", "p")})
     walls = Walls.of(mesh)
     # warm-up, untimed: the first solve of a process loads the compiled kernels (meshes of
     # >= 60,000 unknowns, umbrella.solve.compiled), which would otherwise be charged to the baseline
-    warm = build_model(mesh, {}, strain_field({}, key["lambda0"], key["lambdaR"], key["p"]), mesh["meta"]["R"])
-    relax_newton(warm, positions(mesh), max_iter=4)
+    relax_newton(RunSpec(key).model(mesh), positions(mesh), max_iter=4)
     rows = []
     for dist in [None, *distances]:
         scene = {} if dist is None else {"effects": ["contact"],
                                          "contact": {"method": "barrier", "distance": float(dist),
                                                      "stiffness": float(stiffness)}}
         cpu0 = time.process_time()
-        row, res = relax_run(mesh, scene, key, relax_cfg, metrics_cfg)
+        row, res = RunSpec(key, scene, relax_cfg, metrics_cfg).run(mesh)
         cpu = time.process_time() - cpu0
-        model = build_model(mesh, scene or {"effects": ["contact"], "contact": {"distance": 0.25}},
-                            strain_field(scene, key["lambda0"], key["lambdaR"], key["p"]), mesh["meta"]["R"])
-        term = model.terms[1]
+        # the contact term measures the gaps (the baseline's too, at a range that does not matter)
+        term = RunSpec(key, scene or {"effects": ["contact"], "contact": {"distance": 0.25}}).model(mesh).terms[1]
         d = (contact_state(term, res.x)["distance"] if dist is not None else walls.distances(res.x))
         fin = np.isfinite(d)
         rows.append(dict(distance=float("nan") if dist is None else float(dist), stiffness=float(stiffness),

@@ -47,6 +47,49 @@ def open_log(path, echo=False):
 # scripts that import it from umbrella.pipeline.jobs)
 mesh_prefix = mesh_prefix_of
 
+#: the columns of Snakemake's ``benchmark:`` TSV (snakemake.benchmark.BenchmarkRecord)
+BENCHMARK_COLUMNS = ("s", "h:m:s", "max_rss", "max_vms", "max_uss", "max_pss", "io_in", "io_out",
+                     "mean_load", "cpu_time")
+
+
+def usage_of(ru):
+    """What a relaxation job's benchmark records from a ``resource.struct_rusage`` (of the
+    process that did the job): CPU seconds, peak RSS and block I/O in MB."""
+    return dict(cpu_s=ru.ru_utime + ru.ru_stime, max_rss_mb=ru.ru_maxrss / 1024,
+                io_in_mb=ru.ru_inblock * 512 / 2**20, io_out_mb=ru.ru_oublock * 512 / 2**20)
+
+
+def process_age_s():
+    """Seconds since this process started (``/proc/self/stat``'s start time, clock ticks
+    since boot): the wall time Snakemake's ``benchmark:`` would have measured of the command."""
+    import os
+
+    with open("/proc/self/stat") as fh:
+        start = int(fh.read().rsplit(")", 1)[1].split()[19])  # field 22, starttime
+    return time.clock_gettime(time.CLOCK_BOOTTIME) - start / os.sysconf("SC_CLK_TCK")
+
+
+def write_job_benchmark(path, wall_s, usage):
+    """Write a relaxation job's benchmark TSV at ``path``, in Snakemake's ``benchmark:`` format
+    (:data:`BENCHMARK_COLUMNS`), atomically.
+
+    The relaxation command writes it itself instead of a ``benchmark:`` directive: in warm mode
+    the job is a child of the warm worker, not of the command Snakemake would measure, so
+    Snakemake would record the command's ~0.02 s and 15 MB.  ``wall_s``: the command's wall
+    time; ``usage`` (:func:`usage_of`): the process that relaxed (the forked child, the
+    command itself in-process, or a batch member's share of its batch process).  VMS, USS and
+    PSS are not measured ("-", as Snakemake writes what it could not measure); ``mean_load``
+    is CPU over wall time in percent, as Snakemake's."""
+    from datetime import timedelta
+
+    from umbrella.study.atomic import atomic_write_str
+
+    hms = str(timedelta(seconds=int(wall_s)))
+    values = (wall_s, hms, usage["max_rss_mb"], None, None, None, usage["io_in_mb"], usage["io_out_mb"],
+              100.0 * usage["cpu_s"] / wall_s if wall_s > 0 else 0.0, usage["cpu_s"])
+    cells = ["-" if v is None else f"{v:.2f}" if isinstance(v, float) else str(v) for v in values]
+    atomic_write_str("\t".join(BENCHMARK_COLUMNS) + "\n" + "\t".join(cells) + "\n", path)
+
 
 def relax_job(job, log):
     """Relax the run ``job`` names (a :class:`umbrella.pipeline.jobspec.RelaxJob`, or a ``snakemake``-like
@@ -55,30 +98,21 @@ def relax_job(job, log):
 
     from umbrella.pipeline.jobspec import RelaxJob
     from umbrella.study.meshio import atomic_write_parquet, load_mesh_kept
-    from umbrella.study.run import relax_run
     from umbrella.study.tables import row_table
 
     if not isinstance(job, RelaxJob):
         job = RelaxJob.of(job)
-    wc = job.key
+    spec = job.spec()
     mesh = load_mesh_kept(mesh_prefix(job.points))  # the warm worker's copy, when it has one
-    key = dict(scene=wc["scene"], cut=wc["cut"], angle=float(wc["angle"]), mesh=int(wc["mesh"]),
-               lambda0=float(wc["lambda0"]), lambdaR=float(wc["lambdaR"]), p=float(wc["p"]))
-    if mesh["meta"].get("cut") not in (None, wc["cut"]):
-        raise ValueError(f"{job.points}: mesh cut {mesh['meta'].get('cut')!r} != wildcard {wc['cut']!r}")
-    log(f"run {key}: {len(mesh['points'])} points, {len(mesh['springs'])} springs")
-    relax_cfg = dict(job.relax)
-    every = relax_cfg.pop("log_every", 10000)
-    if relax_cfg.get("solver") == "overdamped":
-        relax_cfg["log_every"] = every
+    if mesh["meta"].get("cut") not in (None, spec.key["cut"]):
+        raise ValueError(f"{job.points}: mesh cut {mesh['meta'].get('cut')!r} != wildcard {spec.key['cut']!r}")
+    log(f"run {spec.key}: {len(mesh['points'])} points, {len(mesh['springs'])} springs")
     recorder = None
     if job.frames is not None:  # scenes with `trajectory` (rule relax_trajectory)
         from umbrella.model.effects import FrameRecorder
 
         recorder = FrameRecorder()
-    row, res = relax_run(mesh, job.scene, key, relax_cfg, job.metrics, log=log,
-                         callback=recorder)
-    row.update(key)
+    row, res = spec.run(mesh, log=log, callback=recorder)
     row["config_hash"] = job.config_hash
     row["code_hash"] = code_hash()  # of the code this process imported
     log(f"{res.solver}: converged={res.success} ({res.message}); energy {res.energy:.6e}, "
@@ -86,7 +120,7 @@ def relax_job(job, log):
     if not res.success:
         log(f"WARNING: not converged: {res.message}")
     if row.get("cut_resolved") is False:
-        log(f"WARNING: the mesh does not resolve the cut (alpha0 {key['angle']:g} deg, measured "
+        log(f"WARNING: the mesh does not resolve the cut (alpha0 {spec.key['angle']:g} deg, measured "
             f"alpha_initial {row['alpha_initial']:.1f} deg, {row['n_points']} points; "
             "umbrella.study.metrics.cut_resolved): closure_class unresolved, left out of summaries, "
             "fits and phase diagrams")
@@ -97,7 +131,7 @@ def relax_job(job, log):
         traj = job.scene.get("trajectory", {})
         pts = mesh["points"]
         frames = recorder.table(pts["id"].to_numpy(), pts[["x", "y", "z"]].to_numpy(float), res,
-                                frames=int(traj.get("frames", 40)), dt=relax_cfg.get("dt"))
+                                frames=int(traj.get("frames", 40)), dt=job.relax.get("dt"))
         atomic_write_parquet(frames, job.frames)
         log(f"trajectory: {frames['frame'].nunique()} frames of {len(recorder.steps) + 1} recorded states")
     atomic_write_parquet(row_table(row), job.row)
@@ -151,15 +185,14 @@ def gap_job(smk, log):
     (:func:`umbrella.study.run.gap_of`: the model is rebuilt for the contact engine's state)."""
     from umbrella.study.meshio import atomic_write_parquet, load_mesh
     from umbrella.study.meshio import read_positions
-    from umbrella.study.run import build_model, gap_of, strain_field, widest_radius
+    from umbrella.study.run import RunSpec, gap_of, widest_radius
     from umbrella.study.tables import GAP_COLUMNS, frame_table
 
     wc, scene = smk.wildcards, smk.params.scene
     mesh = load_mesh(mesh_prefix(smk.input.points))
     x = read_positions(smk.input.positions, len(mesh["points"]))
-    R = widest_radius(mesh)
-    model = build_model(mesh, scene, strain_field(scene, wc.lambda0, wc.lambdaR, wc.p), R)
-    profile, cols = gap_of(mesh, scene, model, x, R)
+    model = RunSpec.of_wildcards(wc, scene, {}, {}).model(mesh)
+    profile, cols = gap_of(mesh, scene, model, x, widest_radius(mesh))
     log(f"gap profile of {dict(wc.items())}: {len(profile)} face points; "
         + ", ".join(f"{k} {v:.4g}" for k, v in cols.items()))
     atomic_write_parquet(frame_table(profile, GAP_COLUMNS), smk.output.gap)

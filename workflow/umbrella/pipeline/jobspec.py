@@ -1,6 +1,8 @@
 """One relaxation job, as one object: what it reads, writes and is asked with (issue 30).
 
-:class:`RelaxJob` is what :func:`umbrella.pipeline.jobs.relax_job` runs.  It is made
+:class:`RelaxJob` is what :func:`umbrella.pipeline.jobs.relax_job` runs: the run's
+:class:`umbrella.study.run.RunSpec` (:meth:`RelaxJob.spec`, what the refinement study and the
+benchmarks relax too) with the files it reads and writes.  It is made
 
 * from a relaxation command line (:meth:`RelaxJob.from_row`: the row file names the run,
   its mesh, positions file and log follow from the templates of :mod:`umbrella.study.paths`,
@@ -47,6 +49,7 @@ class RelaxJob:
     metrics: dict
     config_hash: str
     frames: str | None = None  # the relaxation path (trajectory scenes)
+    benchmark: str | None = None  # the job's benchmark TSV (written by the command, not Snakemake)
 
     @classmethod
     def from_row(cls, row, params, frames=None):
@@ -69,7 +72,7 @@ class RelaxJob:
         root = row[: row.index(paths.run_file(key, "row"))]  # "" for the usual relative paths
         return cls(key=key, points=root + paths.mesh_files(key)["points"], row=row,
                    positions=root + paths.run_file(key, "positions"), log=root + paths.run_log_file(key),
-                   frames=frames, **settings)
+                   frames=frames, benchmark=root + paths.run_benchmark_file(key), **settings)
 
     @classmethod
     def of(cls, smk):
@@ -82,6 +85,12 @@ class RelaxJob:
                    log=str(smk.log[0]) if getattr(smk, "log", None) else None,
                    frames=str(smk.output.frames) if hasattr(smk.output, "frames") else None,
                    **{k: getattr(smk.params, k) for k in PARAM_KEYS})
+
+    def spec(self):
+        """What is relaxed: the :class:`umbrella.study.run.RunSpec` of the job's run (typed key)."""
+        from umbrella.study.run import RunSpec  # numpy and the solver: not for the command's client
+
+        return RunSpec.of_wildcards(self.key, self.scene, self.relax, self.metrics)
 
     def outputs(self):
         """``{kind: path}`` of what the job writes, the row last (it says the run is done)."""

@@ -204,8 +204,10 @@ def run_batch(argv):
         raise SystemExit(f"{BATCH_USAGE}\ngot {len(argv)} arguments")
     batch_log, params, rows = argv[0], argv[1], argv[2:]
     jobs = batch_jobs(params, rows)
+    import resource
+
     from umbrella.solve import structure_cache
-    from umbrella.pipeline.jobs import open_log, row_is_current
+    from umbrella.pipeline.jobs import open_log, row_is_current, usage_of, write_job_benchmark
 
     _preload()  # what every member imports, once and before the members' clocks start
     structure_cache.enable()  # one process, many runs: each mesh read and analysed once
@@ -222,9 +224,13 @@ def run_batch(argv):
                          "code and mesh)")
                     continue
                 os.makedirs(os.path.dirname(job.log) or ".", exist_ok=True)
+                ru0 = resource.getrusage(resource.RUSAGE_SELF)
                 _run(job.staged(tag), f"in-process, batch member {i}/{n}")
-                done.append(job)
                 wall = time.perf_counter() - t0
+                # the member's share of the batch process: its CPU and I/O; the peak RSS so far
+                use, before = usage_of(resource.getrusage(resource.RUSAGE_SELF)), usage_of(ru0)
+                use.update({k: use[k] - before[k] for k in ("cpu_s", "io_in_mb", "io_out_mb")})
+                done.append((job, wall, use))
                 work += wall
                 blog(f"member {i}/{n} {job.row}: relaxed in {wall:.3f} s")
         except BaseException as err:
@@ -234,9 +240,11 @@ def run_batch(argv):
             blog(msg)
             print(f"umbrella.pipeline.relax_cli: {msg}", file=sys.stderr, flush=True)
             return 1
-        for job in done:  # the commit, rows last
+        for job, _, _ in done:  # the commit, rows last
             for p in job.outputs().values():
                 os.replace(staged(p, tag), p)
+        for job, wall, use in done:
+            write_job_benchmark(job.benchmark, wall, use)
         total = time.perf_counter() - t_batch
         msg = (f"batch: {len(done)} of {n} runs relaxed, {n - len(done)} kept; the relaxations' own wall "
                f"time {work:.3f} s of {total:.3f} s in this process")
@@ -389,15 +397,17 @@ def via_worker(argv, address):
         while chunk := s.recv(4096):
             reply += chunk
     try:
-        code = int(json.loads(reply)["code"])
+        reply = json.loads(reply)
+        code = int(reply["code"])
     except (ValueError, KeyError, TypeError):
         print("umbrella.pipeline.relax_cli: the warm worker ended without the job's exit status "
               "(worker stopped or killed): the job failed", file=sys.stderr)
         code = 1
     try:
-        outputs = _outputs(argv)
+        job = job_spec(argv)
     except SystemExit:
         return code or 1  # a malformed command line: the child said so
+    outputs = list(job.outputs().values())
     if code != 0:
         _discard(staged(p, tag) for p in outputs)
         return code
@@ -408,7 +418,20 @@ def via_worker(argv, address):
             print(f"umbrella.pipeline.relax_cli: the job exited 0 but its output {p} is missing: {err}", file=sys.stderr)
             _discard(staged(q, tag) for q in outputs)
             return 1
+    _write_benchmark(job, reply.get("usage"))
     return 0
+
+
+def _write_benchmark(job, usage):
+    """The job's benchmark TSV (:func:`umbrella.pipeline.jobs.write_job_benchmark`): this command's
+    wall time, and ``usage`` of the process that relaxed (None: this one, in-process)."""
+    import resource
+
+    from umbrella.pipeline.jobs import process_age_s, usage_of, write_job_benchmark
+
+    if job.benchmark is not None:
+        write_job_benchmark(job.benchmark, process_age_s(),
+                            usage or usage_of(resource.getrusage(resource.RUSAGE_SELF)))
 
 
 def main(argv=None):
@@ -422,7 +445,10 @@ def main(argv=None):
         code = via_worker(argv, address)
         if code is not None:
             return code
-    return run_job(argv)
+    code = run_job(argv)
+    if code == 0:
+        _write_benchmark(job_spec(argv), None)
+    return code
 
 
 # ----------------------------------------------------------------------------- the run's side
@@ -723,6 +749,7 @@ def _serve(directory, parent_pid):
     import signal
 
     _preload()
+    from umbrella.pipeline.jobs import usage_of
     from umbrella.solve import structure_cache
 
     structure_cache.enable()  # meshes, Hessian patterns, Cholesky analyses: once per mesh
@@ -741,15 +768,17 @@ def _serve(directory, parent_pid):
         with contextlib.suppress(KeyError, ValueError):
             sel.unregister(f)
 
-    def finish(pid, job, status):
-        """The child ended: tell its command, or, if that went away, remove what it staged."""
+    def finish(pid, job, status, ru):
+        """The child ended: tell its command (exit code and the child's resource usage, which the
+        command records as the job's benchmark), or, if that went away, remove what it staged."""
         forget(job["pidfd"])
         forget(job["conn"])
         os.close(job["pidfd"])
         delivered = False
         if not job["gone"]:
             try:
-                job["conn"].sendall(json.dumps(dict(code=os.waitstatus_to_exitcode(status))).encode())
+                job["conn"].sendall(json.dumps(dict(code=os.waitstatus_to_exitcode(status),
+                                                    usage=usage_of(ru))).encode())
                 delivered = True
             except OSError:
                 pass
@@ -799,8 +828,8 @@ def _serve(directory, parent_pid):
                     sel.register(pidfd, selectors.EVENT_READ, ("exit", pid))
                     sel.register(conn, selectors.EVENT_READ, ("hangup", pid))
                 elif what == "exit":
-                    _, status, _ = os.wait4(pid, 0)
-                    finish(pid, jobs.pop(pid), status)
+                    _, status, ru = os.wait4(pid, 0)
+                    finish(pid, jobs.pop(pid), status, ru)
                 elif what == "hangup" and pid in jobs:
                     # the command went away (job cancelled): its child must not run on
                     with contextlib.suppress(ProcessLookupError):
@@ -814,9 +843,9 @@ def _serve(directory, parent_pid):
         for pid, job in list(jobs.items()):
             # OSError: a SIGTERM that came inside finish() already closed some of its fds
             with contextlib.suppress(ChildProcessError, OSError):
-                _, status, _ = os.wait4(pid, 0)
+                _, status, ru = os.wait4(pid, 0)
                 job["gone"] = True
-                finish(pid, job, status)
+                finish(pid, job, status, ru)
         listener.close()
     return 0
 

@@ -67,12 +67,11 @@ def markdown_table(arrays=None):
 
 def run_model(mesh, scene, key):
     """``(model, field, R)`` of run ``key`` (lambda0, lambdaR, p) in ``scene``: what
-    :func:`umbrella.study.run.relax_run` builds, so residuals are the run's own."""
-    from umbrella.study.run import build_model, strain_field, widest_radius
+    :meth:`umbrella.study.run.RunSpec.run` builds, so residuals are the run's own."""
+    from umbrella.study.run import RunSpec, widest_radius
 
-    R = widest_radius(mesh)
-    field = strain_field(scene, key["lambda0"], key["lambdaR"], key["p"])
-    return build_model(mesh, scene, field, R), field, R
+    spec = RunSpec(key, scene)
+    return spec.model(mesh), spec.field(), widest_radius(mesh)
 
 
 def run_key(wildcards):

@@ -16,16 +16,18 @@ file under the final name.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+# the atomic-write primitive (standard library only: the relaxation command's client writes
+# with it too), also read from here
+from umbrella.study.atomic import atomic_path, atomic_write_str  # noqa: F401
 
 POINT_COLUMNS = ["id", "base_id", "x", "y", "z", "surface", "cut_edge"]
 BASE_POINT_COLUMNS = ["base_id", "x", "y", "z", "surface"]
@@ -44,40 +46,6 @@ def _json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(f"meta value of type {type(o).__name__} is not JSON-serialisable")
-
-
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary path beside ``path``; rename it over ``path`` on success.
-
-    The one primitive behind every output of the workflow (tables, meshes,
-    figures, text): the data go to ``.<name>.<random><suffix>`` in the same
-    directory and are moved into place with ``os.replace`` only when the
-    block finished, so an interrupted or failing job never leaves a
-    half-written file under the final name (and never leaves the temporary).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def atomic_write_str(text: str, path) -> None:
-    """Write ``text`` (UTF-8) to ``path`` atomically (:func:`atomic_path`)."""
-    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
 
 
 def atomic_write_parquet(df, path, metadata: dict | None = None) -> None:

@@ -72,7 +72,8 @@ def run_log(section="runs"):
 
 
 def run_benchmark():
-    """Template of a run job's ``benchmark:`` TSV."""
+    """Template of a run job's benchmark TSV (Snakemake's ``benchmark:`` format; the relaxation
+    command writes it itself: :func:`umbrella.pipeline.jobs.write_job_benchmark`)."""
     return f"{RESULTS}/benchmarks/jobs/runs/{RUN}.tsv"
 
 
@@ -111,6 +112,11 @@ def export_series_file(key):
 def run_log_file(key, section="runs"):
     """results/logs/... log of run ``key``."""
     return run_log(section).format(**key)
+
+
+def run_benchmark_file(key):
+    """results/benchmarks/jobs/runs/... benchmark TSV of run ``key``."""
+    return run_benchmark().format(**key)
 
 
 def provenance_file(scene, config_hash, code_hash):

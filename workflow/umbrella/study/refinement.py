@@ -57,7 +57,7 @@ def run_replicate(base: dict, cfg, mode: str, log=None) -> pd.DataFrame:
     ``relax`` and ``metrics`` settings, exactly as a relaxation job does.
     """
     from umbrella.model.mesh import apply_cut
-    from umbrella.study.run import relax_run
+    from umbrella.study.run import RunSpec
 
     mcfg = cfg["mesh"]
     profs = _profiles(cfg["geometry"])
@@ -71,12 +71,9 @@ def run_replicate(base: dict, cfg, mode: str, log=None) -> pd.DataFrame:
                                    cross_neighbours=mcfg["cross_neighbours"], cut_faces=mode,
                                    profiles=profs)
         key = dict(lambda0=float(pt["lambda0"]), lambdaR=float(pt["lambdaR"]), p=float(pt["p"]),
-                   cut=ck[0], angle=ck[1])
-        row, _ = relax_run(meshes[ck], {}, key, cfg["relax"], cfg["metrics"])
-        row.update(point=name, cut_faces=mode,
-                   points_per_surface=int(base["meta"]["points_per_surface"]),
-                   mesh=int(base["meta"]["index"]), cut=ck[0], angle=ck[1], **{
-                       k: key[k] for k in ("lambda0", "lambdaR", "p")})
+                   cut=ck[0], angle=ck[1], mesh=int(base["meta"]["index"]))
+        row, _ = RunSpec(key, {}, cfg["relax"], cfg["metrics"]).run(meshes[ck])  # the key's columns too
+        row.update(point=name, cut_faces=mode, points_per_surface=int(base["meta"]["points_per_surface"]))
         if log:
             log(f"{name} {mode} n={row['points_per_surface']} mesh {row['mesh']}: alpha ratio "
                 f"{row['alpha_ratio']:.4f} (alpha_initial {row['alpha_initial']:.3f}), "

@@ -8,6 +8,7 @@ only from the scene's active terms: springs always; a contact term only for
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -95,7 +96,7 @@ def prime_structure(mesh, scene):
         return
 
     def build():
-        model = build_model(mesh, scene, strain_field(scene, 1.0, 1.0, 1.0), widest_radius(mesh))
+        model = RunSpec(dict(lambda0=1.0, lambdaR=1.0, p=1.0), scene).model(mesh)
         x0 = positions(mesh)
         A = shifted_free(model.hessian(x0), 1.0, free_index(len(x0), model.pinned))
         return analysis_for(node_graph(A)).covers(A)
@@ -122,58 +123,108 @@ def gap_of(mesh, scene, model, x, R):
     return profile, gap_metrics(profile, state)
 
 
-def relax_run(mesh, scene, key, relax_cfg, metrics_cfg, log=None, callback=None):
-    """Relax one (mesh, scene, lambda0, lambdaR, p) point.
+#: a run's identity in its row, with the type each has there (the run path's seven wildcards)
+KEY_TYPES = dict(scene=str, cut=str, angle=float, mesh=int, lambda0=float, lambdaR=float, p=float)
 
-    Returns ``(row, result)``: ``row`` holds every column of
-    :data:`umbrella.study.tables.RUN_COLUMNS` except provenance and identity keys
-    that the caller adds; ``result`` is the :class:`RelaxResult`.
-    A run whose solver did not converge still gets its metrics (of the last
-    state) but ``converged=False`` and the solver's message.
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One relaxation as it is asked: the point, the scene and the settings.
+
+    Every path to the solver goes through this object: a relaxation job (the rule's command,
+    the warm worker, a batch member: :class:`umbrella.pipeline.jobspec.RelaxJob` adds the files
+    and makes one with :meth:`of_wildcards`), the refinement study
+    (:mod:`umbrella.study.refinement`) and the benchmarks (:mod:`umbrella.bench`).
+
+    ``key``: ``lambda0``, ``lambdaR``, ``p`` (the strain law) and whichever of the run's identity
+    (``scene``, ``cut``, ``angle``, ``mesh``) the row should carry; ``scene``: the scene's
+    settings (``effects``, ``contact``, ...; ``{}`` is the paper's model); ``relax``: the
+    config's ``relax`` section (``solver`` and both solvers' options); ``metrics``: its
+    ``metrics`` section.
     """
-    R = widest_radius(mesh)
-    field = strain_field(scene, key["lambda0"], key["lambdaR"], key["p"])
-    model = build_model(mesh, scene, field, R)
-    x0 = positions(mesh)
-    E0 = model.energy(x0)
-    opts = dict(relax_cfg)
-    solver = opts.pop("solver", "newton")
-    if "trajectory" in scene.get("effects", []):
-        from umbrella.model.effects import trajectory_options  # imported only when a scene asks for it
 
-        opts = trajectory_options(opts, solver, scene.get("trajectory", {}))
-    cpu0 = time.process_time()
-    res = relax(model, x0, solver=solver, log=log, callback=callback, **opts)
-    if log is not None:  # what the job costs outside its solve (umbrella.bench.overhead reads it)
-        log(f"solver CPU {time.process_time() - cpu0:.3f} s")
-    meta = mesh["meta"]
-    cut = meta.get("cut", key.get("cut"))
-    alpha0 = float(meta.get("alpha0_deg", key.get("angle", 0.0)))
-    common = dict(cut=cut, alpha0_deg=alpha0, pitch_deg=float(meta.get("pitch_deg", 45.0)),
-                  core=float(meta.get("core", 0.1)), R=R, widest_dz=metrics_cfg.get("widest_dz", 0.03),
-                  proper_band=tuple(metrics_cfg.get("proper_band", (-0.1, 0.1))),
-                  spacing=mesh_spacing(mesh))
-    try:
-        row = compute_metrics(mesh["points"], res.x, tip_z=tuple(metrics_cfg.get("tip_z", (0.02, 0.2))),
-                              **common)
-        if cut != "none" and "tip_z_wide" in metrics_cfg:
-            wide = compute_metrics(mesh["points"], res.x, tip_z=tuple(metrics_cfg["tip_z_wide"]), **common)
-            row["alpha_ratio_wide_tips"] = wide["alpha_ratio"]
-        else:
-            row["alpha_ratio_wide_tips"] = float("nan")
-        note = ""
-    except ValueError as err:
-        # e.g. a mesh too coarse to have cut-edge points in the tip band: the
-        # row says so (closure_class 'undefined') instead of failing the sweep
-        row = {k: float("nan") for k, v in RUN_COLUMNS.items() if v[0] == "float64" and k not in key}
-        row["closure_class"] = "undefined"
-        row["cut_resolved"] = cut == "none"
-        note = f"; metrics undefined: {err}"
-    row.update(gap_of(mesh, scene, model, res.x, R)[1])  # all NaN uncut
-    row.update(solver=solver, converged=bool(res.success), message=res.message + note,
-               iterations=int(res.nit), max_force=float(res.max_force), energy=float(res.energy),
-               energy_initial=float(E0), wall_s=float(res.wall_s),
-               n_points=int(len(x0)), n_springs=int(len(mesh["springs"])), version=__version__)
-    row["mesh_hash"] = mesh_hash(mesh)
-    settle_row(row)
-    return row, res
+    key: dict
+    scene: dict = dataclasses.field(default_factory=dict)
+    relax: dict = dataclasses.field(default_factory=dict)
+    metrics: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def of_wildcards(cls, wildcards, scene, relax, metrics):
+        """The run a path's wildcards name (strings, a dict or Snakemake's object), typed."""
+        get = wildcards.get if isinstance(wildcards, dict) else lambda k: getattr(wildcards, k)
+        return cls({k: t(get(k)) for k, t in KEY_TYPES.items()}, scene, relax, metrics)
+
+    def field(self):
+        """The run's pre-strain (:func:`strain_field`)."""
+        return strain_field(self.scene, self.key["lambda0"], self.key["lambdaR"], self.key["p"])
+
+    def model(self, mesh):
+        """The run's model on ``mesh``: exactly the scene's terms (:func:`build_model`)."""
+        return build_model(mesh, self.scene, self.field(), widest_radius(mesh))
+
+    def solver_options(self):
+        """``(solver, options)`` for :func:`umbrella.solve.solvers.relax`: the ``relax`` section with
+        ``log_every`` kept for the overdamped solver only (the default 10,000) and a trajectory
+        scene's recording settings (:func:`umbrella.model.effects.trajectory_options`)."""
+        opts = dict(self.relax)
+        solver = opts.pop("solver", "newton")
+        every = opts.pop("log_every", 10000)
+        if solver == "overdamped":
+            opts["log_every"] = every
+        if "trajectory" in self.scene.get("effects", []):
+            from umbrella.model.effects import trajectory_options  # imported only when a scene asks for it
+
+            opts = trajectory_options(opts, solver, self.scene.get("trajectory", {}))
+        return solver, opts
+
+    def run(self, mesh, log=None, callback=None):
+        """Relax the run on ``mesh``.
+
+        Returns ``(row, result)``: ``row`` holds every column of
+        :data:`umbrella.study.tables.RUN_COLUMNS` but the provenance hashes the caller adds
+        (the key's identity columns included); ``result`` is the :class:`RelaxResult`.
+        A run whose solver did not converge still gets its metrics (of the last
+        state) but ``converged=False`` and the solver's message.
+        """
+        key, metrics_cfg = self.key, self.metrics
+        R = widest_radius(mesh)
+        model = build_model(mesh, self.scene, self.field(), R)
+        x0 = positions(mesh)
+        E0 = model.energy(x0)
+        solver, opts = self.solver_options()
+        cpu0 = time.process_time()
+        res = relax(model, x0, solver=solver, log=log, callback=callback, **opts)
+        if log is not None:  # what the job costs outside its solve (umbrella.bench.overhead reads it)
+            log(f"solver CPU {time.process_time() - cpu0:.3f} s")
+        meta = mesh["meta"]
+        cut = meta.get("cut", key.get("cut"))
+        alpha0 = float(meta.get("alpha0_deg", key.get("angle", 0.0)))
+        common = dict(cut=cut, alpha0_deg=alpha0, pitch_deg=float(meta.get("pitch_deg", 45.0)),
+                      core=float(meta.get("core", 0.1)), R=R, widest_dz=metrics_cfg.get("widest_dz", 0.03),
+                      proper_band=tuple(metrics_cfg.get("proper_band", (-0.1, 0.1))),
+                      spacing=mesh_spacing(mesh))
+        try:
+            row = compute_metrics(mesh["points"], res.x, tip_z=tuple(metrics_cfg.get("tip_z", (0.02, 0.2))),
+                                  **common)
+            if cut != "none" and "tip_z_wide" in metrics_cfg:
+                wide = compute_metrics(mesh["points"], res.x, tip_z=tuple(metrics_cfg["tip_z_wide"]), **common)
+                row["alpha_ratio_wide_tips"] = wide["alpha_ratio"]
+            else:
+                row["alpha_ratio_wide_tips"] = float("nan")
+            note = ""
+        except ValueError as err:
+            # e.g. a mesh too coarse to have cut-edge points in the tip band: the
+            # row says so (closure_class 'undefined') instead of failing the sweep
+            row = {k: float("nan") for k, v in RUN_COLUMNS.items() if v[0] == "float64" and k not in key}
+            row["closure_class"] = "undefined"
+            row["cut_resolved"] = cut == "none"
+            note = f"; metrics undefined: {err}"
+        row.update(gap_of(mesh, self.scene, model, res.x, R)[1])  # all NaN uncut
+        row.update(solver=solver, converged=bool(res.success), message=res.message + note,
+                   iterations=int(res.nit), max_force=float(res.max_force), energy=float(res.energy),
+                   energy_initial=float(E0), wall_s=float(res.wall_s),
+                   n_points=int(len(x0)), n_springs=int(len(mesh["springs"])), version=__version__)
+        row["mesh_hash"] = mesh_hash(mesh)
+        row.update(key)
+        settle_row(row)
+        return row, res
