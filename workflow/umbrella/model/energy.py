@@ -140,9 +140,11 @@ class Springs:
     k: np.ndarray
     n: int
     D: sp.csr_matrix = field(repr=False)
+    #: where the Hessian pattern is kept across runs (:class:`umbrella.solve.structure_cache.StructureCache`)
+    cache: object = field(default=None, repr=False, compare=False)
 
     @classmethod
-    def create(cls, i, j, rest, k, n):
+    def create(cls, i, j, rest, k, n, cache=None):
         i = np.asarray(i, dtype=np.int64)
         j = np.asarray(j, dtype=np.int64)
         rest = np.asarray(rest, dtype=float)
@@ -157,7 +159,7 @@ class Springs:
             raise ValueError("springs: rest lengths must be finite and >= 0")
         if not (np.all(np.isfinite(k)) and np.all(k >= 0)):
             raise ValueError("springs: stiffnesses must be finite and >= 0")
-        return cls(i=i, j=j, rest=rest, k=k, n=n, D=_incidence(i, j, n))
+        return cls(i=i, j=j, rest=rest, k=k, n=n, D=_incidence(i, j, n), cache=cache)
 
     @property
     def pattern(self) -> HessianPattern:
@@ -166,6 +168,7 @@ class Springs:
             # the same springs in every run of a mesh: one pattern per warm worker
             kern = self._kernels
             p = structure_cache.get_or_build(
+                self.cache,
                 lambda: ("hessian_pattern", self.n, kern is not None, structure_cache.array_key(self.i, self.j)),
                 lambda: HessianPattern.build(self.i, self.j, self.n, kern))
             object.__setattr__(self, "_pattern", p)

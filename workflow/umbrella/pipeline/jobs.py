@@ -91,9 +91,11 @@ def write_job_benchmark(path, wall_s, usage):
     atomic_write_str("\t".join(BENCHMARK_COLUMNS) + "\n" + "\t".join(cells) + "\n", path)
 
 
-def relax_job(job, log):
+def relax_job(job, log, cache=None):
     """Relax the run ``job`` names (a :class:`umbrella.pipeline.jobspec.RelaxJob`, or a ``snakemake``-like
-    object it is made of); write its row and final positions (and path, with ``job.frames``)."""
+    object it is made of); write its row and final positions (and path, with ``job.frames``).
+    ``cache``: the process's :class:`umbrella.solve.structure_cache.StructureCache` (a warm
+    worker's or a batch's), or None."""
     import pandas as pd
 
     from umbrella.pipeline.jobspec import RelaxJob
@@ -103,7 +105,7 @@ def relax_job(job, log):
     if not isinstance(job, RelaxJob):
         job = RelaxJob.of(job)
     spec = job.spec()
-    mesh = load_mesh_kept(mesh_prefix(job.points))  # the warm worker's copy, when it has one
+    mesh = load_mesh_kept(mesh_prefix(job.points), cache)  # the warm worker's copy, when it has one
     if mesh["meta"].get("cut") not in (None, spec.key["cut"]):
         raise ValueError(f"{job.points}: mesh cut {mesh['meta'].get('cut')!r} != wildcard {spec.key['cut']!r}")
     log(f"run {spec.key}: {len(mesh['points'])} points, {len(mesh['springs'])} springs")
@@ -112,7 +114,7 @@ def relax_job(job, log):
         from umbrella.model.effects import FrameRecorder
 
         recorder = FrameRecorder()
-    row, res = spec.run(mesh, log=log, callback=recorder)
+    row, res = spec.run(mesh, log=log, callback=recorder, cache=cache)
     row["config_hash"] = job.config_hash
     row["code_hash"] = code_hash()  # of the code this process imported
     log(f"{res.solver}: converged={res.success} ({res.message}); energy {res.energy:.6e}, "

@@ -115,30 +115,31 @@ def _outputs(argv):
     return list(job_spec(argv).outputs().values())
 
 
-def run_job(argv, warm=False, tag=None):
+def run_job(argv, warm=False, tag=None, cache=None):
     """Run the job in this process; its log ends with the process's CPU time and peak RSS.
-    With ``tag`` the outputs go to their :func:`staged` names."""
+    With ``tag`` the outputs go to their :func:`staged` names; ``cache``: the warm worker's
+    :class:`umbrella.solve.structure_cache.StructureCache`, or None."""
     job = job_spec(argv)
-    return _run(job if tag is None else job.staged(tag), "forked by the warm worker" if warm else "in-process")
+    return _run(job if tag is None else job.staged(tag), "forked by the warm worker" if warm else "in-process",
+                cache)
 
 
-def _run(job, how):
+def _run(job, how, cache=None):
     """Relax ``job`` (a :class:`umbrella.pipeline.jobspec.RelaxJob`) here, with its own log."""
     import resource
     import time
 
     t0 = time.process_time()
-    from umbrella.solve import structure_cache
     from umbrella.pipeline.jobs import open_log
 
-    kept0 = structure_cache.stats()
+    kept0 = cache.stats() if cache is not None else None
     with open_log(job.log) as log:
         log(f"job process {os.getpid()} ({how})")
         from umbrella.pipeline.jobs import relax_job
 
-        relax_job(job, log)
-        if structure_cache.enabled():
-            kept = structure_cache.stats()
+        relax_job(job, log, cache)
+        if cache is not None:
+            kept = cache.stats()
             log(f"mesh structure: {kept['hits'] - kept0['hits']} parts kept by the "
                 f"{'warm worker' if how.startswith('forked') else 'batch process'}, "
                 f"{kept['builds'] - kept0['builds']} built here")
@@ -206,11 +207,11 @@ def run_batch(argv):
     jobs = batch_jobs(params, rows)
     import resource
 
-    from umbrella.solve import structure_cache
     from umbrella.pipeline.jobs import open_log, row_is_current, usage_of, write_job_benchmark
+    from umbrella.solve.structure_cache import StructureCache
 
     _preload()  # what every member imports, once and before the members' clocks start
-    structure_cache.enable()  # one process, many runs: each mesh read and analysed once
+    cache = StructureCache()  # one process, many runs: each mesh read and analysed once
     tag = f"b{os.getpid()}-{os.urandom(6).hex()}"
     _discard(_leftovers(jobs))  # what a killed batch of these runs staged and never renamed
     n, done, work, job = len(jobs), [], 0.0, None
@@ -225,7 +226,7 @@ def run_batch(argv):
                     continue
                 os.makedirs(os.path.dirname(job.log) or ".", exist_ok=True)
                 ru0 = resource.getrusage(resource.RUSAGE_SELF)
-                _run(job.staged(tag), f"in-process, batch member {i}/{n}")
+                _run(job.staged(tag), f"in-process, batch member {i}/{n}", cache)
                 wall = time.perf_counter() - t0
                 # the member's share of the batch process: its CPU and I/O; the peak RSS so far
                 use, before = usage_of(resource.getrusage(resource.RUSAGE_SELF)), usage_of(ru0)
@@ -628,7 +629,7 @@ def _take_process_state(req):
         pass
 
 
-def _child(req, fds, close, worker_pid):
+def _child(req, fds, close, worker_pid, cache):
     """In the forked child: become the command's process and run its job."""
     import signal
     import traceback
@@ -651,10 +652,8 @@ def _child(req, fds, close, worker_pid):
         os.environ.clear()
         os.environ.update(req["env"])
         sys.argv = [__file__, *req["argv"]]
-        from umbrella.solve import structure_cache
-
-        structure_cache.freeze()  # the worker's copy is found; this one job adds nothing to it
-        code = run_job(req["argv"], warm=True, tag=req["tag"])
+        cache.freeze()  # the worker's copy is found; this one job adds nothing to it
+        code = run_job(req["argv"], warm=True, tag=req["tag"], cache=cache)
     except SystemExit as err:
         if not isinstance(err.code, int):
             print(err.code, file=sys.stderr)
@@ -691,7 +690,7 @@ def _preload():
     from umbrella.study import meshio, metrics, run, tables
 
 
-def _prime(req, cwd):
+def _prime(req, cwd, cache):
     """Before a job is forked: read its mesh and build what its runs compute from the mesh
     alone, once per mesh (:func:`umbrella.study.run.prime_structure`); the forked job inherits them.
     Any problem is left to the job, which reports it in its own log."""
@@ -705,7 +704,7 @@ def _prime(req, cwd):
         from umbrella.study.run import prime_structure
 
         os.fchdir(cwd)  # the command's directory, as the job will see it
-        prime_structure(load_mesh_kept(mesh_prefix(job.points)), job.scene)
+        prime_structure(load_mesh_kept(mesh_prefix(job.points), cache), job.scene, cache)
     except Exception as err:  # noqa: BLE001 - the job meets the same error and reports it
         # (the worker's stderr is Snakemake's log: a priming bug shows there, not as a slower job only)
         print(f"umbrella.pipeline.relax_cli worker: priming {req['argv'][1:2]} failed: {type(err).__name__}: {err}",
@@ -750,9 +749,9 @@ def _serve(directory, parent_pid):
 
     _preload()
     from umbrella.pipeline.jobs import usage_of
-    from umbrella.solve import structure_cache
+    from umbrella.solve.structure_cache import StructureCache
 
-    structure_cache.enable()  # meshes, Hessian patterns, Cholesky analyses: once per mesh
+    cache = StructureCache()  # meshes, Hessian patterns, Cholesky analyses: once per mesh
     me = os.getpid()
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
     os.umask(0o077)
@@ -812,7 +811,7 @@ def _serve(directory, parent_pid):
                         print(f"dropped a request: {type(err).__name__}: {err}", file=sys.stderr, flush=True)
                         conn.close()
                         continue
-                    _prime(req, fds[3])
+                    _prime(req, fds[3], cache)
                     # what the worker holds now lives as long as it does: frozen, a collection
                     # in the forked job neither walks it nor writes to its pages (copy-on-write)
                     gc.freeze()
@@ -820,7 +819,7 @@ def _serve(directory, parent_pid):
                     if pid == 0:
                         _child(req, fds, [listener.fileno(), conn.fileno(), sel.fileno(),
                                           *(fd for j in jobs.values() for fd in (j["conn"].fileno(), j["pidfd"],
-                                                                                  j["cwd"]))], me)
+                                                                                  j["cwd"]))], me, cache)
                     for fd in fds[:3]:
                         os.close(fd)
                     pidfd = os.pidfd_open(pid)

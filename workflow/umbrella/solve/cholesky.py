@@ -88,13 +88,14 @@ def _stable_argsort(keys):
     return np.argsort(keys, kind="stable")
 
 
-def analysis_for(G, **options):
-    """``CholeskyAnalysis(G, **options)``, kept per graph in a warm worker
-    (:mod:`umbrella.solve.structure_cache`; built anew wherever that is off)."""
+def analysis_for(G, cache=None, **options):
+    """``CholeskyAnalysis(G, **options)``, kept per graph in ``cache`` (a
+    :class:`umbrella.solve.structure_cache.StructureCache`; built anew without one)."""
     from umbrella.solve import structure_cache
 
     G = sp.csr_matrix(G, dtype=bool)
     return structure_cache.get_or_build(
+        cache,
         lambda: ("cholesky_analysis", G.shape, tuple(sorted(options.items())),
                  structure_cache.array_key(G.indptr, G.indices)),
         lambda: CholeskyAnalysis(G, **options))

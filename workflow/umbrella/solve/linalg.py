@@ -189,11 +189,12 @@ class ShiftedFactoriser:
     changes factorises exactly as without it.
     """
 
-    def __init__(self, method="cholesky", timer=NO_TIMER, reserve=None):
+    def __init__(self, method="cholesky", timer=NO_TIMER, reserve=None, cache=None):
         if method not in LINEAR_SOLVERS:
             raise ValueError(f"unknown linear_solver {method!r}; accepted: {', '.join(LINEAR_SOLVERS)}")
         self.method = method
         self.timer = timer
+        self.cache = cache  # where analyses are kept across runs (structure_cache), or None
         self.reserve = reserve
         self.analysis = None
         self.n_analyses = 0
@@ -227,7 +228,7 @@ class ShiftedFactoriser:
                 graph.setdiag(False)
                 graph.eliminate_zeros()
             with timer.phase("analysis"):
-                self.analysis = analysis_for(graph)
+                self.analysis = analysis_for(graph, cache=self.cache)
             self.n_analyses += 1
             with timer.phase("factorisation"):
                 F = self.analysis.factor(A)

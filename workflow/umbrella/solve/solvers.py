@@ -451,7 +451,7 @@ def _reserved_graph(model, free):
 
 
 @takes(NEWTON)
-def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, **options):
+def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=None, **options):
     """Implicit gradient flow with growing step, ending as Newton's method.
 
     Solves ``(H + I/h) d = -g`` (sparse Cholesky) and accepts ``x + t d`` for the
@@ -497,7 +497,8 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, **option
     force has fallen tenfold (then the true one is tried again, for Newton's
     quadratic convergence near the minimum).
     ``log(str)`` gets a line per iteration, ``callback(it, x)`` every
-    accepted state, ``timer`` the phases (:mod:`umbrella.solve.linalg`).
+    accepted state, ``timer`` the phases (:mod:`umbrella.solve.linalg`); ``cache`` keeps the
+    Cholesky analyses across runs (:class:`umbrella.solve.structure_cache.StructureCache`).
     A model whose ``step_limit`` is not None (a barrier contact,
     :mod:`umbrella.model.contact`) caps every step: the line search starts at
     the collision-free fraction ``min(1, step_limit(x, d))`` of the step
@@ -518,7 +519,7 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, **option
     # large problems: freed memory stays in the process (compiled.heap_kept)
     with heap_kept(x.size):
         free = free_index(len(x), getattr(model, "pinned", None))
-        factorise = ShiftedFactoriser(linear_solver, timer, reserve=_reserved_graph(model, free))
+        factorise = ShiftedFactoriser(linear_solver, timer, reserve=_reserved_graph(model, free), cache=cache)
         with timer.phase("energy"):
             E = model.energy(x)
         if not np.isfinite(E):

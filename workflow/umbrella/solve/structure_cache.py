@@ -4,14 +4,14 @@ A mesh has ~20 relaxations in a study (one per λ0, λR, p).  Each of them
 reads the same mesh files, builds the same Hessian pattern from the same
 springs and runs the same symbolic Cholesky analysis (METIS ordering,
 elimination tree, fronts) on the same graph: ~0.1 s of a 2,000-point job's
-~0.7 s.  The warm worker (:mod:`umbrella.pipeline.relax_cli`) turns this cache on,
-builds those three things once per mesh *before* it forks a job
-(:func:`umbrella.study.run.prime_structure`), and every forked job finds them in
-its inherited memory.
-
-The cache is off everywhere else (a job run in-process, the tests, the
-benchmarks, which time the analysis): :func:`get_or_build` then just calls
-``build``.  Keys name the content, never an object's identity:
+~0.7 s.  The warm worker (:mod:`umbrella.pipeline.relax_cli`) holds a
+:class:`StructureCache`, builds those three things in it once per mesh *before* it
+forks a job (:func:`umbrella.study.run.prime_structure`), and every forked job finds
+them in its inherited memory; a batch job holds one for its runs.  The cache is passed
+down to what builds the parts (``cache=``), never reached as a global: without one
+(a job run alone, the tests, the benchmarks, which time the analysis)
+:func:`get_or_build` just calls ``build``.  Keys name the content, never an object's
+identity:
 
 * a mesh: its files' real path and (device, inode, size, mtime) each, so a
   rewritten mesh (the writers replace files atomically: a new inode) is read
@@ -37,33 +37,59 @@ import hashlib
 MAX_BYTES = 1 << 30  # ~60 meshes of the paper's size
 MAX_POINTS = 20_000
 
-_store: OrderedDict = OrderedDict()  # key -> value
-_state = {"on": False, "frozen": False, "hits": 0, "builds": 0, "bytes": 0}
 
+class StructureCache:
+    """What the runs of a process compute from their meshes alone, kept under content keys.
 
-def enable(on=True):
-    """Turn the cache on (the warm worker) or off (and empty it)."""
-    _state["on"] = bool(on)
-    _state["frozen"] = False
-    if not on:
-        _store.clear()
-        _state["bytes"] = 0
+    A process that relaxes many runs makes one -- the warm worker (kept across the jobs it
+    forks) and a batch job -- and passes it down (``cache=``) to what builds the parts:
+    :func:`umbrella.study.meshio.load_mesh_kept`, :class:`umbrella.model.energy.Springs`
+    (the Hessian pattern), :func:`umbrella.solve.cholesky.analysis_for` (through the
+    solver's factoriser) and :func:`umbrella.study.run.prime_structure`.  Without one
+    (``cache=None``, the default everywhere: a job run alone, the tests, the benchmarks,
+    which time the analysis) every part is built anew.
+    """
 
+    def __init__(self, max_bytes=None):
+        self.max_bytes = MAX_BYTES if max_bytes is None else int(max_bytes)
+        self._store: OrderedDict = OrderedDict()  # key -> value
+        self.frozen = False
+        self.hits = self.builds = self.bytes = 0
 
-def freeze():
-    """Find what is kept, keep nothing new: a forked job runs one relaxation and exits, so
-    what it builds (a contact scene's own pattern) would only cost it the bookkeeping."""
-    _state["frozen"] = True
+    def freeze(self):
+        """Find what is kept, keep nothing new: a forked job runs one relaxation and exits, so
+        what it builds (a contact scene's own pattern) would only cost it the bookkeeping."""
+        self.frozen = True
 
+    def stats(self):
+        """``dict(entries, bytes, hits, builds)``: what is kept now; hits and builds so far."""
+        return dict(entries=len(self._store), bytes=self.bytes, hits=self.hits, builds=self.builds)
 
-def enabled():
-    return _state["on"]
-
-
-def stats():
-    """``dict(entries, bytes, hits, builds)``: what is kept now; hits and builds since the
-    process started."""
-    return dict(entries=len(_store), bytes=_state["bytes"], hits=_state["hits"], builds=_state["builds"])
+    def get_or_build(self, key_of, build):
+        """``build()``'s value, kept under the key ``key_of()`` (the least recently used go
+        first once what is kept exceeds ``max_bytes``)."""
+        key = key_of()
+        try:
+            value = self._store[key]
+        except KeyError:
+            pass
+        else:
+            self._store.move_to_end(key)
+            self.hits += 1
+            return value
+        value = build()
+        self.builds += 1
+        if self.frozen:
+            return value
+        self._store[key] = value
+        # sizes measured anew on each build (once per mesh and kind: ~1 ms each), since what is
+        # kept can grow after it was built (an analysis memoises its assembly map)
+        sizes = {k: nbytes(v) for k, v in self._store.items()}
+        total = sum(sizes.values())
+        while total > self.max_bytes and len(self._store) > 1:
+            total -= sizes[self._store.popitem(last=False)[0]]
+        self.bytes = total
+        return value
 
 
 def nbytes(obj, _depth=0, _seen=None):
@@ -103,31 +129,7 @@ def array_key(*arrays):
     return tuple(meta), h.hexdigest()
 
 
-def get_or_build(key_of, build):
-    """``build()``'s value, kept under the key ``key_of()`` while the cache is on (the least
-    recently used go first).  Off, neither the key (a digest costs ~10 ms at 50,000 points)
-    nor anything else is computed beyond ``build()``."""
-    if not _state["on"]:
-        return build()
-    key = key_of()
-    try:
-        value = _store[key]
-    except KeyError:
-        pass
-    else:
-        _store.move_to_end(key)
-        _state["hits"] += 1
-        return value
-    value = build()
-    _state["builds"] += 1
-    if _state["frozen"]:
-        return value
-    _store[key] = value
-    # sizes measured anew on each build (once per mesh and kind: ~1 ms each), since what is
-    # kept can grow after it was built (an analysis memoises its assembly map)
-    sizes = {k: nbytes(v) for k, v in _store.items()}
-    total = sum(sizes.values())
-    while total > MAX_BYTES and len(_store) > 1:
-        total -= sizes[_store.popitem(last=False)[0]]
-    _state["bytes"] = total
-    return value
+def get_or_build(cache, key_of, build):
+    """``cache.get_or_build(key_of, build)``, or just ``build()`` without a cache (then no key
+    is computed either: a digest costs ~10 ms at 50,000 points)."""
+    return build() if cache is None else cache.get_or_build(key_of, build)

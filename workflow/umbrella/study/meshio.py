@@ -209,14 +209,12 @@ def load_mesh(prefix) -> dict:
     return dict(points=points, springs=springs, triangles=triangles, meta=meta, content_hash=digest)
 
 
-def load_mesh_kept(prefix) -> dict:
-    """:func:`load_mesh`, kept in a warm worker (:mod:`umbrella.solve.structure_cache`) under the
+def load_mesh_kept(prefix, cache=None) -> dict:
+    """:func:`load_mesh`, kept in ``cache`` (a :class:`umbrella.solve.structure_cache.StructureCache`) under the
     real path and (device, inode, size, mtime) of each of its three files: a mesh
     written again (atomically, so a new inode) is read again.  The caller must not
     change the mesh it gets."""
-    from umbrella.solve import structure_cache
-
-    if not structure_cache.enabled():
+    if cache is None:
         return load_mesh(prefix)
     paths = mesh_paths(prefix)
     try:
@@ -225,7 +223,7 @@ def load_mesh_kept(prefix) -> dict:
                      for st in (os.stat(p) for p in paths.values())))
     except OSError:  # a missing file: load_mesh says which, as it always does
         return load_mesh(prefix)
-    return structure_cache.get_or_build(lambda: key, lambda: load_mesh(prefix))
+    return cache.get_or_build(lambda: key, lambda: load_mesh(prefix))
 
 
 def save_base(base: dict, prefix) -> None:

@@ -46,8 +46,9 @@ def strain_field(scene, lambda0, lambdaR, p):
                               scene.get("lambda_thetatheta", 1.0), scene.get("lambda_zz", 1.0))
 
 
-def spring_term(mesh, field, R, stiffness=None):
-    """Springs of the mesh with rest lengths from the pre-strain field."""
+def spring_term(mesh, field, R, stiffness=None, cache=None):
+    """Springs of the mesh with rest lengths from the pre-strain field (their Hessian
+    pattern kept in ``cache``, a :class:`umbrella.solve.structure_cache.StructureCache`)."""
     x0 = positions(mesh)
     sp = mesh["springs"]
     i = np.asarray(sp["i"], dtype=np.int64)
@@ -61,12 +62,12 @@ def spring_term(mesh, field, R, stiffness=None):
     for name in KINDS:
         k[kind == name] = float(stiffness.get(name, 1.0))
     L = rest_lengths(x0, i, j, field, R)
-    return Springs.create(i, j, L, k, len(x0))
+    return Springs.create(i, j, L, k, len(x0), cache=cache)
 
 
-def build_model(mesh, scene, field, R):
-    """Model with exactly the scene's active terms."""
-    terms = [spring_term(mesh, field, R, scene.get("stiffness"))]
+def build_model(mesh, scene, field, R, cache=None):
+    """Model with exactly the scene's active terms (``cache``: :func:`spring_term`)."""
+    terms = [spring_term(mesh, field, R, scene.get("stiffness"), cache)]
     effects = scene.get("effects", [])
     pinned = None
     if "contact" in effects or "pin" in effects:
@@ -79,11 +80,12 @@ def build_model(mesh, scene, field, R):
     return Model(terms=terms, n=len(mesh["points"]), pinned=pinned)
 
 
-def prime_structure(mesh, scene):
+def prime_structure(mesh, scene, cache):
     """Build what every run of ``mesh`` in ``scene`` computes from the mesh alone -- the
     Hessian pattern of its terms and the Cholesky analysis of its free-DOF matrix, with
-    the analysis' assembly map -- so that :mod:`umbrella.solve.structure_cache` holds them
-    (the warm worker calls this before it forks a job; a no-op while the cache is off).
+    the analysis' assembly map -- into ``cache`` (a
+    :class:`umbrella.solve.structure_cache.StructureCache`; the warm worker calls this
+    before it forks a job; a no-op without a cache).
 
     The strain only sets rest lengths, not the pattern, so any strain will do; a
     run whose pattern turns out different (contact pairs that moved) builds its own.
@@ -92,18 +94,17 @@ def prime_structure(mesh, scene):
     from umbrella.solve.cholesky import analysis_for, node_graph
     from umbrella.solve.linalg import free_index, shifted_free
 
-    if not structure_cache.enabled() or len(mesh["points"]) > structure_cache.MAX_POINTS:
+    if cache is None or len(mesh["points"]) > structure_cache.MAX_POINTS:
         return
 
     def build():
-        model = RunSpec(dict(lambda0=1.0, lambdaR=1.0, p=1.0), scene).model(mesh)
+        model = RunSpec(dict(lambda0=1.0, lambdaR=1.0, p=1.0), scene).model(mesh, cache)
         x0 = positions(mesh)
         A = shifted_free(model.hessian(x0), 1.0, free_index(len(x0), model.pinned))
-        return analysis_for(node_graph(A)).covers(A)
+        return analysis_for(node_graph(A), cache=cache).covers(A)
 
     # once per (mesh, scene): the scene's effects, pins and contact settings shape the pattern
-    structure_cache.get_or_build(
-        lambda: ("primed", mesh_hash(mesh), json.dumps(scene, sort_keys=True, default=str)), build)
+    cache.get_or_build(lambda: ("primed", mesh_hash(mesh), json.dumps(scene, sort_keys=True, default=str)), build)
 
 
 def contact_of(model):
@@ -158,9 +159,10 @@ class RunSpec:
         """The run's pre-strain (:func:`strain_field`)."""
         return strain_field(self.scene, self.key["lambda0"], self.key["lambdaR"], self.key["p"])
 
-    def model(self, mesh):
-        """The run's model on ``mesh``: exactly the scene's terms (:func:`build_model`)."""
-        return build_model(mesh, self.scene, self.field(), widest_radius(mesh))
+    def model(self, mesh, cache=None):
+        """The run's model on ``mesh``: exactly the scene's terms (:func:`build_model`; ``cache``
+        keeps its Hessian pattern, a :class:`umbrella.solve.structure_cache.StructureCache`)."""
+        return build_model(mesh, self.scene, self.field(), widest_radius(mesh), cache)
 
     def solver_options(self):
         """``(solver, options)`` for :func:`umbrella.solve.solvers.relax`: the ``relax`` section with
@@ -177,8 +179,10 @@ class RunSpec:
             opts = trajectory_options(opts, solver, self.scene.get("trajectory", {}))
         return solver, opts
 
-    def run(self, mesh, log=None, callback=None):
-        """Relax the run on ``mesh``.
+    def run(self, mesh, log=None, callback=None, cache=None):
+        """Relax the run on ``mesh`` (``log(str)``, ``callback(it, x)``: the solver's; ``cache``: where
+        what the run computes from its mesh alone is kept, a
+        :class:`umbrella.solve.structure_cache.StructureCache`, or None).
 
         Returns ``(row, result)``: ``row`` holds every column of
         :data:`umbrella.study.tables.RUN_COLUMNS` but the provenance hashes the caller adds
@@ -188,12 +192,12 @@ class RunSpec:
         """
         key, metrics_cfg = self.key, self.metrics
         R = widest_radius(mesh)
-        model = build_model(mesh, self.scene, self.field(), R)
+        model = build_model(mesh, self.scene, self.field(), R, cache)
         x0 = positions(mesh)
         E0 = model.energy(x0)
         solver, opts = self.solver_options()
         cpu0 = time.process_time()
-        res = relax(model, x0, solver=solver, log=log, callback=callback, **opts)
+        res = relax(model, x0, solver=solver, log=log, callback=callback, cache=cache, **opts)
         if log is not None:  # what the job costs outside its solve (umbrella.bench.overhead reads it)
             log(f"solver CPU {time.process_time() - cpu0:.3f} s")
         meta = mesh["meta"]
