@@ -158,7 +158,8 @@ def test_phase_timer_sees_what_the_solver_counts(tiny):
 
 
 def test_resolution_and_scaling_tables(tmp_path):
-    from umbrella.bench import report as bench, solve as bench_solve
+    from umbrella.bench import solve as bench_solve
+    from umbrella.figures import registry as FIG
 
     rows = [dict(points_per_surface=n, replicate=i, n_points=2 * n, alpha_ratio=a + 0.001 * i,
                  height_ratio=1.0, radius_rim_ratio=0.9, radius_widest_ratio=0.9, cpu_s=1e-4 * n,
@@ -176,7 +177,7 @@ def test_resolution_and_scaling_tables(tmp_path):
     assert f.loc["cpu_s", "exponent"] == pytest.approx(1.0)
     assert f.loc["chol_factor_s", "exponent"] == pytest.approx(1.5)
     assert f.loc["superlu_factor_s", "prefactor"] == pytest.approx(4 * f.loc["chol_factor_s", "prefactor"])
-    bench.plot_scaling(df, fits, tmp_path / "scaling.png", target=(4000, 1.0))
+    FIG.draw("benchmarks/scaling", {"figure": tmp_path / "scaling.png"}, df, fits, target=(4000, 1.0))
     assert (tmp_path / "scaling.png").stat().st_size > 0
 
 

@@ -8,6 +8,9 @@
 # not umbrella.bench.report: no numpy/pandas/scipy at parse time
 from umbrella.bench import settings as BM
 
+# the figures' files and report entries (cheap to import too)
+from umbrella.figures import registry as FIG
+
 BENCH = BM.bench_config(config)
 BENCH_PROBLEMS = BENCH["problems"]
 BENCH_ACC_N = BENCH["accuracy"]["points_per_surface"]
@@ -59,11 +62,7 @@ rule benchmarks:
         cost="results/benchmarks/study_cost.parquet",
         study_wall="results/benchmarks/study_wall.parquet",
         refinement=REFINEMENT_TARGETS,  # workflow/rules/refinement.smk
-        figures=[
-            "results/benchmarks/accuracy.png",
-            "results/benchmarks/resolution.png",
-            "results/benchmarks/scaling.png",
-        ],
+        figures=FIG.files(config, kind="benchmark", target="benchmarks"),
     output:
         "results/benchmarks/summary.md",
     log:
@@ -217,15 +216,11 @@ rule bench_gather_accuracy:
             problem=BENCH_PROBLEMS,
         ),
     output:
+        **FIG.report_outputs("benchmarks/accuracy", config, report),
         summary="results/benchmarks/accuracy.parquet",
         trace="results/benchmarks/accuracy_trace.parquet",
         speedups="results/benchmarks/accuracy_speedups.parquet",
         same_error="results/benchmarks/accuracy_same_error.parquet",
-        figure=report(
-            "results/benchmarks/accuracy.png",
-            caption="../report/benchmarks_accuracy.rst",
-            category="Benchmarks",
-        ),
     log:
         "results/logs/benchmarks/accuracy.log",
     conda:
@@ -243,13 +238,9 @@ rule bench_resolution:
         rows=BENCH_RES_FILES,
         extra=[f"results/benchmarks/solve/n{n}/mesh0.parquet" for n in BENCH_LARGE_N],
     output:
+        **FIG.report_outputs("benchmarks/resolution", config, report),
         table="results/benchmarks/resolution.parquet",
         runs="results/benchmarks/resolution_runs.parquet",
-        figure=report(
-            "results/benchmarks/resolution.png",
-            caption="../report/benchmarks_resolution.rst",
-            category="Benchmarks",
-        ),
     log:
         "results/logs/benchmarks/resolution.log",
     conda:
@@ -265,13 +256,9 @@ rule bench_scaling:
     input:
         rows=BENCH_SCALE_FILES,
     output:
+        **FIG.report_outputs("benchmarks/scaling", config, report),
         table="results/benchmarks/scaling.parquet",
         fits="results/benchmarks/scaling_fit.parquet",
-        figure=report(
-            "results/benchmarks/scaling.png",
-            caption="../report/benchmarks_scaling.rst",
-            category="Benchmarks",
-        ),
     log:
         "results/logs/benchmarks/scaling.log",
     conda:
@@ -347,9 +334,9 @@ rule bench_contact:
             point=list(BENCH_CONTACT["points"]),
         ),
     output:
+        **FIG.report_outputs("benchmarks/contact", config, report),
         runs="results/benchmarks/contact/runs.parquet",
         table="results/benchmarks/contact/limit.parquet",
-        figure="results/benchmarks/contact/convergence.png",
     log:
         "results/logs/benchmarks/contact/gather.log",
     conda:

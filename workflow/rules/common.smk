@@ -277,15 +277,14 @@ def export_targets():
 
 def figure_targets():
     """Every figure panel (PNG and PDF) the config's `figures` section can draw
-    (the panel registry, umbrella.figures.panels; imports no matplotlib)."""
-    from umbrella.figures import figure_files
+    (the figure registry, umbrella.figures.registry; imports no matplotlib)."""
+    from umbrella.figures import registry as FIG
 
-    return figure_files(config)
+    return FIG.files(config, kind="panel", target="all")
 
 
 def scene_targets():
-    """Scene figures under results/figures/scenes/ (umbrella.figures.scenes; see scenes.smk)."""
-    from umbrella.figures import scenes as SP
+    """Scene figures under results/figures/scenes/ (the figure registry; see scenes.smk)."""
+    from umbrella.figures import registry as FIG
 
-    # SCENE_FIGURES: scenes.smk's list (rule all asks after every include)
-    return [path for fig in SCENE_FIGURES for path in SP.figure_outputs(fig)]
+    return FIG.files(config, kind="scene", target="all")

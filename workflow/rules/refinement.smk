@@ -4,14 +4,16 @@
 # (resolution, mode, replicate) job cuts and relaxes every study point.
 
 from umbrella import figures as P
+from umbrella.figures import registry as FIG
 from umbrella.study import refinement as R
 
 REFINE = R.study(config)
 REFINE_JOBS = R.jobs(config)
+# the figure's file: the figure registry (umbrella.figures.registry)
 REFINEMENT_TARGETS = [
     "results/benchmarks/refinement.parquet",
     "results/benchmarks/refinement.md",
-    "results/benchmarks/refinement.png",
+    *FIG.files(config, kind="refinement", target="benchmarks"),
 ]
 
 
@@ -66,9 +68,9 @@ rule refine_table:
             for m in REFINE["modes"]
         ],
     output:
+        **FIG.report_outputs("benchmarks/refinement", config, report),
         table=REFINEMENT_TARGETS[0],
         markdown=REFINEMENT_TARGETS[1],
-        figure=REFINEMENT_TARGETS[2],
     log:
         "results/logs/benchmarks/refinement.log",
     conda:
@@ -84,9 +86,7 @@ rule refine_table:
 # row: the paper's model (jagged) | exact faces (the sweep's baseline-scene runs, relaxed for
 # its compare figure) | exact faces + contact.
 CONTRACTILE = config["figures"]["contractile"]
-CONTACT_SWEEP = bool(CONTRACTILE) and "contact" in config["scenes"][
-    config["sweeps"][CONTRACTILE]["scene"]
-].get("effects", [])
+CONTACT_SWEEP = FIG.compare_with_contact(config)
 
 if config["refinement"]["compare_with"]:
 
@@ -95,9 +95,7 @@ if config["refinement"]["compare_with"]:
             jagged=config["refinement"]["compare_with"],
             exact="results/tables/runs.parquet",
         output:
-            "results/figures/compare/fig3d_jagged_exact_contact.png"
-            if CONTACT_SWEEP
-            else "results/figures/compare/fig3d_jagged_vs_exact.png",
+            **FIG.report_outputs("compare/fig3d", config, report),
         log:
             "results/logs/figures/compare/fig3d_jagged_vs_exact.log",
         conda:

@@ -4,8 +4,10 @@
 # `trajectory` effect are relaxed by `relax_trajectory` instead, which also
 # writes the path (<run>.frames.parquet).  Which scene figures `all` asks for
 # and what each reads come from umbrella.figures.scenes (scene_targets() in
-# common.smk); each figure is in the report under "Scenes".
+# common.smk); each figure is in the report under "Scenes" (its files and report
+# entry: the figure registry, umbrella.figures.registry).
 
+from umbrella.figures import registry as FIG
 from umbrella.figures import scenes as SP
 
 SCENE_FIGURES = SP.scene_figures(config)
@@ -52,18 +54,7 @@ for _sfig in SCENE_FIGURES:
         input:
             **SP.figure_inputs(config, _sfig),
         output:
-            **{
-                ext: report(
-                    f"{SP.OUT_DIR}/{_sfig['name']}.{ext}",
-                    caption=f"../report/scenes_{_sfig['kind']}.rst",
-                    category="Scenes",
-                    subcategory=_sfig["sweep"],
-                    labels={"figure": _sfig["name"], "format": ext.upper()},
-                )
-                for ext in (
-                    ["png", "gif"] if _sfig["kind"] == "trajectory" else ["png"]
-                )
-            },
+            **FIG.report_outputs(_sfig["name"], config, report),
         log:
             f"results/logs/figures/scenes/{_sfig['name']}.log",
         benchmark:

@@ -17,13 +17,14 @@ with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     if "table" in smk.output.keys():
         import pandas as pd
 
-        from umbrella.bench.solve import contact_figure, contact_limit_table
+        from umbrella.bench.solve import contact_limit_table
+        from umbrella.figures import registry as FIG
 
         runs = pd.concat([pd.read_parquet(f) for f in smk.input], ignore_index=True)
         atomic_write_parquet(runs, smk.output.runs)
         table = contact_limit_table(runs)
         atomic_write_parquet(table, smk.output.table)
-        contact_figure(table, smk.output.figure)
+        FIG.draw("benchmarks/contact", smk.output, table)
         say(table.to_string())
         raise SystemExit(0)
     cfg, point, n = smk.params.contact, smk.params.point, int(smk.wildcards.npts)

@@ -3,9 +3,8 @@
 from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.figures import render_panel
+    from umbrella.figures import registry as FIG
 
     smk = snakemake  # noqa: F821
     inputs = {k: v for k, v in smk.input.items()}
-    render_panel(smk.params.panel, inputs, dict(smk.params.items()), smk.output.png,
-                 smk.output.pdf, log=log)
+    FIG.draw(smk.params.panel, smk.output, inputs, dict(smk.params.items()), log=log)

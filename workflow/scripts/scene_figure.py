@@ -3,6 +3,8 @@
 from umbrella.pipeline.jobs import open_log
 
 with open_log(snakemake.log[0]) as log:  # noqa: F821
-    from umbrella.figures.scenes import render_job
+    from umbrella.figures import registry as FIG
 
-    render_job(snakemake, log)  # noqa: F821
+    smk = snakemake  # noqa: F821
+    inputs = {k: v for k, v in smk.input.items()}
+    FIG.draw(FIG.scene_entry(smk.params.kind), smk.output, inputs, dict(smk.params.items()), log=log)

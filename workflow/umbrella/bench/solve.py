@@ -274,33 +274,3 @@ def contact_limit_table(df):
                             baseline_alpha_ratio=base["alpha_ratio"], time_ratio=r["solver_cpu_s"] / base["solver_cpu_s"],
                             converged=r["converged"], min_gap=r["min_gap"]))
     return pd.DataFrame(out)
-
-
-def contact_figure(table, path):
-    """Alpha ratio against the contact range, one panel per point, one line per resolution,
-    with the extrapolated limit (dotted) of the finest resolution and its no-contact answer."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    pts = list(dict.fromkeys(table["point"]))
-    fig, axes = plt.subplots(1, len(pts), figsize=(3.2 * len(pts), 3.0), squeeze=False)
-    for ax, pt in zip(axes[0], pts):
-        g = table[table["point"] == pt]
-        for n, h in g.groupby("points_per_surface"):
-            h = h.sort_values("distance")
-            ax.plot(h["distance"], h["alpha_ratio"], "o-", ms=3, label=f"{n:,}")
-        fin = g[g["points_per_surface"] == g["points_per_surface"].max()]
-        ax.axhline(fin["limit"].iloc[0], ls=":", c="k", lw=0.8)
-        ax.set_xscale("log", base=2)
-        ax.set_xlabel("contact range d̂ (mean spring lengths)")
-        ax.set_title(f"{pt} (no contact, finest: {fin['baseline_alpha_ratio'].iloc[0]:.2f})", fontsize=8)
-    axes[0][0].set_ylabel("α ratio")
-    axes[0][-1].legend(title="points/surface", fontsize=6, title_fontsize=6)
-    fig.tight_layout()
-    from umbrella.study.meshio import atomic_path
-
-    with atomic_path(path) as tmp:   # nothing half-written in results/
-        fig.savefig(tmp, dpi=130, format="png")
-    plt.close(fig)

@@ -327,14 +327,15 @@ def _mesh_keys(cfg, p, sw):
     return p.meshes(cfg, sw) if p.meshes else _state_keys(cfg, p, sw)
 
 
+def is_drawable(cfg, p):
+    """True when panel ``p``'s sweep is set (and can give it: ``Panel.when``)."""
+    name, sw = sweep_of(cfg, p.role)
+    return bool(name) and (p.when is None or p.when(sw))
+
+
 def drawable_panels(cfg):
     """Panels whose sweep is set (and can give them: ``Panel.when``)."""
-    out = []
-    for p in PANELS.values():
-        name, sw = sweep_of(cfg, p.role)
-        if name and (p.when is None or p.when(sw)):
-            out.append(p.name)
-    return out
+    return [p.name for p in PANELS.values() if is_drawable(cfg, p)]
 
 
 def figure_files(cfg):
@@ -381,3 +382,9 @@ def render_panel(name, inputs, params, png, pdf, log=print):
     fig = panel(name).draw(PanelData(inputs, params, log))
     save(fig, png, pdf)
     log(f"{name}: wrote {png} and {pdf}")
+
+
+def draw_panel(out, inputs, params, log=print):
+    """The registry's draw function of every panel (:func:`umbrella.figures.registry.draw`):
+    :func:`render_panel` of ``params['panel']`` into ``out['png']`` and ``out['pdf']``."""
+    render_panel(params["panel"], inputs, params, out["png"], out["pdf"], log=log)

@@ -94,6 +94,34 @@ def phase_diagram_rows(studies, ps, band=(-0.1, 0.1), title=""):
     return fig
 
 
+def draw_study(out, table, tol=TOL, points=None):
+    """The registry's draw function of the resolution study's figure: :func:`figure` of the
+    study table into ``out['figure']``."""
+    save_figure(figure(table, tol, points), out["figure"])
+
+
+def draw_compare(out, jagged, exact, params, log=print):
+    """The registry's draw function of rule refinement_compare: Fig. 3d of the jagged study
+    (runs table ``jagged``) beside this study's (``exact``) at ``params['run_keys']``; with
+    ``params['contact_keys']`` three rows: jagged | exact faces | exact faces + contact."""
+    from umbrella.study.refinement import study_label
+
+    labels = (study_label(jagged, "jagged"),
+              f"{params['points']} points/surface, {params['mode']} cut faces")
+    title = f"Fig. 3d ({params['sweep']}): mean alpha ratio; white lines: proper band"
+    if params["contact_keys"]:
+        fig = phase_diagram_rows(
+            [(jagged, params["run_keys"], labels[0] + " (the paper's model)"),
+             (exact, params["run_keys"], labels[1]),
+             (exact, params["contact_keys"], labels[1] + f" + contact ({params['scene']})")],
+            params["ps"], params["band"], title)
+    else:
+        fig = phase_diagrams_side_by_side(jagged, exact, params["run_keys"], params["ps"], params["band"],
+                                          labels, title=title)
+    save_figure(fig, out["figure"])
+    log(f"{labels}")
+
+
 def save_figure(fig, path, dpi=130):
     """PNG through :func:`umbrella.study.meshio.atomic_path` (temporary name, then rename)."""
     from umbrella.study.meshio import atomic_path

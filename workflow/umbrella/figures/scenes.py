@@ -97,9 +97,10 @@ def scene_figures(cfg):
     return out
 
 
-def figure_outputs(fig):
-    base = f"{OUT_DIR}/{fig['name']}"
-    return [base + ".png"] + ([base + ".gif"] if fig["kind"] == "trajectory" else [])
+def figure_files(fig):
+    """``{ext: path}`` of a scene figure: its PNG, and the GIF of a trajectory."""
+    exts = ("png", "gif") if fig["kind"] == "trajectory" else ("png",)
+    return {ext: f"{OUT_DIR}/{fig['name']}.{ext}" for ext in exts}
 
 
 def _baseline(k):
@@ -750,7 +751,7 @@ def render(inputs, params, out_png, out_gif=None, log=print):
     log(f"wrote {out_png}")
 
 
-def render_job(smk, log):
-    inputs = {k: v for k, v in smk.input.items()}
-    out_gif = smk.output.gif if hasattr(smk.output, "gif") else None
-    render(inputs, dict(smk.params.items()), smk.output.png, out_gif, log=log)
+def draw_scene(out, inputs, params, log=print):
+    """The registry's draw function of every scene figure (:func:`umbrella.figures.registry.draw`):
+    :func:`render` into ``out['png']`` (and ``out['gif']`` for a trajectory)."""
+    render(inputs, params, out["png"], out.get("gif"), log=log)
