@@ -308,15 +308,16 @@ def test_a_new_panel_is_one_registry_entry(workdir, monkeypatch):
 
 def test_dag_side_is_cheap():
     """What the rules call at DAG time (figure_files, panel_inputs, panel_params, the
-    scene figures' selection) imports neither matplotlib nor pandas."""
+    scene figures' selection, the figure registry's outputs) imports neither matplotlib nor pandas."""
     code = ("import sys\n"
             "from umbrella.study import config as C\n"
             "from umbrella import figures as P\n"
-            "from umbrella.figures import scenes as SP\n"
+            "from umbrella.figures import registry as FIG, scenes as SP\n"
             "cfg = C.load('config/config.yaml')\n"
             "files = P.figure_files(cfg)\n"
             "[(P.panel_inputs(cfg, p), P.panel_params(cfg, p)) for p in P.PANELS]\n"
             "[(SP.figure_inputs(cfg, f), SP.figure_params(cfg, f)) for f in SP.scene_figures(cfg)]\n"
+            "[FIG.report_outputs(f.name, cfg, lambda p, **kw: p) for f in FIG.figures(cfg)]\n"
             "print(len(files), sorted(m for m in ('matplotlib', 'pandas') if m in sys.modules))\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          check=True).stdout.split()

@@ -5,7 +5,7 @@
 # (umbrella.figures.registry, one for every figure the workflow writes).
 # Which panels `all` asks for follows the config's `figures:` section
 # (figure_targets() in common.smk).  A new panel is a new registry entry:
-# docs/extending.md, "Adding a figure panel".
+# docs/extending.md, "Adding a figure".
 
 from umbrella import figures as P
 from umbrella.figures import registry as FIG

@@ -1,6 +1,9 @@
-"""Every figure panel of the paper, drawn from the pipeline's tables.
+"""Every figure of the workflow, drawn from the pipeline's tables.
 
-Three modules, top to bottom:
+:mod:`.registry` is the one list of them: every figure the workflow writes (paper panels,
+scene figures, the refinement and benchmark figures) is one entry there, with its files,
+report place and draw function; the rules take their outputs from it and every figure is
+drawn through its ``draw``.  The paper panels' modules, top to bottom:
 
 :mod:`.panels`
     The registry: one :class:`~.panels.Panel` per panel (its sweep role,
@@ -13,6 +16,9 @@ Three modules, top to bottom:
 :mod:`.draw`
     Figure functions (``fig_*``): DataFrames / arrays in, a matplotlib Figure
     out; colour maps and ranges per quantity (``QUANTITIES``).
+
+Beside them: :mod:`.scenes` (scene figures), :mod:`.refinement` (the resolution study's
+figures) and :mod:`.benchmarks` (the benchmarks' figures).
 
 The names of :mod:`.draw` are available here too, imported (with matplotlib)
 on first use, so ``from umbrella import figures`` stays cheap.

@@ -20,7 +20,7 @@ Paper panels stay :class:`~umbrella.figures.panels.Panel` entries of
 each is one entry here.  Adding a figure is one entry (here, or a ``Panel`` in ``PANELS``)
 and its draw function: docs/extending.md.
 
-Importing this module is cheap (no matplotlib, numpy or pandas: it runs at DAG time); draw
+Importing this module is cheap (no matplotlib or pandas: it runs at DAG time); draw
 functions are named ``"module:function"`` and imported when a figure is drawn.
 """
 
@@ -208,6 +208,26 @@ def report_outputs(name, cfg, report):
         return dict(fig.files)
     return {k: report(p, caption=f"../{e.caption}", category=e.category, subcategory=fig.subcategory,
                       labels=fig.labels(k)) for k, p in fig.files.items()}
+
+
+def markdown_table():
+    """docs/outputs.md's table of the registry: one row per entry, the panels in one (a test
+    checks they agree)."""
+    lines = ["| figure | kind | files (keys) | report: category, caption | asked for by | drawn by |",
+             "|---|---|---|---|---|---|"]
+    panels = [e for e in entries().values() if e.kind == "panel"]
+    if panels:
+        cats = list(dict.fromkeys(e.category for e in panels))
+        lines.append(f"| `{panels[0].name}` ... `{panels[-1].name}` ({len(panels)} `Panel` entries of "
+                     f"`PANELS`) | panel | {', '.join(panels[0].keys)} | {cats[0]} ... {cats[-1]}, "
+                     f"`workflow/report/<name>.rst` | `all` (its sweep set) | `{panels[0].draw.replace(':', '.')}` |")
+    for e in entries().values():
+        if e.kind == "panel":
+            continue
+        rep = f"{e.category}, `workflow/{e.caption}`" if e.caption else "not in the report"
+        lines.append(f"| `{e.name}` | {e.kind} | {', '.join(e.keys)} | {rep} | "
+                     f"{f'`{e.target}`' if e.target else 'its rule'} | `{e.draw.replace(':', '.')}` |")
+    return "\n".join(lines)
 
 
 def _output(out, key, name):
