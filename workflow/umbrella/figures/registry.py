@@ -211,16 +211,14 @@ def report_outputs(name, cfg, report):
 
 
 def markdown_table():
-    """docs/outputs.md's table of the registry: one row per entry, the panels in one (a test
-    checks they agree)."""
+    """docs/outputs.md's table of the registry: one row per entry, the panels in one (so a new
+    panel leaves it as it is; a test checks they agree)."""
     lines = ["| figure | kind | files (keys) | report: category, caption | asked for by | drawn by |",
              "|---|---|---|---|---|---|"]
-    panels = [e for e in entries().values() if e.kind == "panel"]
-    if panels:
-        cats = list(dict.fromkeys(e.category for e in panels))
-        lines.append(f"| `{panels[0].name}` ... `{panels[-1].name}` ({len(panels)} `Panel` entries of "
-                     f"`PANELS`) | panel | {', '.join(panels[0].keys)} | {cats[0]} ... {cats[-1]}, "
-                     f"`workflow/report/<name>.rst` | `all` (its sweep set) | `{panels[0].draw.replace(':', '.')}` |")
+    p = _panel_entry(next(iter(_panels.PANELS.values())))
+    lines.append(f"| each `Panel` of `PANELS` (`fig2a`, ...: its name) | panel | {', '.join(p.keys)} | its "
+                 f"`category` (`subcategory`), `workflow/report/<name>.rst` | `all` (when its sweep is set) | "
+                 f"`{p.draw.replace(':', '.')}` |")
     for e in entries().values():
         if e.kind == "panel":
             continue
