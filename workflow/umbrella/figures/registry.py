@@ -109,9 +109,9 @@ def _scene_entry(kind):
                  category="Scenes", label="figure", target="all")
 
 
-def _one(name, path, asked=True):
+def _one(name, path):
     """expand() of a figure every config has: one file, key ``figure``."""
-    return lambda cfg: [(name, {"figure": path}, None, asked)]
+    return lambda cfg: [(name, {"figure": path}, None, True)]
 
 
 def compare_with_contact(cfg):
