@@ -104,14 +104,16 @@ def test_batched_study_equals_per_run_study(per_run, batched):
         key = paths.parse_run_file(str(rel))[0]
         assert "batch member" in (work / paths.run_log_file(key)).read_text()
     assert not [p for p in work.rglob("*.tmp")]
-    # each member's benchmark TSV is its share of its batch process, which Snakemake measured:
-    # the members' CPU times add up to no more than their batch's (each member runs in it)
-    for blog in logs:
-        members = re.findall(r"member \d/\d (\S+): relaxed", blog.read_text())
-        cpu = [pd.read_csv(work / paths.run_benchmark_file(paths.parse_run_file(r)[0]), sep="\t")["cpu_time"][0]
-               for r in members]
-        batch = pd.read_csv(work / "results/benchmarks/jobs/batches" / f"{blog.stem}.tsv", sep="\t")
-        assert members and min(cpu) > 0 and sum(cpu) <= batch["cpu_time"][0] + 0.02 * len(cpu)
+    # each member's benchmark TSV is its share of the batch process: the CPU time and peak RSS
+    # the member's own log has (time.process_time around the member, the process's ru_maxrss),
+    # not the batch's (Snakemake's sampling of the batch misses short batches: 0.0 s)
+    for rel in pos_b:
+        key = paths.parse_run_file(str(rel))[0]
+        tsv = pd.read_csv(work / paths.run_benchmark_file(key), sep="\t")
+        cpu, rss = re.search(r"job process: ([\d.]+) s CPU in the job, [\d.]+ s CPU in the process, "
+                             r"max RSS (\d+) MB", (work / paths.run_log_file(key)).read_text()).groups()
+        assert abs(tsv["cpu_time"][0] - float(cpu)) <= 0.02 and abs(tsv["max_rss"][0] - float(rss)) <= 2.0
+        assert float(cpu) > 0 and tsv["s"][0] >= tsv["cpu_time"][0] - 0.02
 
 
 def test_rerun_batch_relaxes_only_the_lost_member(batched, cfgfile):
