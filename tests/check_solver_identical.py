@@ -13,7 +13,7 @@ count, success flag, message and the history (every key but the timing
 ``time``); ``compare`` demands ``np.array_equal`` on all of them.  Cases:
 both cut shapes (linear, spiral), the contact and pin scenes, an extreme
 strain from tests/test_hard_cases.py, the error-controlled flow
-(``relax.path_rtol``, through :func:`umbrella.study.run.relax_run` so the config
+(``relax.path_rtol``, through :meth:`umbrella.study.run.RunSpec.run` so the config
 route is covered), the SuperLU linear solver, ``max_rel_step``, the
 overdamped flow and the classic baselines.
 """

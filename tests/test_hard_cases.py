@@ -128,7 +128,7 @@ def check_row(row, res, cut, known_nan=()):
 
 
 def run_case(mesh, lambda0, lambdaR, p, scene=None, relax_cfg=None, x_start=None, known_nan=()):
-    """relax_run (what a job runs) plus the model it used, checked."""
+    """RunSpec.run (what a job runs) plus the model it used, checked."""
     scene = scene or {}
     relax_cfg = dict(NEWTON if relax_cfg is None else relax_cfg)
     key = dict(cut=mesh["meta"]["cut"], angle=mesh["meta"]["alpha0_deg"], lambda0=lambda0,
