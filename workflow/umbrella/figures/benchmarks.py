@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from umbrella.figures.draw import save_png
 from umbrella.solve.options import default
-from umbrella.study.meshio import atomic_path
 
 FORCE_TOL = default("newton", "force_tol")
 OVERDAMPED_TOL = default("overdamped", "tol")
+DPI = 130  # the benchmark figures' resolution
 
 
 SOLVER_STYLE = {
@@ -94,9 +95,7 @@ def plot_accuracy(out, summary, trace, alpha_tol=1e-4, force_tol=FORCE_TOL, pape
     axes[0, 0].plot([], [], "D", color="C0", mec="k", ms=7, label="Newton at default force_tol 1e-6")
     fig.legend(loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    with atomic_path(out["figure"]) as tmp:
-        fig.savefig(tmp, dpi=130)
-    plt.close(fig)
+    save_png(fig, out["figure"], dpi=DPI)
 
 
 def plot_resolution(out, tab, runs, rec=None, extra=None):
@@ -141,9 +140,7 @@ def plot_resolution(out, tab, runs, rec=None, extra=None):
         if rec is not None:
             a.axvline(rec, color="0.6", ls="--", lw=0.8)
     fig.tight_layout()
-    with atomic_path(out["figure"]) as tmp:
-        fig.savefig(tmp, dpi=130)
-    plt.close(fig)
+    save_png(fig, out["figure"], dpi=DPI)
 
 
 def _loglog_vs_points(ax, ylabel, legend_size, loc="best", ncol=1):
@@ -196,20 +193,14 @@ def plot_scaling(out, df, fits, target=None):
     ax.plot(x, df["rss_before_mb"], ".--", label="RSS before the solve")
     _loglog_vs_points(ax, "memory (MB)", 8)
     fig.tight_layout()
-    with atomic_path(out["figure"]) as tmp:
-        fig.savefig(tmp, dpi=130)
-    plt.close(fig)
+    save_png(fig, out["figure"], dpi=DPI)
 
 
 def plot_contact(out, table):
     """Alpha ratio against the contact range, one panel per point, one line per resolution,
     with the extrapolated limit (dotted) of the finest resolution and its no-contact answer,
     into ``out['figure']`` (the contact convergence study, issue 28)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _mpl()
     pts = list(dict.fromkeys(table["point"]))
     fig, axes = plt.subplots(1, len(pts), figsize=(3.2 * len(pts), 3.0), squeeze=False)
     for ax, pt in zip(axes[0], pts):
@@ -225,8 +216,4 @@ def plot_contact(out, table):
     axes[0][0].set_ylabel("α ratio")
     axes[0][-1].legend(title="points/surface", fontsize=6, title_fontsize=6)
     fig.tight_layout()
-    from umbrella.study.meshio import atomic_path
-
-    with atomic_path(out["figure"]) as tmp:   # nothing half-written in results/
-        fig.savefig(tmp, dpi=130, format="png")
-    plt.close(fig)
+    save_png(fig, out["figure"], dpi=DPI)

@@ -166,13 +166,24 @@ def _suptitle(fig, text, fontsize=8):
     fig.suptitle(wrap(text, int(fig.get_figwidth() * 110 / fontsize)), fontsize=fontsize)
 
 
+def _write(fig, path, fmt, dpi):
+    from umbrella.study.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=fmt)
+
+
 def save(fig, png, pdf):
     """Write ``fig`` as PNG and PDF (each atomically) and close it."""
-    from umbrella.study.meshio import atomic_path
-
     for path, fmt in ((png, "png"), (pdf, "pdf")):
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=DPI, format=fmt)
+        _write(fig, path, fmt, DPI)
+    plt.close(fig)
+
+
+def save_png(fig, path, dpi=DPI):
+    """Write ``fig`` as a PNG (atomically) and close it: the scene, refinement and benchmark
+    figures."""
+    _write(fig, path, "png", dpi)
     plt.close(fig)
 
 

@@ -8,6 +8,8 @@ import pandas as pd
 
 from umbrella.study.refinement import QUANTITIES, TOL
 
+DPI = 130  # the refinement figures' resolution
+
 
 def figure(table: pd.DataFrame, tol: float = TOL, points: dict | None = None):
     """Mean +- std of each quantity vs points per surface (log axis), one column
@@ -97,13 +99,16 @@ def phase_diagram_rows(studies, ps, band=(-0.1, 0.1), title=""):
 def draw_study(out, table, tol=TOL, points=None):
     """The registry's draw function of the resolution study's figure: :func:`figure` of the
     study table into ``out['figure']``."""
-    save_figure(figure(table, tol, points), out["figure"])
+    from umbrella.figures.draw import save_png
+
+    save_png(figure(table, tol, points), out["figure"], DPI)
 
 
 def draw_compare(out, jagged, exact, params, log=print):
     """The registry's draw function of rule refinement_compare: Fig. 3d of the jagged study
     (runs table ``jagged``) beside this study's (``exact``) at ``params['run_keys']``; with
     ``params['contact_keys']`` three rows: jagged | exact faces | exact faces + contact."""
+    from umbrella.figures.draw import save_png
     from umbrella.study.refinement import study_label
 
     labels = (study_label(jagged, "jagged"),
@@ -118,13 +123,6 @@ def draw_compare(out, jagged, exact, params, log=print):
     else:
         fig = phase_diagrams_side_by_side(jagged, exact, params["run_keys"], params["ps"], params["band"],
                                           labels, title=title)
-    save_figure(fig, out["figure"])
+    save_png(fig, out["figure"], DPI)
     log(f"{labels}")
 
-
-def save_figure(fig, path, dpi=130):
-    """PNG through :func:`umbrella.study.meshio.atomic_path` (temporary name, then rename)."""
-    from umbrella.study.meshio import atomic_path
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format="png")

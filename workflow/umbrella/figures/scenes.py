@@ -669,10 +669,9 @@ def _row_dict(df):
 
 def render(inputs, params, out_png, out_gif=None, log=print):
     """Draw one scene figure from its input files (dict of paths / lists) and params."""
-    import matplotlib.pyplot as plt
     import pandas as pd
 
-    from umbrella.study.meshio import atomic_path, read_positions
+    from umbrella.study.meshio import read_positions
 
     kind = params["kind"]
     rows = _rows(list(inputs.get("rows", [])))
@@ -743,11 +742,9 @@ def render(inputs, params, out_png, out_gif=None, log=print):
         fig = fig_gap_profiles(profs, rs, labels, title=title)
     else:
         raise ValueError(f"unknown scene figure kind {kind!r}; accepted: {', '.join(KINDS)}")
-    from umbrella.figures.draw import DPI
+    from umbrella.figures.draw import save_png
 
-    with atomic_path(out_png) as tmp:
-        fig.savefig(tmp, dpi=DPI, format="png")
-    plt.close(fig)
+    save_png(fig, out_png)
     log(f"wrote {out_png}")
 
 
