@@ -61,9 +61,9 @@ The worker belongs to one Snakemake invocation (:class:`Worker`):
   start), the job runs in-process.  In-process always with ``UMBRELLA_WARM=0``, and
   whenever :data:`ENV` is unset (tests, jobs of a SLURM group job).
 
-The job's CPU time and peak RSS are written to its log (a forked child is
-not a descendant of the command, so the ``benchmark:`` TSV's cpu_time and
-max_rss are the command's own; its wall time ``s`` is the job's).
+The job's CPU time and peak RSS are written to its log and to its benchmark TSV, which the
+command writes itself (:func:`umbrella.pipeline.jobs.write_job_benchmark`): a forked child is
+not a descendant of the command, so Snakemake's ``benchmark:`` would measure the command only.
 """
 
 from __future__ import annotations
@@ -115,13 +115,11 @@ def _outputs(argv):
     return list(job_spec(argv).outputs().values())
 
 
-def run_job(argv, warm=False, tag=None, cache=None):
-    """Run the job in this process; its log ends with the process's CPU time and peak RSS.
-    With ``tag`` the outputs go to their :func:`staged` names; ``cache``: the warm worker's
-    :class:`umbrella.solve.structure_cache.StructureCache`, or None."""
-    job = job_spec(argv)
-    return _run(job if tag is None else job.staged(tag), "forked by the warm worker" if warm else "in-process",
-                cache)
+def run_forked(argv, tag, cache):
+    """The warm worker's forked child: run the job with its outputs at their :func:`staged`
+    names (the command renames them) and the worker's ``cache``
+    (:class:`umbrella.solve.structure_cache.StructureCache`)."""
+    return _run(job_spec(argv).staged(tag), "forked by the warm worker", cache)
 
 
 def _run(job, how, cache=None):
@@ -425,14 +423,12 @@ def via_worker(argv, address):
 
 def _write_benchmark(job, usage):
     """The job's benchmark TSV (:func:`umbrella.pipeline.jobs.write_job_benchmark`): this command's
-    wall time, and ``usage`` of the process that relaxed (None: this one, in-process)."""
-    import resource
+    wall time and ``usage`` of the process that relaxed.  Without a usage (a worker that did
+    not report its child's) no TSV is written rather than one of the wrong process."""
+    from umbrella.pipeline.jobs import process_age_s, write_job_benchmark
 
-    from umbrella.pipeline.jobs import process_age_s, usage_of, write_job_benchmark
-
-    if job.benchmark is not None:
-        write_job_benchmark(job.benchmark, process_age_s(),
-                            usage or usage_of(resource.getrusage(resource.RUSAGE_SELF)))
+    if job.benchmark is not None and usage is not None:
+        write_job_benchmark(job.benchmark, process_age_s(), usage)
 
 
 def main(argv=None):
@@ -446,9 +442,14 @@ def main(argv=None):
         code = via_worker(argv, address)
         if code is not None:
             return code
-    code = run_job(argv)
+    import resource
+
+    from umbrella.pipeline.jobs import usage_of
+
+    job = job_spec(argv)
+    code = _run(job, "in-process")
     if code == 0:
-        _write_benchmark(job_spec(argv), None)
+        _write_benchmark(job, usage_of(resource.getrusage(resource.RUSAGE_SELF)))
     return code
 
 
@@ -653,7 +654,7 @@ def _child(req, fds, close, worker_pid, cache):
         os.environ.update(req["env"])
         sys.argv = [__file__, *req["argv"]]
         cache.freeze()  # the worker's copy is found; this one job adds nothing to it
-        code = run_job(req["argv"], warm=True, tag=req["tag"], cache=cache)
+        code = run_forked(req["argv"], req["tag"], cache)
     except SystemExit as err:
         if not isinstance(err.code, int):
             print(err.code, file=sys.stderr)

@@ -192,7 +192,7 @@ class RunSpec:
         """
         key, metrics_cfg = self.key, self.metrics
         R = widest_radius(mesh)
-        model = build_model(mesh, self.scene, self.field(), R, cache)
+        model = self.model(mesh, cache)
         x0 = positions(mesh)
         E0 = model.energy(x0)
         solver, opts = self.solver_options()
