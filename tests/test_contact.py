@@ -223,6 +223,61 @@ def test_ccd_never_passes_the_exact_time_of_impact():
     assert 30 < hits < 140
 
 
+def test_ccd_step_does_not_depend_on_the_units():
+    """The CCD works in units of ell: the same mesh in units 1000x larger or smaller gives the same
+    collision-free fraction (ipctk's own minimum separation, 1e-4 in the coordinates' units, would
+    otherwise set how close a capped step may press a pair), and the pair it stops keeps a gap of
+    about 1e-4 ell or more."""
+    x0, walls, mirror = _strips(k=6, gap=4.0)
+    rng = np.random.default_rng(5)
+    d = np.zeros_like(x0)
+    d[walls.side > 0, 1] = -rng.uniform(2.0, 6.0, (walls.side > 0).sum())   # the upper wall falls through
+    ts = []
+    for c in (1.0, 1e-3, 1e3):
+        term = C.BarrierContact(walls, c * x0, dhat=0.5 * c, kappa=1.0, ell=c)
+        ts.append(term.max_step(c * x0, c * d))
+        gap = term.distances(c * (x0 + ts[-1] * d))
+        assert gap[np.isfinite(gap)].min() >= 0.5e-4 * c
+    assert 0 < ts[0] < 1 and ts[1] == pytest.approx(ts[0], rel=1e-9) and ts[2] == pytest.approx(ts[0], rel=1e-9)
+
+
+def test_secant_curvature_against_its_formula(close_strips):
+    """hessian(curvature='secant'): each pair's block is the barrier's with the second derivative at
+    s replaced by the secant slope of its first derivative between s and s/4 (the gap halved),
+    then clamped PSD; computed here pair by pair from ipctk's distance derivatives.  Along the
+    distance gradient the secant block is at least the tangent one (the force is convex in s)."""
+    term, _, x = close_strips
+    V, col = term._collisions(x)
+    E, F = term.mesh.edges, term.mesh.faces
+    bar = term.potential.barrier
+    shat, kap = term.dhat ** 2, term.kappa / term.ell ** 2
+    H = np.zeros((x.size, x.size))
+    for k in range(len(col)):
+        c = col[k]
+        xk = c.dof(V, E, F)
+        s = c.compute_distance(xk)
+        gs = np.asarray(c.compute_distance_gradient(xk)).ravel()
+        Hs = np.asarray(c.compute_distance_hessian(xk))
+        b1, b1t = bar.first_derivative(s, shat), bar.first_derivative(s / 4, shat)
+        sec, tan = (b1 - b1t) / (s - s / 4), bar.second_derivative(s, shat)
+        assert sec >= tan > 0
+        m, rest = 1.0, 0.0
+        if c.is_mollified():
+            m, gm = c.mollifier(xk), np.asarray(c.mollifier_gradient(xk)).ravel()
+            rest = bar(s, shat) * np.asarray(c.mollifier_hessian(xk)) + b1 * (np.outer(gm, gs) + np.outer(gs, gm))
+        blk = kap * c.weight * (m * (sec * np.outer(gs, gs) + b1 * Hs) + rest)
+        w, Q = np.linalg.eigh(blk)
+        blk = (Q * np.maximum(w, 0)) @ Q.T
+        vid = [v for v in c.vertex_ids(E, F) if v >= 0]
+        dof = (3 * term.verts[np.asarray(vid)][:, None] + np.arange(3)).ravel()
+        H[np.ix_(dof, dof)] += blk
+    Hs_ = term.hessian(x, curvature="secant").toarray()
+    assert len(col) > 10 and np.allclose(Hs_, H, rtol=1e-9, atol=1e-12 * np.abs(H).max())
+    assert np.array_equal(term.hessian(x, curvature="exact").toarray(), term.exact_hessian(x).toarray())
+    with pytest.raises(ValueError, match="curvature"):
+        term.hessian(x, curvature="tangent")
+
+
 # ----------------------------------------------------------------------------- solves
 
 def _spring_model(x0, walls, mirror, contact):
@@ -341,6 +396,38 @@ def test_bench_contact_rule_runs_the_study(tmp_path):
         assert np.allclose(t["error"], t["alpha_ratio"] - t["limit"])
     opened = runs[runs["point"] == "open"]
     assert opened["alpha_ratio"].nunique() == 1 and (opened["contact_points"] == 0).all()
+
+
+def test_secant_and_late_exact_curvature_keep_the_minimum(exact_mesh):
+    """The solver's contact curvatures (secant after a CCD-capped step, exact below
+    exact_contact_below) change the path only: the same minimum as the plain clamped iteration,
+    reached with quadratic instead of linear convergence at the end."""
+    scene = _scene(0.03125)
+    model = build_model(exact_mesh, scene, strain_field(scene, 0.75, 0.975, 1.0), exact_mesh["meta"]["R"])
+    runs = {}
+    for name, kw in (("default", {}), ("plain", dict(contact_secant=False, exact_contact_below=0.0))):
+        hist = []
+        res = relax_newton(model, positions(exact_mesh), force_tol=1e-8, log=hist.append, **kw)
+        assert res.success, res.message
+        f = np.array([float(h.split("max|F| ")[1].split(",")[0]) for h in hist if h.startswith("newton it")])
+        runs[name] = res, f[1:] / f[:-1]
+    (a, ra), (b, rb) = runs["default"], runs["plain"]
+    assert a.energy == pytest.approx(b.energy, rel=1e-11)
+    # the same state up to a rigid motion (the energy has no preferred frame): Kabsch alignment
+    pa, pb = a.x - a.x.mean(0), b.x - b.x.mean(0)
+    U, _, Vt = np.linalg.svd(pb.T @ pa)
+    Q = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    assert np.abs(pb @ Q - pa).max() < 1e-5 * np.abs(pa).max()
+    assert ra[-2:].max() < 0.01               # quadratic: the exact Hessian at the end
+    assert rb[-4:].min() > 0.1                # linear: the clamped pair blocks
+    assert model.hessian(a.x, curvature="secant").nnz > model.terms[0].hessian(a.x).nnz
+
+
+def test_curvature_is_ignored_without_contact(exact_mesh):
+    model = build_model(exact_mesh, {}, strain_field({}, 0.8, 0.975, 1.0), exact_mesh["meta"]["R"])
+    x = positions(exact_mesh) * 0.97
+    for cv in ("secant", "exact"):
+        assert (model.hessian(x, curvature=cv) != model.hessian(x)).nnz == 0
 
 
 def test_overdamped_steps_are_capped_too():

@@ -33,14 +33,17 @@ mollified near parallel edges (IPC's mollifier).  The energy depends on
 distances only: it is exactly invariant under rigid motions.  The solvers get
 its Hessian with each pair's block clamped to positive semi-definite (projected
 Newton on the contact, as IPC does); :meth:`BarrierContact.exact_hessian` is
-the exact one.
+the exact one, and ``hessian(curvature="secant")`` the one the Newton solver takes
+after a CCD-capped step (each pair's curvature the secant of the barrier's force
+over the next halving of its gap).
 
 Continuous collision detection
 ------------------------------
 :meth:`BarrierContact.max_step` is the largest fraction ``t`` of a step
 ``d`` for which the straight path ``x + s d, 0 <= s <= t`` is collision free
 (ipctk's Tight-Inclusion CCD, conservative: it stops short of the time of
-impact).  The solvers begin their line search at ``t``, so no accepted
+impact; run in units of ``ell``, so how close it lets a pair come does not depend
+on the mesh's units).  The solvers begin their line search at ``t``, so no accepted
 iterate -- not only the last -- has a face point on the wrong side of the
 opposite wall, and the barrier energy stays finite.  A point's distance to
 the opposite wall is then set by the balance of the barrier with the
@@ -57,6 +60,7 @@ from umbrella.model.cuts import cut_faces, initial_positions
 from umbrella.model.geometry import SURFACES
 
 _APEX_TOL = 1e-9  # apex: projected radius below this fraction of R (the cut's axis)
+SECANT_RATIO = 2.0  # BarrierContact.hessian(curvature="secant"): the secant over the next halving of a gap
 CCD_TOLERANCE = 1e-4       # Tight-Inclusion CCD: tolerance of the (conservative) time of impact
 CCD_MAX_ITERATIONS = 10_000  # and its iteration cap (conservative when hit)
 RESERVE_WIDTH = 3.0        # BarrierContact.pair_graph: pairs within this many spring lengths in (r, z)
@@ -203,9 +207,10 @@ class BarrierContact:
         # Tight-Inclusion CCD with an iteration cap: a query that hits it returns its
         # (conservative) lower bound on the time of impact instead of refining for seconds
         self.ccd = ipctk.TightInclusionCCD(CCD_TOLERANCE, CCD_MAX_ITERATIONS)
-        # sweep and prune: a hash grid (ipctk's default) sized by the average swept box hangs
-        # on the first long Newton steps, whose boxes span the whole umbrella
-        self.broad = ipctk.SweepAndPrune()
+        # a bounding-volume hierarchy: a hash grid (ipctk's default) sized by the average swept
+        # box hangs on the first long Newton steps, whose boxes span the whole umbrella; sweep
+        # and prune finds the same pairs, its CCD calls ~40 % slower (2,000 points, 2026-12-24)
+        self.broad = ipctk.LBVH()
         self.n, self.dhat, self.kappa, self.ell = walls.n, float(dhat), float(kappa), float(ell)
         self.stiffness, self.delta = self.kappa, self.dhat
         # The faces meet at the apex, where the material joins them: wall triangles there, and
@@ -228,6 +233,7 @@ class BarrierContact:
         self.removed = int((~keep).sum())   # wall triangles left out near the apex
         self._rz = np.stack([np.hypot(V0[self.verts, 0], V0[self.verts, 1]), V0[self.verts, 2]], axis=1)
         self.potential = ipctk.BarrierPotential(self.dhat, self.kappa / self.ell ** 2)
+        self._secant = None   # the potential of hessian(curvature="secant"), built on first use
         self._cache = []
         if self.n_pairs and ipctk.has_intersections(self.mesh, self._V(V0)):
             raise ValueError("contact: the walls of the cut faces intersect in the initial mesh")
@@ -294,25 +300,56 @@ class BarrierContact:
             g[self.verts] = np.asarray(self.potential.gradient(c, self.mesh, V)).reshape(-1, 3)
         return g
 
-    def hessian(self, x, projected=False):
-        """The barrier's Hessian with each pair's block clamped to positive semi-definite, whatever
-        ``projected`` says (projected Newton on the contact, as in IPC: its exact Hessian is
-        indefinite near edge-edge and point-edge contact, which would send every step to the
-        fully projected Hessian); :meth:`exact_hessian` is the unprojected one."""
-        return self._hessian(x, self._ipc.PSDProjectionMethod.CLAMP)
+    curvatures = ("clamped", "exact", "secant")   # what hessian(curvature=...) takes
+
+    def hessian(self, x, projected=False, curvature="clamped"):
+        """The matrix the Newton solver takes for the barrier (3n x 3n).
+
+        ``curvature``:
+
+        * ``"clamped"`` (default, whatever ``projected`` says): the Hessian with each pair's
+          block clamped to positive semi-definite (projected Newton on the contact, as in IPC:
+          the exact Hessian is indefinite near edge-edge and point-edge contact, which would
+          send every step to the fully projected Hessian);
+        * ``"exact"``: ipctk's exact Hessian (:meth:`exact_hessian`), for the last steps, where
+          the clamped blocks converge only linearly;
+        * ``"secant"``: each pair's curvature along its distance gradient is not the barrier's
+          second derivative at its squared distance ``s`` but the secant slope of the barrier's
+          first derivative between ``s`` and ``s / SECANT_RATIO**2`` (the gap halved), blocks
+          clamped.  The barrier's force grows convexly as a gap closes, so the secant exceeds
+          the tangent: the Newton model sees the wall stiffen over the approach, and a step
+          aims a closing pair at the wall instead of through it.  The solver uses it after a
+          step the CCD capped (:func:`umbrella.solve.solvers.relax_newton`); the gradient is
+          the energy's own, so the minimum is the same.
+        """
+        ipc = self._ipc
+        if curvature == "exact":
+            return self._hessian(x, ipc.PSDProjectionMethod.NONE)
+        if curvature == "secant":
+            return self._hessian(x, ipc.PSDProjectionMethod.CLAMP, self._secant_potential())
+        if curvature != "clamped":
+            raise ValueError(f"contact: curvature must be one of {self.curvatures}, got {curvature!r}")
+        return self._hessian(x, ipc.PSDProjectionMethod.CLAMP)
 
     def exact_hessian(self, x):
         """ipctk's exact Hessian of the barrier energy (3n x 3n)."""
-        return self._hessian(x, self._ipc.PSDProjectionMethod.NONE)
+        return self.hessian(x, curvature="exact")
 
-    def _hessian(self, x, how):
+    def _secant_potential(self):
+        if self._secant is None:
+            # the python barrier object is kept with its potential: ipctk holds only its C++ part
+            barrier = _secant_barrier(self._ipc, SECANT_RATIO)
+            self._secant = (barrier, self._ipc.BarrierPotential(barrier, self.dhat, self.kappa / self.ell ** 2))
+        return self._secant[1]
+
+    def _hessian(self, x, how, potential=None):
         N3 = 3 * self.n
         if not self.n_pairs:
             return sp.csr_matrix((N3, N3))
         V, c = self._collisions(x)
         if not len(c):
             return sp.csr_matrix((N3, N3))
-        Hc = self.potential.hessian(c, self.mesh, V, how).tocoo()
+        Hc = (potential or self.potential).hessian(c, self.mesh, V, how).tocoo()
         dof = (3 * self.verts[:, None] + np.arange(3)[None]).ravel()
         return sp.csr_matrix((Hc.data, (dof[Hc.row], dof[Hc.col])), shape=(N3, N3))
 
@@ -336,17 +373,50 @@ class BarrierContact:
     # -- continuous collision detection ------------------------------------------
     def max_step(self, x, d):
         """Largest fraction ``t`` in [0, 1] of the step ``d`` whose straight path is collision
-        free (conservative; 1 when nothing is hit)."""
+        free (conservative; 1 when nothing is hit).
+
+        The CCD runs in units of ``ell``.  ipctk's Tight-Inclusion CCD stops each pair at a
+        separation of at least ``min(0.2 x its initial distance, 1e-4)``, that 1e-4 in the
+        coordinates' own units (an ipctk constant).  In the mesh's units (R ~ 208, ell ~ 18 at
+        2,000 points per surface) that let a capped step press a pair to ~5e-6 ell, 30x closer
+        than its equilibrium gap at d̂ 1/32, and ~5 Newton steps then went into backing it out
+        (each only doubles a gap).  In units of ``ell`` the floor is 1e-4 ell, whatever the
+        mesh's units."""
         if not self.n_pairs:
             return 1.0
-        V0 = self._V(x)
-        V1 = np.asfortranarray(V0 + np.asarray(d, float)[self.verts])
+        V0 = np.asfortranarray(self._V(x) / self.ell)
+        V1 = np.asfortranarray(V0 + np.asarray(d, float)[self.verts] / self.ell)
         return float(self._ipc.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0, self.broad, self.ccd))
 
     # -- diagnostics ------------------------------------------------------------------
     def distances(self, x):
         """Distance of each full-mesh point to the opposite wall (:meth:`Walls.distances`)."""
         return self.walls.distances(x)
+
+
+def _secant_barrier(ipctk, ratio):
+    """IPC's clamped log barrier whose second derivative at ``s`` is the secant slope of its first
+    derivative between ``s`` and ``s / ratio**2`` (value and first derivative its own)."""
+
+    class SecantBarrier(ipctk.Barrier):
+        def __init__(self):
+            super().__init__()
+            self.base, self.r = ipctk.ClampedLogBarrier(), 1.0 / ratio ** 2
+
+        def __call__(self, s, shat):
+            return self.base(s, shat)
+
+        def first_derivative(self, s, shat):
+            return self.base.first_derivative(s, shat)
+
+        def second_derivative(self, s, shat):
+            st = s * self.r
+            return (self.base.first_derivative(s, shat) - self.base.first_derivative(st, shat)) / (s - st)
+
+        def units(self, shat):
+            return self.base.units(shat)
+
+    return SecantBarrier()
 
 
 def contact_state(term, x):

@@ -322,11 +322,18 @@ class Model:
         self._count("energy_change")
         return float(sum(t.energy_change(x0, x1) for t in self.terms))
 
-    def hessian(self, x, projected=False):
+    def hessian(self, x, projected=False, curvature=None):
+        """The sum of the terms' Hessians (``projected``: each made positive semi-definite).
+
+        ``curvature`` (None: each term's default) goes to the terms that take it (their
+        ``curvatures``): a barrier contact's 'clamped', 'exact' or 'secant' pair curvature
+        (:meth:`umbrella.model.contact.BarrierContact.hessian`)."""
         self._count("hessian")
         H = None
         for t in self.terms:
-            h = t.hessian(x, projected=projected)
+            h = (t.hessian(x, projected=projected, curvature=curvature)
+                 if curvature is not None and curvature in getattr(t, "curvatures", ())
+                 else t.hessian(x, projected=projected))
             H = h if H is None else H + h
         return H
 

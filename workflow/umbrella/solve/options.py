@@ -83,6 +83,14 @@ NEWTON = (
            "by the last factorisation"),
     Option("reuse_maxiter", 8, "integer", "PCG iterations a reused factorisation may take before the "
            "next step refactorises", minimum=1),
+    Option("contact_secant", True, "boolean", "with a step-capping contact (barrier + CCD): after a "
+           "step the CCD capped, each contact pair's curvature is the secant of the barrier's force "
+           "over the next halving of its gap, not its tangent (BarrierContact.hessian), so the step "
+           "aims closing pairs at the wall instead of through it; false = the tangent"),
+    Option("exact_contact_below", 1e-2, "number", "with a step-capping contact: once max|F| is below "
+           "this, the barrier's exact Hessian instead of its pair blocks clamped positive "
+           "semi-definite (those converge only linearly, ~x0.7 per step; an indefinite sum falls "
+           "back to the projected Hessian); 0 = never", minimum=0),
 )
 
 OVERDAMPED = (

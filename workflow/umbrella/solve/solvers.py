@@ -243,6 +243,8 @@ class NewtonSettings:
     cg_cond: float
     reuse_factor: bool
     reuse_maxiter: int
+    contact_secant: bool
+    exact_contact_below: float
 
 
 @dataclass
@@ -262,6 +264,8 @@ class NewtonState:
     stale: bool = True  # no factorisation to reuse (yet, or it stopped preconditioning)
     sticky_projected: bool = False  # the true Hessian was found indefinite
     indefinite_at: float = np.inf  # max|F| when the true Hessian was last found indefinite
+    curvature: str | None = None  # a barrier contact's pair curvature this step (None: its default)
+    capped: bool = False  # the last step was capped by the CCD
     n_lu: int = 0
     n_cg: int = 0
     n_reuse: int = 0
@@ -286,6 +290,16 @@ def _forcing_term(s, o):
     return max(min(0.1, float(np.sqrt(gnorm / s.g0))), min(0.1, 0.5 * o.force_tol / (gnorm or 1.0)))
 
 
+def _hessian(model, x, projected, curvature):
+    """``model.hessian(x, projected)``, with a barrier contact's pair ``curvature`` when one is
+    asked for ('exact' only for the true Hessian: the projected one keeps the clamped blocks)."""
+    if curvature == "exact" and projected:
+        curvature = None
+    if curvature is None:
+        return model.hessian(x, projected=projected)
+    return model.hessian(x, projected=projected, curvature=curvature)
+
+
 def _direction(model, s, o, fmax, factorise, free, timer):
     """Step 1: the direction ``d`` solving ``(H + I/h) d = -g`` on the free DOFs.
 
@@ -306,7 +320,7 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     go_projected = s.sticky_projected and (s.h < 1e4 or fmax > 0.1 * s.indefinite_at)
     only_projected = go_projected and not can_cg and not can_reuse
     with timer.phase("assembly"):
-        H = model.hessian(s.x, projected=only_projected)
+        H = _hessian(model, s.x, only_projected, s.curvature)
     shift = max(1.0 / s.h, o.rigid_shift * diagonal_scale(H))
     # Early flow steps (small h): H + I/h is well conditioned (Gershgorin
     # bound on cond <= cg_cond), so Jacobi-preconditioned CG solves it to
@@ -361,7 +375,7 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     else:
         H = A = None  # the true Hessian is done with: its memory goes to the projected one
         with timer.phase("assembly"):
-            Hp = model.hessian(s.x, projected=True)
+            Hp = _hessian(model, s.x, True, s.curvature)
         P = shifted_free(Hp, shift, free, overwrite=True)
     solve, _ = factorise(P, free, n)
     s.n_projected += 1
@@ -540,6 +554,14 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
             if s.it >= o.max_iter:
                 ok, msg = False, f"iteration cap {o.max_iter} hit with max|F| {fmax:.3e} > force_tol {o.force_tol:g}"
                 break
+            # a barrier contact's pair curvature: exact near the end (Newton's quadratic
+            # convergence), the secant after a step the CCD capped, else its default
+            s.curvature = None
+            if limit is not None:
+                if fmax <= o.exact_contact_below:
+                    s.curvature = "exact"
+                elif s.capped and o.contact_secant:
+                    s.curvature = "secant"
             d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer)
             if log is not None:
                 log(f"  step {s.it + 1}: {how}")
@@ -553,6 +575,7 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
                 with timer.phase("line_search"):
                     t_max = min(1.0, limit(s.x, d))   # continuous collision detection
             trial = _line_search(model, s, d, timer, t_max) if d is not None and not eta and t_max > 0 else None
+            s.capped = t_max < 1.0
             s.it += 1
             full = trial is not None and trial[0] == t_max   # the first try (t_max < 1: capped by CCD)
             if trial is not None:
