@@ -325,14 +325,14 @@ class Model:
     def hessian(self, x, projected=False, curvature=None):
         """The sum of the terms' Hessians (``projected``: each made positive semi-definite).
 
-        ``curvature`` (None: each term's default) goes to the terms that take it (their
-        ``curvatures``): a barrier contact's 'clamped', 'exact' or 'secant' pair curvature
-        (:meth:`umbrella.model.contact.BarrierContact.hessian`)."""
+        ``curvature`` (None: each term's default) goes to the terms that take it (those with
+        ``curvatures``, which refuse a name they do not have): a barrier contact's 'clamped',
+        'exact' or 'secant' pair curvature (:meth:`umbrella.model.contact.BarrierContact.hessian`)."""
         self._count("hessian")
         H = None
         for t in self.terms:
             h = (t.hessian(x, projected=projected, curvature=curvature)
-                 if curvature is not None and curvature in getattr(t, "curvatures", ())
+                 if curvature is not None and hasattr(t, "curvatures")
                  else t.hessian(x, projected=projected))
             H = h if H is None else H + h
         return H
