@@ -317,7 +317,7 @@ def test_steps_that_go_straight_to_the_projected_hessian_assemble_only_it(small_
 
     def log(line):
         if line.lstrip().startswith("step "):
-            per_step.append((line.split(": ", 1)[1], assembled.copy()))
+            per_step.append((line.split(": ", 1)[1].split("; ")[0], assembled.copy()))   # the direction's note
             assembled.clear()
 
     model.hessian = counting

@@ -497,6 +497,66 @@ def test_reanalysis_reserves_the_pattern_to_come():
             assert np.allclose(solve(b).ravel(), spla.spsolve(A.tocsc(), b.ravel()), rtol=1e-10, atol=1e-12)
 
 
+def test_matrices_inside_the_reserve_share_one_pattern(monkeypatch):
+    """After the reserving re-analysis every matrix is stored on the reserved pattern (explicit
+    zeros elsewhere), so the entries are mapped to the fronts once however often the pairs change;
+    the factor is bit for bit that of the matrix itself; a pair outside the reserve (inside the
+    fill) grows the pattern, and a matrix outside the fill gets a new analysis -- every solve exact."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from umbrella.solve import cholesky
+    from umbrella.solve.linalg import ShiftedFactoriser, _Pattern
+
+    n = 400
+    rng = np.random.default_rng(1)
+
+    def spd(pairs):
+        G = sp.lil_matrix((n, n))
+        for i, j in [(i, i + 1) for i in range(n - 1)] + pairs:
+            G[i, j] = G[j, i] = 1
+        B = sp.kron(G, np.ones((3, 3))).tocoo()
+        A = sp.csr_matrix((rng.uniform(-0.1, 0.1, B.nnz), (B.row, B.col)), shape=(3 * n, 3 * n))
+        A = A + A.T
+        return (A + sp.diags(np.abs(A).sum(axis=1).A1 + 1.0)).tocsr()
+
+    maps = []
+    real_map = cholesky.CholeskyAnalysis._numpy_map
+    monkeypatch.setattr(cholesky.CholeskyAnalysis, "_numpy_map",
+                        lambda self, *a: maps.append(1) or real_map(self, *a))
+    clique = [0, 100, 200, 300]
+    reserve = sp.csr_matrix((np.ones(16, bool), (np.repeat(clique, 4), np.tile(clique, 4))), shape=(n, n))
+    fz = ShiftedFactoriser(reserve=lambda: reserve)
+    fz(spd([]), None, n)
+    inside = [spd([(0, 200)]), spd([(100, 300)]), spd([(0, 100), (200, 300)]), spd([(0, 300)])]
+    for k, A in enumerate(inside):   # four patterns, the first leaves the springs' analysis
+        solve, pd = fz(A, None, n)
+        b = rng.normal(size=(n, 3))
+        assert pd and np.allclose(solve(b).ravel(), spla.spsolve(A.tocsc(), b.ravel()), rtol=1e-10, atol=1e-12)
+        if k == 0:
+            before = len(maps)
+    assert fz.n_analyses == 2
+    assert len(maps) == before           # later patterns: no new map
+    for A in inside:
+        padded = fz._padded(A)
+        assert padded.nnz > A.nnz and abs(padded - A).max() == 0.0
+        b = rng.normal(size=3 * n)
+        F1 = fz.analysis.factor(padded)
+        x1 = F1.solve(b)
+        assert np.array_equal(x1, fz.analysis.factor(A).solve(b))   # the same factor, bit for bit
+    # a pair outside the reserve: the pattern grows by it, or a third analysis -- exact either way
+    A = spd([(50, 250)])
+    solve, pd = fz(A, None, n)
+    b = rng.normal(size=(n, 3))
+    assert pd and np.allclose(solve(b).ravel(), spla.spsolve(A.tocsc(), b.ravel()), rtol=1e-10, atol=1e-12)
+    assert fz._pattern.embed(A) is not None
+    # embedding refuses what lies outside
+    P, A0 = _Pattern(reserve), spd([])
+    assert P.embed(A0) is None   # the path's blocks are not in a 4-point clique's pattern
+    with pytest.raises(ValueError, match="shape"):
+        P.embed(sp.identity(9, format="csr"))
+
+
 def test_contact_solve_analyses_once_more_than_the_baseline(exact_mesh):
     """An over-closing contact solve: pairs come and go at many steps, yet the Cholesky is
     analysed at most twice (the springs' pattern, then once with every wall pair reserved)."""

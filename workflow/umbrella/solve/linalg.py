@@ -186,7 +186,9 @@ class ShiftedFactoriser:
     barrier contact's pairs, which come and go between the walls' points:
     one re-analysis when the first pairs appear instead of one at every new
     pair).  The first analysis never uses it: a model whose pattern never
-    changes factorises exactly as without it.
+    changes factorises exactly as without it.  After a reserving analysis every
+    matrix is factorised stored on the reserved pattern (:meth:`_padded`), so its
+    entries are mapped to the fronts once, not at every new pair.
     """
 
     def __init__(self, method="cholesky", timer=NO_TIMER, reserve=None, cache=None):
@@ -200,6 +202,7 @@ class ShiftedFactoriser:
         self.n_analyses = 0
         self.last = None  # free-DOF preconditioner of the last factorisation if it was positive definite (Cholesky: single precision)
         self._factor = None  # the Cholesky factor behind ``last``
+        self._pattern = None  # the reserved pattern every later matrix is padded to (_Pattern), once one was
 
     def __call__(self, A, free, n):
         timer = self.timer
@@ -220,24 +223,89 @@ class ShiftedFactoriser:
             if self.analysis is None:
                 raise ValueError("no analysis yet")
             with timer.phase("factorisation"):
-                F = self.analysis.factor(A)
+                F = self.analysis.factor(self._padded(A))
         except ValueError:  # first call, or a pattern outside the analysed one
             graph = node_graph(A)
             if self.analysis is not None and self.reserve is not None:
                 graph = (graph + self.reserve()).tocsr()   # the pairs to come stay inside
                 graph.setdiag(False)
                 graph.eliminate_zeros()
+                self._pattern = _Pattern(graph)
             with timer.phase("analysis"):
                 self.analysis = analysis_for(graph, cache=self.cache)
             self.n_analyses += 1
             with timer.phase("factorisation"):
-                F = self.analysis.factor(A)
+                F = self.analysis.factor(self._padded(A))
         if F is None:
             return None, False
         timer.factored(lambda: F.nnz)
         self._factor = F
         self.last = _finite_or_none(lambda r: F.solve(r, single=True))
         return on_free_dofs(_finite_or_none(_timed_calls(F.solve, timer, "triangular_solve")), free, n), True
+
+    def _padded(self, A):
+        """``A`` stored on the reserved pattern (explicit zeros where it has no entry), so that
+        every matrix of a contact solve has one pattern and the analysis maps its entries to the
+        fronts once: :meth:`umbrella.solve.cholesky.CholeskyAnalysis.factor` recomputes that map
+        for every new pattern, and the pairs change at nearly every factorisation of a contact
+        solve (12 ms against 24 ms for the numeric factorisation at 2,000 points per surface, 60
+        against 150 ms at 8,000; the embedding costs 1-3 ms and 3-11 ms).  ``A`` itself
+        without a reserved pattern; the pattern grows by a pair outside it.  Values unchanged:
+        the factor is bit for bit that of ``A``."""
+        if self._pattern is None:
+            return A
+        P = self._pattern.embed(A)
+        if P is None:  # a pair outside the reserve: the pattern grows by it (the analysis may still cover it)
+            from umbrella.solve.cholesky import node_graph
+
+            self._pattern = _Pattern(self._pattern.graph + node_graph(A))
+            P = self._pattern.embed(A)
+        return P
+
+
+class _Pattern:
+    """A point graph's pattern of full ``3 x 3`` blocks (diagonal blocks included) as CSR, and
+    the embedding of a matrix whose pattern lies inside it."""
+
+    def __init__(self, graph, block=3):
+        self.graph = sp.csr_matrix(graph, dtype=bool)
+        G = self.graph + sp.identity(graph.shape[0], dtype=bool, format="csr")
+        P = sp.kron(G, np.ones((block, block), bool), format="csr")
+        P.sort_indices()
+        # each entry's position + 1, as values: an elementwise product with a matrix of ones on
+        # another pattern reads off where that pattern's entries lie in this one
+        self.place = sp.csr_matrix((np.arange(1.0, P.nnz + 1), P.indices, P.indptr), shape=P.shape)
+        self._last = None  # the last embedded pattern (indptr, indices) and its entries' places
+        self._data = None  # the values buffer of the embeddings
+
+    def embed(self, A):
+        """``A`` (CSR, this shape) with its values on this pattern (explicit zeros where ``A`` has
+        no entry), or None if one of its entries lies outside it.  The result's values live in
+        one buffer that the next embedding overwrites: it is for one factorisation."""
+        A = sp.csr_matrix(A)
+        if A.shape != self.place.shape:
+            raise ValueError(f"matrix shape {A.shape} does not match the pattern's {self.place.shape}")
+        if not A.has_canonical_format:   # sorted, one entry per place (what the product returns)
+            A = A.copy()                 # (its index arrays may be a shared, read-only pattern's)
+            A.sum_duplicates()
+        last = self._last
+        if last is not None and np.array_equal(last[0], A.indptr) and np.array_equal(last[1], A.indices):
+            pos = last[2]
+        else:
+            ones = sp.csr_matrix((np.ones(A.nnz), A.indices, A.indptr), shape=A.shape)
+            at = ones.multiply(self.place).tocsr()
+            if at.nnz != A.nnz:
+                return None
+            pos = at.data.astype(np.int64) - 1
+            self._last = (A.indptr.copy(), A.indices.copy(), pos)
+        # one buffer for every embedding (the padded matrix only lives for one factorisation): a
+        # new one each time costs its page faults again (~10 ms at 8,000 points per surface)
+        if self._data is None:
+            self._data = np.zeros(self.place.nnz)
+        else:
+            self._data.fill(0.0)
+        self._data[pos] = A.data
+        return sp.csr_matrix((self._data, self.place.indices, self.place.indptr), shape=A.shape, copy=False)
 
 
 def _superlu_shifted(A, free, n, timer=NO_TIMER):

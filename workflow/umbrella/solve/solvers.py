@@ -563,8 +563,6 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
                 elif s.capped and o.contact_secant:
                     s.curvature = "secant"
             d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer)
-            if log is not None:
-                log(f"  step {s.it + 1}: {how}")
             eta, err = 0.0, 0.0
             if d is not None and o.max_rel_step is not None and hasattr(model, "max_relative_step"):
                 eta = model.max_relative_step(s.x, d)
@@ -576,6 +574,10 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
                     t_max = min(1.0, limit(s.x, d))   # continuous collision detection
             trial = _line_search(model, s, d, timer, t_max) if d is not None and not eta and t_max > 0 else None
             s.capped = t_max < 1.0
+            if log is not None:
+                log(f"  step {s.it + 1}: {how}" + (f"; collision-free fraction {t_max:.3g}" if s.capped else "")
+                    + (f"; line search t {trial[0]:.3g}" if trial is not None and trial[0] < t_max else "")
+                    + (f"; {s.curvature} contact curvature" if s.curvature else ""))
             s.it += 1
             full = trial is not None and trial[0] == t_max   # the first try (t_max < 1: capped by CCD)
             if trial is not None:
