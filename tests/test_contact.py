@@ -1,6 +1,8 @@
 """Tests of the barrier contact (umbrella.model.contact): exact derivatives, invariance, CCD against an
 exact time of impact, no crossing at any accepted iterate, and two cases with a known answer."""
 
+import functools
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -464,29 +466,40 @@ def test_overdamped_steps_are_capped_too():
 
 # ----------------------------------------------------------------------------- fixed pattern
 
+def _path_spd(n, pairs, rng):
+    """SPD matrix on the path graph of ``n`` points + the point ``pairs`` given, 3x3 blocks,
+    diagonally dominant (long enough for a sparse analysis: each pair is outside the last)."""
+    import scipy.sparse as sp
+
+    G = sp.lil_matrix((n, n))
+    for i, j in [(i, i + 1) for i in range(n - 1)] + pairs:
+        G[i, j] = G[j, i] = 1
+    B = sp.kron(G, np.ones((3, 3))).tocoo()
+    A = sp.csr_matrix((rng.uniform(-0.1, 0.1, B.nnz), (B.row, B.col)), shape=(3 * n, 3 * n))
+    A = A + A.T
+    return (A + sp.diags(np.abs(A).sum(axis=1).A1 + 1.0)).tocsr()
+
+
+def _clique(n, pts):
+    """The boolean point graph (n x n) joining every two of ``pts`` (a reserve)."""
+    import scipy.sparse as sp
+
+    k = len(pts)
+    return sp.csr_matrix((np.ones(k * k, bool), (np.repeat(pts, k), np.tile(pts, k))), shape=(n, n))
+
+
 def test_reanalysis_reserves_the_pattern_to_come():
     """ShiftedFactoriser(reserve=...): the first analysis is of the matrix alone; a matrix whose
     pattern leaves it is re-analysed with the reserved point graph added, so a later matrix inside
     that graph needs no third analysis (without the reserve it does), and every solve is exact."""
-    import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
     from umbrella.solve.linalg import ShiftedFactoriser
 
     n = 400
     rng = np.random.default_rng(0)
-
-    def spd(pairs):   # path graph of n points + the point pairs given, 3x3 blocks, diagonally dominant
-        G = sp.lil_matrix((n, n))   # (long enough for a sparse analysis: each pair is outside the last)
-        for i, j in [(i, i + 1) for i in range(n - 1)] + pairs:
-            G[i, j] = G[j, i] = 1
-        B = sp.kron(G, np.ones((3, 3))).tocoo()
-        A = sp.csr_matrix((rng.uniform(-0.1, 0.1, B.nnz), (B.row, B.col)), shape=(3 * n, 3 * n))
-        A = A + A.T
-        return (A + sp.diags(np.abs(A).sum(axis=1).A1 + 1.0)).tocsr()
-
-    clique = [0, 100, 200, 300]
-    reserve = sp.csr_matrix((np.ones(16, bool), (np.repeat(clique, 4), np.tile(clique, 4))), shape=(n, n))
+    spd = functools.partial(_path_spd, n, rng=rng)
+    reserve = _clique(n, [0, 100, 200, 300])
     mats = [spd([]), spd([(0, 200)]), spd([(100, 300), (0, 300), (100, 200)])]
     for res, analyses in ((lambda: reserve, [1, 2, 2]), (None, [1, 2, 3])):
         fz = ShiftedFactoriser(reserve=res)
@@ -510,22 +523,12 @@ def test_matrices_inside_the_reserve_share_one_pattern(monkeypatch):
 
     n = 400
     rng = np.random.default_rng(1)
-
-    def spd(pairs):
-        G = sp.lil_matrix((n, n))
-        for i, j in [(i, i + 1) for i in range(n - 1)] + pairs:
-            G[i, j] = G[j, i] = 1
-        B = sp.kron(G, np.ones((3, 3))).tocoo()
-        A = sp.csr_matrix((rng.uniform(-0.1, 0.1, B.nnz), (B.row, B.col)), shape=(3 * n, 3 * n))
-        A = A + A.T
-        return (A + sp.diags(np.abs(A).sum(axis=1).A1 + 1.0)).tocsr()
-
+    spd = functools.partial(_path_spd, n, rng=rng)
     maps = []
     real_map = cholesky.CholeskyAnalysis._numpy_map
     monkeypatch.setattr(cholesky.CholeskyAnalysis, "_numpy_map",
                         lambda self, *a: maps.append(1) or real_map(self, *a))
-    clique = [0, 100, 200, 300]
-    reserve = sp.csr_matrix((np.ones(16, bool), (np.repeat(clique, 4), np.tile(clique, 4))), shape=(n, n))
+    reserve = _clique(n, [0, 100, 200, 300])
     fz = ShiftedFactoriser(reserve=lambda: reserve)
     fz(spd([]), None, n)
     inside = [spd([(0, 200)]), spd([(100, 300)]), spd([(0, 100), (200, 300)]), spd([(0, 300)])]
