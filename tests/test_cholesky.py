@@ -104,7 +104,7 @@ def test_truncated_pcg_at_negative_curvature_returns_a_descent_direction():
     st = {}
     d = pcg(A, b, pre, truncate=True, stats=st)
     np.testing.assert_array_equal(d, minv * b)
-    assert st == {"it": 0, "met": False, "curvature": True}
+    assert st == {"it": 0, "met": False, "curvature": True, "precond": False}
     assert float(b @ d) > 0  # descent: gradient -b
     assert pcg(A, b, pre, truncate=False) is None
     # curvature met at the second direction: the first CG iterate comes back
@@ -116,6 +116,77 @@ def test_truncated_pcg_at_negative_curvature_returns_a_descent_direction():
     np.testing.assert_allclose(d2, a0 * b2, rtol=1e-15)
     assert st["it"] == 1 and st["curvature"]
 
+
+
+def test_pcg_says_when_the_preconditioner_was_not_positive_definite():
+    """``r.M^-1 r <= 0`` is the preconditioner's failure, not negative curvature of A: stats say so
+    (the Newton solver then refactorises instead of trusting the earlier factor)."""
+    from umbrella.solve.linalg import pcg
+
+    A = sp.diags([1.0, 2.0, 3.0]).tocsr()
+    b = np.ones(3)
+    st = {}
+    assert pcg(A, b, lambda r: -r, truncate=True, stats=st) is None
+    assert st["curvature"] and st["precond"]
+    st = {}
+    pcg(sp.diags([-1.0, -2.0, -3.0]).tocsr(), b, lambda r: r, truncate=True, stats=st)
+    assert st["curvature"] and not st["precond"]
+
+
+def _spd(m, rng, extra=3):
+    """A random sparse SPD matrix: a path of m unknowns, a few random couplings, diagonally dominant."""
+    A = sp.diags([np.ones(m - 1), np.ones(m - 1)], [-1, 1]).tolil()
+    for i, j in rng.integers(0, m, size=(extra * m, 2)):
+        if i != j:
+            A[i, j] = A[j, i] = rng.uniform(-1, 1)
+    A = A.tocsr()
+    return (A + sp.diags(np.abs(A).sum(axis=1).A1 + rng.uniform(0.5, 2.0, m))).tocsr()
+
+
+def test_wall_corrected_is_two_level_symmetric_multiplicative_schwarz():
+    """``wall_corrected(A, B, w)`` against its formula in dense algebra: the preconditioner is
+    ``(I - E) A^-1`` with the error propagation ``E = (I - T)(I - B A)(I - T)``, ``T`` the
+    A-orthogonal projection on the wall's unknowns; it is symmetric; with an exact ``B`` it is
+    ``A^-1`` itself; and after a stiff change confined to the wall's block PCG needs fewer
+    iterations than the earlier factor alone, which needs one per changed unknown."""
+    from umbrella.solve.linalg import pcg, wall_corrected
+
+    rng = np.random.default_rng(11)
+    m = 60
+    A = _spd(m, rng)
+    K = _spd(m, rng)                                 # an unrelated earlier matrix
+    w = np.sort(rng.choice(m, 12, replace=False))
+    Kinv = np.linalg.inv(K.toarray())
+    M = wall_corrected(A, lambda r: Kinv @ r, w)
+    Mmat = np.stack([M(e) for e in np.eye(m)], axis=1)
+    Ad = A.toarray()
+    R = np.eye(m)[w]
+    T = R.T @ np.linalg.solve(R @ Ad @ R.T, R @ Ad)
+    E = (np.eye(m) - T) @ (np.eye(m) - Kinv @ Ad) @ (np.eye(m) - T)
+    np.testing.assert_allclose(Mmat, (np.eye(m) - E) @ np.linalg.inv(Ad), atol=1e-12)
+    np.testing.assert_allclose(Mmat, Mmat.T, atol=1e-12)
+    Ainv = np.linalg.inv(Ad)
+    exact = wall_corrected(A, lambda r: Ainv @ r, w)
+    b = rng.normal(size=m)
+    np.testing.assert_allclose(exact(b), Ainv @ b, rtol=1e-10)
+    # the earlier factor exact for A minus a stiff change on the wall's block
+    D = sp.lil_matrix((m, m))
+    for i in w:
+        for j in w:
+            D[i, j] = 1e4 * rng.normal() if i != j else 0.0
+    D = (D + D.T).tocsr()
+    D = D + sp.diags(np.where(np.isin(np.arange(m), w), np.abs(D).sum(axis=1).A1 + 1e4, 0.0))
+    A2 = (A + D).tocsr()
+    Ainv0 = np.linalg.inv(Ad)
+    its = {}
+    for name, pre in (("factor", lambda r: Ainv0 @ r), ("wall", wall_corrected(A2, lambda r: Ainv0 @ r, w))):
+        st = {}
+        x = pcg(A2, b, pre, rtol=1e-10, maxiter=200, stats=st)
+        assert x is not None and st["met"]
+        its[name] = st["it"]
+    # the earlier factor alone: I + A^-1 D has len(w) + 1 distinct eigenvalues, CG needs as many
+    assert its["wall"] < its["factor"] <= len(w) + 2 and its["factor"] >= len(w), its
+    assert wall_corrected(A, lambda r: Kinv @ r, np.zeros(0, np.int64))(b) is not None
 
 
 def test_pcg_at_its_cap_applies_the_preconditioner_once_per_direction():
@@ -132,7 +203,7 @@ def test_pcg_at_its_cap_applies_the_preconditioner_once_per_direction():
     calls = []
     st = {}
     x = pcg(A, b, lambda r: calls.append(1) or r.copy(), maxiter=3, truncate=True, stats=st)
-    assert st == {"it": 3, "met": False, "curvature": False} and len(calls) == 3
+    assert st == {"it": 3, "met": False, "curvature": False, "precond": False} and len(calls) == 3
     # CG's k-th iterate minimises the A-norm error over the Krylov space span{b, Ab, A^2 b}
     K = np.stack([b, dvals * b, dvals ** 2 * b], axis=1)
     c = np.linalg.solve(K.T @ (dvals[:, None] * K), K.T @ b)

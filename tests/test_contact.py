@@ -400,6 +400,55 @@ def test_bench_contact_rule_runs_the_study(tmp_path):
     assert opened["alpha_ratio"].nunique() == 1 and (opened["contact_points"] == 0).all()
 
 
+def _rigid_misfit(a, b):
+    """Largest distance between states ``a`` and ``b`` once ``b`` is rigidly aligned on ``a``
+    (Kabsch; the energy has no preferred frame), relative to ``a``'s extent."""
+    pa, pb = a - a.mean(0), b - b.mean(0)
+    U, _, Vt = np.linalg.svd(pb.T @ pa)
+    Q = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    return float(np.abs(pb @ Q - pa).max() / np.abs(pa).max())
+
+
+def test_wall_steps_and_wall_preconditioner_keep_the_minimum(exact_mesh):
+    """The Newton solver's wall steps (the wall's points alone, after an accepted step) and its
+    wall-corrected preconditioner change the path only: the same minimum as without them; every
+    state the callback sees -- wall steps' included -- has a lower energy than the one before
+    and its faces apart (positive distance to the opposite wall); the wall steps are counted."""
+    scene = _scene(0.03125)
+    model = build_model(exact_mesh, scene, strain_field(scene, 0.75, 0.975, 1.0), exact_mesh["meta"]["R"])
+    term = model.terms[1]
+    states = [positions(exact_mesh)]
+    a = relax_newton(model, states[0], force_tol=1e-8, callback=lambda it, x: states.append(np.array(x)))
+    b = relax_newton(model, states[0], force_tol=1e-8, wall_steps=0, wall_preconditioner=False)
+    assert a.success and b.success, (a.message, b.message)
+    assert "wall steps" in a.message and "wall steps" not in b.message
+    assert a.energy == pytest.approx(b.energy, rel=1e-11)
+    assert _rigid_misfit(a.x, b.x) < 1e-5
+    E = np.array([model.energy(x) for x in states])
+    assert np.all(np.diff(E) < 0)
+    for x in states:
+        d = term.distances(x)
+        assert d[np.isfinite(d)].min() > 0
+
+
+def test_hessian_on_points_is_the_hessian_restricted_to_them(exact_mesh):
+    """``Model.hessian_on(x, points)`` (springs with an end there, contact sliced) is the full
+    Hessian's block on the points' unknowns, true and projected, at a state with contact pairs."""
+    import scipy.sparse as sp
+
+    scene = _scene(0.5)
+    model = build_model(exact_mesh, scene, strain_field(scene, 0.8, 0.975, 1.0), exact_mesh["meta"]["R"])
+    x = relax_newton(model, positions(exact_mesh), force_tol=1e-4).x
+    x = x + np.random.default_rng(2).normal(scale=1e-3, size=x.shape)
+    W = model.wall_points
+    assert model.wall_active(x) and model.terms[1].hessian(x).nnz
+    dof = (3 * W[:, None] + np.arange(3)).ravel()
+    for projected in (False, True):
+        full = sp.csr_matrix(model.hessian(x, projected=projected))[dof][:, dof]
+        part = model.hessian_on(x, W, projected=projected)
+        assert abs(part - full).max() <= 1e-13 * abs(full).max()
+
+
 def test_secant_and_late_exact_curvature_keep_the_minimum(exact_mesh):
     """The solver's contact curvatures (secant after a CCD-capped step, exact below
     exact_contact_below) change the path only: the same minimum as the plain clamped iteration,
@@ -407,19 +456,16 @@ def test_secant_and_late_exact_curvature_keep_the_minimum(exact_mesh):
     scene = _scene(0.03125)
     model = build_model(exact_mesh, scene, strain_field(scene, 0.75, 0.975, 1.0), exact_mesh["meta"]["R"])
     runs = {}
+    alone = dict(wall_steps=0, wall_preconditioner=False)   # the curvatures' effect alone
     for name, kw in (("default", {}), ("plain", dict(contact_secant=False, exact_contact_below=0.0))):
         hist = []
-        res = relax_newton(model, positions(exact_mesh), force_tol=1e-8, log=hist.append, **kw)
+        res = relax_newton(model, positions(exact_mesh), force_tol=1e-8, log=hist.append, **kw, **alone)
         assert res.success, res.message
         f = np.array([float(h.split("max|F| ")[1].split(",")[0]) for h in hist if h.startswith("newton it")])
         runs[name] = res, f[1:] / f[:-1]
     (a, ra), (b, rb) = runs["default"], runs["plain"]
     assert a.energy == pytest.approx(b.energy, rel=1e-11)
-    # the same state up to a rigid motion (the energy has no preferred frame): Kabsch alignment
-    pa, pb = a.x - a.x.mean(0), b.x - b.x.mean(0)
-    U, _, Vt = np.linalg.svd(pb.T @ pa)
-    Q = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
-    assert np.abs(pb @ Q - pa).max() < 1e-5 * np.abs(pa).max()
+    assert _rigid_misfit(a.x, b.x) < 1e-5
     assert ra[-2:].max() < 0.01               # quadratic: the exact Hessian at the end
     assert rb[-4:].min() > 0.1                # linear: the clamped pair blocks
     assert model.hessian(a.x, curvature="secant").nnz > model.terms[0].hessian(a.x).nnz

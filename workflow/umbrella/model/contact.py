@@ -265,6 +265,16 @@ class BarrierContact:
     def n_pairs(self) -> int:
         return len(self.faces)
 
+    @property
+    def wall_points(self):
+        """Full-mesh ids of the points the barrier acts on (the kept walls' points; none without
+        a wall): the Newton solver's wall steps (:func:`umbrella.solve.solvers.relax_newton`)."""
+        return self.verts if self.n_pairs else np.zeros(0, np.int64)
+
+    def active(self, x):
+        """Whether a pair is within ``dhat`` at ``x`` (the barrier acts; its collision set is cached)."""
+        return bool(self.n_pairs) and len(self._collisions(x)[1]) > 0
+
     # -- collision set of a state (kept for the last few states) ------------------
     def _V(self, x):
         return np.asfortranarray(np.asarray(x, float)[self.verts])

@@ -245,27 +245,54 @@ class Springs:
         dl = np.where(s > 0, np.einsum("ij,ij->i", e, 2.0 * d0 + e) / np.where(s > 0, s, 1.0), 0.0)
         return 0.5 * float(np.dot(self.k, dl * (s - 2.0 * self.rest)))
 
-    def hessian_blocks(self, x, projected=False):
-        """Per-spring 3x3 blocks ``k[(1 - L/l) I + (L/l) n n^T]``.
+    def hessian_blocks(self, x, projected=False, which=None):
+        """Per-spring 3x3 blocks ``k[(1 - L/l) I + (L/l) n n^T]`` (of the springs ``which``: an
+        index array, default all).
 
         ``projected=True`` clamps the transverse eigenvalue ``k(1 - L/l)`` at 0
         (compressed springs), giving a positive semi-definite block.
         """
-        dx = self.D @ x
+        if which is None:
+            dx, rest, k = self.D @ x, self.rest, self.k
+        else:
+            x = np.asarray(x, float)
+            dx, rest, k = x[self.i[which]] - x[self.j[which]], self.rest[which], self.k[which]
         l = np.linalg.norm(dx, axis=1)
-        ok = l > _TINY * np.maximum(self.rest, 1.0)
+        ok = l > _TINY * np.maximum(rest, 1.0)
         ls = np.where(ok, l, 1.0)
         nrm = dx / ls[:, None]
         nrm[~ok] = 0.0
-        a = np.where(ok, 1.0 - self.rest / ls, 0.0)   # transverse eigenvalue / k
+        a = np.where(ok, 1.0 - rest / ls, 0.0)   # transverse eigenvalue / k
         if projected:
             a = np.maximum(a, 0.0)
         # block = k [a I + (1 - a) n n^T]; for l -> 0 use k n n^T with n = 0 -> 0
-        along = self.k * np.where(ok, 1.0 - a, 0.0)
+        along = k * np.where(ok, 1.0 - a, 0.0)
         out = nrm[:, :, None] * (along[:, None] * nrm)[:, None, :]
         d3 = np.arange(3)
-        out[:, d3, d3] += (self.k * a)[:, None]
+        out[:, d3, d3] += (k * a)[:, None]
         return out
+
+    def hessian_on(self, x, points, projected=False):
+        """The Hessian's block on ``points`` (sorted ids; 3m x 3m CSR, point-major), from the
+        springs with an end among them only -- what a few hundred wall points cost, not the
+        lattice (the Newton solver's wall steps)."""
+        points = np.asarray(points, np.int64)
+        loc = np.full(self.n, -1, np.int64)
+        loc[points] = np.arange(len(points))
+        li, lj = loc[self.i], loc[self.j]
+        which = np.flatnonzero((li >= 0) | (lj >= 0))
+        B = self.hessian_blocks(x, projected, which)
+        li, lj = li[which], lj[which]
+        both = (li >= 0) & (lj >= 0)
+        # diagonal blocks at every end on the points, -B between two such ends
+        rows = np.concatenate([li[li >= 0], lj[lj >= 0], li[both], lj[both]])
+        cols = np.concatenate([li[li >= 0], lj[lj >= 0], lj[both], li[both]])
+        vals = np.concatenate([B[li >= 0], B[lj >= 0], -B[both], -B[both]])
+        a3 = np.arange(3)
+        r = (3 * rows[:, None, None] + a3[None, :, None]) + 0 * a3[None, None, :]
+        c = (3 * cols[:, None, None] + a3[None, None, :]) + 0 * a3[None, :, None]
+        m = 3 * len(points)
+        return sp.csr_matrix((vals.ravel(), (r.ravel(), c.ravel())), shape=(m, m))
 
     def hessian(self, x, projected=False):
         pat = self.pattern
@@ -337,6 +364,18 @@ class Model:
             H = h if H is None else H + h
         return H
 
+    def hessian_on(self, x, points, projected=False):
+        """The sum of the terms' Hessian blocks on ``points`` (sorted ids, 3m x 3m): a term's own
+        ``hessian_on`` where it has one (the springs), else its Hessian's rows and columns there."""
+        points = np.asarray(points, np.int64)
+        dof = (3 * points[:, None] + np.arange(3)[None]).ravel()
+        H = None
+        for t in self.terms:
+            h = (t.hessian_on(x, points, projected=projected) if hasattr(t, "hessian_on")
+                 else sp.csr_matrix(t.hessian(x, projected=projected))[dof][:, dof])
+            H = h if H is None else H + h
+        return H.tocsr()
+
     def max_relative_step(self, x, d):
         """Largest relative change of a spring vector under step ``d`` (0 if no springs)."""
         vals = [t.max_relative_step(x, d) for t in self.terms if hasattr(t, "max_relative_step")]
@@ -351,6 +390,20 @@ class Model:
         if not caps:
             return None
         return lambda x, d: min(float(c(x, d)) for c in caps)
+
+    @property
+    def wall_points(self):
+        """Point ids (sorted) of the terms' walls -- where a barrier contact's stiff nonlinearity
+        lives (:attr:`umbrella.model.contact.BarrierContact.wall_points`) -- or None when no term
+        has one; the Newton solver's wall steps move them alone."""
+        walls = [t.wall_points for t in self.terms if hasattr(t, "wall_points")]
+        if not walls:
+            return None
+        return np.unique(np.concatenate([np.asarray(w, np.int64) for w in walls]))
+
+    def wall_active(self, x):
+        """Whether a term with a wall acts at ``x`` (a barrier pair within reach)."""
+        return any(t.active(x) for t in self.terms if hasattr(t, "wall_points"))
 
     def term_names(self):
         return [type(t).__name__ for t in self.terms]

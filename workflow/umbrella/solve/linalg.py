@@ -14,7 +14,7 @@ Timing hook.  The solver and these wrappers report their phases to a
 ``timer`` (default :data:`NO_TIMER`, which does nothing): ``timer.phase(name)``
 is a context manager around one call of a phase ('assembly', 'analysis',
 'factorisation', 'triangular_solve', 'cg', 'line_search', 'gradient',
-'energy'); ``timer.factored(nnz)`` is told of every factorisation that
+'energy', 'wall': a contact wall's own steps, their line searches excepted); ``timer.factored(nnz)`` is told of every factorisation that
 succeeded, ``nnz`` a callable giving its stored entries (evaluated only by
 timers that want it).  :class:`umbrella.bench.timing.PhaseTimer` is one.
 """
@@ -27,7 +27,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-PHASES = ("assembly", "analysis", "factorisation", "triangular_solve", "cg", "line_search", "gradient", "energy")
+PHASES = ("assembly", "analysis", "factorisation", "triangular_solve", "cg", "line_search", "gradient", "energy",
+          "wall")
 
 
 class NoTimer:
@@ -348,10 +349,11 @@ def pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
     for ``b = -g``); negative curvature at the first direction returns that
     direction, ``M^-1 b``.  ``stats`` (a dict) receives the
     iteration count ``it``, whether the tolerance was met (``met``) and
-    whether negative curvature stopped it (``curvature``).
+    whether negative curvature stopped it (``curvature``; ``precond`` when it
+    was the preconditioner's, ``r.M^-1 r <= 0``).
     """
     stats = {} if stats is None else stats
-    stats.update(it=0, met=False, curvature=False)
+    stats.update(it=0, met=False, curvature=False, precond=False)
     x = np.zeros_like(b)
     r = b.copy()
     z = precond(r)
@@ -365,6 +367,7 @@ def pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
         pAp = float(p @ Ap)
         if not pAp > 0 or not rz > 0:
             stats["curvature"] = True
+            stats["precond"] = not rz > 0   # the preconditioner, not A, was not positive definite
             if truncate and not k and rz > 0:
                 # negative curvature along the first direction: the
                 # preconditioned steepest-descent direction M^-1 b
@@ -392,6 +395,42 @@ def pcg(A, b, precond, rtol=1e-7, maxiter=200, truncate=False, stats=None):
         p = z + beta * p
         rz = rz_new
     return x if truncate else None
+
+
+def wall_corrected(A, precond, dofs):
+    """``precond`` (an earlier factorisation's solve) corrected by an exact solve of ``A``'s block
+    on ``dofs`` (a barrier contact's wall): ``z = A_ww^-1 r_w``, then ``z += precond(r - A z)``,
+    then ``z_w += A_ww^-1 (r - A z)_w`` -- symmetric multiplicative Schwarz, two levels.
+
+    The contact pairs that appear or stiffen between factorisations are all in the wall's block,
+    where the earlier factor knows nothing of them: PCG needed about one iteration per new stiff
+    pair and ran into its cap, so every other step of a closing wound refactorised.  With the
+    wall's block solved exactly (a sparse LU of a few hundred points per PCG solve) it converges
+    in 3-7.  The result is symmetric; it is positive definite while the earlier factor is not
+    softer than half the new matrix away from the wall (the Hessian changes little there between
+    steps) -- a failure shows as ``r.z <= 0`` in :func:`pcg`, which then reports ``precond``.
+    Returns ``precond`` itself when the block is not positive definite (or ``dofs`` is empty)."""
+    if not len(dofs):
+        return precond
+    rows = sp.csr_matrix(A)[dofs]   # A is symmetric: its wall columns are rows.T
+    try:
+        lu = splu_symmetric(rows[:, dofs].tocsc())
+    except RuntimeError:  # exactly singular pivot
+        return precond
+    if not (np.all(lu.U.diagonal() > 0) and np.array_equal(lu.perm_r, lu.perm_c)):
+        return precond
+    cols = rows.T
+
+    def corrected(r):
+        zw = lu.solve(r[dofs])
+        z = precond(r - cols @ zw)
+        if z is None:
+            return None
+        z[dofs] += zw
+        z[dofs] += lu.solve(r[dofs] - rows @ z)
+        return z
+
+    return corrected
 
 
 def cg_solver(A, free, n, precond=None, maxiter=200, timer=NO_TIMER, **pcg_kw):

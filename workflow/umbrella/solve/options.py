@@ -91,6 +91,14 @@ NEWTON = (
            "this, the barrier's exact Hessian instead of its pair blocks clamped positive "
            "semi-definite (those converge only linearly, ~x0.7 per step; an indefinite sum falls "
            "back to the projected Hessian); 0 = never", minimum=0),
+    Option("wall_steps", 3, "integer", "with a step-capping contact: after each accepted step, up to "
+           "this many Newton steps of the wall's points alone (the rest held; each CCD-capped and "
+           "Armijo-accepted on the whole energy) while the largest force on a wall point exceeds 3x "
+           "the largest elsewhere, so the barrier's gaps settle in steps that cost a small system "
+           "instead of whole steps that each only double a pressed gap; 0 = never", minimum=0),
+    Option("wall_preconditioner", True, "boolean", "with a step-capping contact: PCG with an earlier "
+           "factor also solves the wall's block of the new matrix exactly (linalg.wall_corrected), "
+           "so contact pairs that appeared since the factorisation do not make it stale"),
 )
 
 OVERDAMPED = (

@@ -57,7 +57,8 @@ import numpy as np
 
 from umbrella.solve.compiled import heap_kept
 from umbrella.solve.linalg import (
-    NO_TIMER, ShiftedFactoriser, cg_solver, diagonal_scale, free_index, gershgorin, shifted_free
+    NO_TIMER, ShiftedFactoriser, cg_solver, diagonal_scale, free_index, gershgorin, shifted_free, splu_symmetric,
+    wall_corrected,
 )
 from umbrella.solve.options import NEWTON, OVERDAMPED, settings, takes
 
@@ -245,6 +246,8 @@ class NewtonSettings:
     reuse_maxiter: int
     contact_secant: bool
     exact_contact_below: float
+    wall_steps: int
+    wall_preconditioner: bool
 
 
 @dataclass
@@ -270,6 +273,7 @@ class NewtonState:
     n_cg: int = 0
     n_reuse: int = 0
     n_projected: int = 0
+    n_wall: int = 0
     rejects: int = 0
 
 
@@ -300,7 +304,7 @@ def _hessian(model, x, projected, curvature):
     return model.hessian(x, projected=projected, curvature=curvature)
 
 
-def _direction(model, s, o, fmax, factorise, free, timer):
+def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None):
     """Step 1: the direction ``d`` solving ``(H + I/h) d = -g`` on the free DOFs.
 
     Returns ``(d, solve, how, reused)``: ``d`` (n,3) or None (no usable
@@ -309,7 +313,9 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     Tried in order: Jacobi PCG while ``H + I/h`` is well conditioned; PCG
     preconditioned by the last factorisation; a factorisation of the true
     Hessian; of the PSD-projected one if that is indefinite (or straight
-    away while the true one is known to be).
+    away while the true one is known to be).  ``wall_dofs`` (free-DOF
+    indices of a barrier contact's wall, or None): the earlier factor is
+    corrected by an exact solve of the wall's block (:func:`umbrella.solve.linalg.wall_corrected`).
     """
     n = len(s.x)
     # the true Hessian is not needed when this step goes straight to the
@@ -345,14 +351,19 @@ def _direction(model, s, o, fmax, factorise, free, timer):
     reused = False
     if d is None and can_reuse:
         st = {}
-        solve = cg_solver(A, free, n, precond=factorise.last, maxiter=o.reuse_maxiter, rtol=rtol,
+        precond = factorise.last
+        if wall_dofs is not None and model.wall_active(s.x):
+            with timer.phase("wall"):
+                precond = wall_corrected(A, precond, wall_dofs)
+        solve = cg_solver(A, free, n, precond=precond, maxiter=o.reuse_maxiter, rtol=rtol,
                           truncate=True, stats=st, timer=timer)
         d = solve(-s.g)
         reused = d is not None
         s.n_reuse += reused
         # negative curvature still gives a usable (Steihaug) direction;
-        # running into the cap means the factor no longer preconditions
-        s.stale = not (st["met"] or st["curvature"])
+        # running into the cap, or a preconditioner that stopped being
+        # positive definite, means the factor no longer preconditions
+        s.stale = not (st["met"] or (st["curvature"] and not st["precond"]))
         how = f"PCG with an earlier factor, {st['it']} iterations" + ("" if st["met"] else " (truncated)")
     if d is not None:
         return d, solve, how, reused
@@ -433,12 +444,85 @@ def _update_step_size(s, o, accepted, full, eta, err):
         s.h *= o.shrink
 
 
+def _free_dofs_of(points, free):
+    """Indices among the free DOFs (``free``: boolean over 3n, or None) of ``points``' DOFs
+    (None when there are none)."""
+    dof = (3 * np.asarray(points, np.int64)[:, None] + np.arange(3)[None]).ravel()
+    if free is not None:
+        dof = (np.cumsum(free) - 1)[dof[free[dof]]]
+    return dof if len(dof) else None
+
+
+WALL_FORCE_RATIO = 3.0  # _wall_steps run while the largest force on a wall point exceeds this x the rest's
+
+
+def _wall_steps(model, s, o, wall, limit, free, timer, callback):
+    """Step 4 (a barrier contact only): Newton steps of the wall's points alone, after an accepted step.
+
+    A pair the CCD stopped at its floor (~1e-4 spring lengths) sits ~30x closer than its
+    equilibrium gap, and every whole Newton step from inside a log barrier only doubles such
+    a gap (``d <- 2d - d^2/d*``): ~5 whole steps went into backing pairs out.  Here the wall's
+    points (``wall``) take up to ``o.wall_steps`` Newton steps of their own subproblem -- the
+    total energy with every other point held -- while the largest force on a wall point
+    exceeds :data:`WALL_FORCE_RATIO` x the largest elsewhere (the wall is then what keeps
+    the force up).  A nonlinear elimination of the barrier's stiff unknowns (Lanzkron, Rose &
+    Wilkes; Cai & Keyes): each step solves the wall block of the projected Hessian (a few
+    hundred points: a small sparse factorisation), starts its line search at the CCD's
+    collision-free fraction and is accepted by the same Armijo test on the whole energy, so
+    energy decrease and the no-crossing guarantee hold for every state; ``callback`` gets
+    each.  Returns the number of steps taken."""
+    if wall is None or not len(wall) or not model.wall_active(s.x):
+        return 0
+    rest = np.ones(len(s.x), bool)
+    rest[wall] = False
+    dof = (3 * wall[:, None] + np.arange(3)[None]).ravel()
+    keep = slice(None) if free is None else free[dof]   # the wall's free DOFs, in its block
+    dof = dof[keep]
+    taken = 0
+    for _ in range(o.wall_steps):
+        f = np.linalg.norm(s.g, axis=1)
+        fw = float(f[wall].max())
+        if (fw <= o.force_tol or fw <= WALL_FORCE_RATIO * float(f[rest].max(initial=0.0))
+                or (taken and not model.wall_active(s.x))):
+            break
+        with timer.phase("wall"):
+            B = model.hessian_on(s.x, wall, projected=True)[keep][:, keep]
+            A = shifted_free(B, o.rigid_shift * (float(np.abs(B.diagonal()).mean()) or 1.0)).tocsc()
+            try:
+                lu = splu_symmetric(A)
+            except RuntimeError:  # exactly singular
+                break
+            if not (np.all(lu.U.diagonal() > 0) and np.array_equal(lu.perm_r, lu.perm_c)):
+                break
+            d = np.zeros(s.x.size)
+            d[dof] = lu.solve(-s.g.ravel()[dof])
+            d = d.reshape(s.x.shape)
+        if not np.all(np.isfinite(d)):
+            break
+        with timer.phase("line_search"):
+            t_max = min(1.0, limit(s.x, d))
+        trial = _line_search(model, s, d, timer, t_max) if t_max > 0 else None
+        if trial is None:
+            break
+        _t, xt, dE = trial
+        with timer.phase("gradient"):
+            g = model.gradient(xt)
+        s.x, s.E, s.g = xt, s.E + dE, g
+        taken += 1
+        if callback is not None:
+            callback(s.it, s.x)
+    s.n_wall += taken
+    return taken
+
+
 def _newton_message(s, msg):
     msg += f"; {s.n_lu} factorisations, {s.n_cg} CG solves"
     if s.n_reuse:
         msg += f", {s.n_reuse} solves preconditioned by an earlier factorisation"
     if s.n_projected:
         msg += f"; {s.n_projected} projected-Hessian steps"
+    if s.n_wall:
+        msg += f"; {s.n_wall} wall steps"
     if s.rejects:
         msg += f"; {s.rejects} rejected steps"
     return msg
@@ -517,7 +601,12 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
     :mod:`umbrella.model.contact`) caps every step: the line search starts at
     the collision-free fraction ``min(1, step_limit(x, d))`` of the step
     (a capped step is not a full one: h does not grow); without it the
-    iteration runs exactly the operations it runs without contact.
+    iteration runs exactly the operations it runs without contact.  Its
+    ``wall_points`` then get Newton steps of their own after an accepted step
+    (:func:`_wall_steps`, ``wall_steps``), and PCG with an earlier factor an exact
+    solve of their block (``wall_preconditioner``), both only while a pair is
+    within reach (``model.wall_active``): faces that never meet relax exactly as
+    without contact.
     Stops with ``success=True`` when max|F| <= force_tol.
     The options and their defaults: :data:`umbrella.solve.options.NEWTON`.
     """
@@ -542,6 +631,10 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
             g = model.gradient(x)
         s = NewtonState(x=x, E=E, g=g, h=o.h0, g0=float(np.linalg.norm(g)) or 1.0)
         limit = getattr(model, "step_limit", None)  # None unless a term caps steps (contact CCD)
+        wall = getattr(model, "wall_points", None) if limit is not None else None
+        wall_dofs = _free_dofs_of(wall, free) if wall is not None and o.wall_preconditioner else None
+        if not o.wall_steps:
+            wall = None
         hist: dict = {}
         while True:
             fmax = max_force(s.g)
@@ -562,7 +655,7 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
                     s.curvature = "exact"
                 elif s.capped and o.contact_secant:
                     s.curvature = "secant"
-            d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer)
+            d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer, wall_dofs)
             eta, err = 0.0, 0.0
             if d is not None and o.max_rel_step is not None and hasattr(model, "max_relative_step"):
                 eta = model.max_relative_step(s.x, d)
@@ -594,6 +687,10 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
             _update_step_size(s, o, trial is not None, full, eta, err)
             if trial is not None and callback is not None:
                 callback(s.it, s.x)
+            if trial is not None and wall is not None:
+                n_wall = _wall_steps(model, s, o, wall, limit, free, timer, callback)
+                if log is not None and n_wall:
+                    log(f"  {n_wall} wall step{'s' if n_wall > 1 else ''}: max|F| {max_force(s.g):.3e}")
             if reused and not full:
                 s.stale = True
             if s.h < 1e-14:
