@@ -391,6 +391,9 @@ def test_bench_contact_rule_runs_the_study(tmp_path):
     runs, table = pd.read_parquet(out / "runs.parquet"), pd.read_parquet(out / "limit.parquet")
     assert (out / "convergence.png").stat().st_size > 10_000
     assert len(runs) == 4 * 3 and runs["converged"].all()
+    # the baseline timed in timing_rounds (3) rounds, fastest kept; no range here is a timed one
+    assert (runs.loc[runs["distance"].isna(), "timing_rounds"] == 3).all()
+    assert (runs.loc[runs["distance"].notna(), "timing_rounds"] == 1).all()
     for pt, g in runs.groupby("point"):
         a = dict(zip(g["distance"].fillna(0), g["alpha_ratio"]))
         t = table[table["point"] == pt]

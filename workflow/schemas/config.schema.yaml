@@ -500,6 +500,18 @@ properties:
             default: [0.25, 0.125, 0.0625, 0.03125, 0.015625]
             description: contact ranges dhat in mean spring lengths (the limit is extrapolated from the two smallest)
           stiffness: {type: number, exclusiveMinimum: 0, default: 1.0, description: barrier kappa of every run}
+          timed_distances:
+            type: array
+            items: {type: number, exclusiveMinimum: 0, maximum: 2}
+            default: [0.03125]
+            description: ranges whose solves, with the baseline, are timed timing_rounds times (the default range)
+          timing_rounds:
+            type: integer
+            minimum: 1
+            default: 3
+            description: >
+              rounds of the timed solves, baseline and contact alternately; solver_cpu_s is the fastest
+              (one round's times vary by +-30 % on a shared machine)
           points:
             type: object
             description: the study's parameter points (name -> cut, angle, lambda0, lambdaR, p)

@@ -33,6 +33,7 @@ with open_log(snakemake.log[0], echo=True) as say:  # noqa: F821
     mesh = apply_cut(base, point["cut"], float(point["angle"]), cut_faces="exact", profiles=prof,
                      cross_neighbours=int(smk.params.mesh.get("cross_neighbours", 3)))
     say(f"{smk.wildcards.point} at {n} points per surface: {len(mesh['points'])} points, exact faces")
-    df = contact_study(mesh, point, cfg["distances"], cfg["stiffness"], smk.params.relax, smk.params.metrics, log=say)
+    df = contact_study(mesh, point, cfg["distances"], cfg["stiffness"], smk.params.relax, smk.params.metrics, log=say,
+                       timed=cfg["timed_distances"], rounds=cfg["timing_rounds"])
     df["point"], df["points_per_surface"] = smk.wildcards.point, n
     atomic_write_parquet(df, smk.output[0])

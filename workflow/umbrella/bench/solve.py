@@ -214,14 +214,18 @@ def scaling_table(rows, fit_from=2000):
 
 # ----------------------------------------------------------------------------- contact convergence
 
-def contact_study(mesh, point, distances, stiffness, relax_cfg, metrics_cfg, log=None):
+def contact_study(mesh, point, distances, stiffness, relax_cfg, metrics_cfg, log=None, timed=(), rounds=1):
     """Issue 28's contact convergence study at one (mesh, point): the baseline (no contact) and
     the barrier contact at every range in ``distances`` (mean spring lengths), timed.
 
     Rows: ``distance`` (NaN for the baseline), ``stiffness``, ``alpha_ratio``, ``converged``,
     ``iterations``, ``solver_cpu_s`` (process CPU seconds of the solve), ``min_gap`` (smallest
     face point--opposite wall distance at the end, in mean spring lengths; the baseline's may be
-    0 where the faces crossed), ``contact_points`` (face points within the range), the message.
+    0 where the faces crossed), ``contact_points`` (face points within the range), the message,
+    ``timing_rounds``.  The baseline and the ranges in ``timed`` are solved ``rounds`` times,
+    alternately, and ``solver_cpu_s`` is their fastest round (on a shared machine one round's
+    times vary by +-30 %, more than the ratio the study reports needs); every round must give
+    the same alpha ratio and iterations (the solves are deterministic), else ValueError.
     """
     from umbrella.model.contact import Walls, contact_state
     from umbrella.study.run import RunSpec, positions
@@ -232,11 +236,13 @@ def contact_study(mesh, point, distances, stiffness, relax_cfg, metrics_cfg, log
     # warm-up, untimed: the first solve of a process loads the compiled kernels (meshes of
     # >= 60,000 unknowns, umbrella.solve.compiled), which would otherwise be charged to the baseline
     relax_newton(RunSpec(key).model(mesh), positions(mesh), max_iter=4)
+    def scene_of(dist):
+        return {} if dist is None else {"effects": ["contact"], "contact": {
+            "method": "barrier", "distance": float(dist), "stiffness": float(stiffness)}}
+
     rows = []
     for dist in [None, *distances]:
-        scene = {} if dist is None else {"effects": ["contact"],
-                                         "contact": {"method": "barrier", "distance": float(dist),
-                                                     "stiffness": float(stiffness)}}
+        scene = scene_of(dist)
         cpu0 = time.process_time()
         row, res = RunSpec(key, scene, relax_cfg, metrics_cfg).run(mesh)
         cpu = time.process_time() - cpu0
@@ -249,10 +255,25 @@ def contact_study(mesh, point, distances, stiffness, relax_cfg, metrics_cfg, log
                          iterations=int(row["iterations"]), solver_cpu_s=float(res.cpu_s), job_cpu_s=cpu,
                          min_gap=float(d[fin].min() / term.ell) if fin.any() else float("nan"),
                          contact_points=int((d < term.dhat).sum()) if dist is not None else 0,
-                         message=row["message"]))
+                         message=row["message"], timing_rounds=1))
         if log is not None:
             log(f"{'baseline' if dist is None else f'range {dist:g}'}: alpha ratio {row['alpha_ratio']:.4f}, "
                 f"{row['iterations']} iterations, {res.cpu_s:.2f} s CPU, converged {row['converged']}")
+    again = [i for i, dist in enumerate([None, *distances]) if dist is None or dist in set(map(float, timed))]
+    for _ in range(int(rounds) - 1):
+        for i in again:
+            r = rows[i]
+            dist = None if np.isnan(r["distance"]) else r["distance"]
+            row, res = RunSpec(key, scene_of(dist), relax_cfg, metrics_cfg).run(mesh)
+            if row["alpha_ratio"] != r["alpha_ratio"] or row["iterations"] != r["iterations"]:
+                raise ValueError(f"contact study: a repeated solve at range {dist} differs "
+                                 f"(alpha ratio {row['alpha_ratio']!r} against {r['alpha_ratio']!r})")
+            r["solver_cpu_s"] = min(r["solver_cpu_s"], float(res.cpu_s))
+            r["timing_rounds"] += 1
+    if log is not None and rounds > 1:
+        names = ["baseline" if np.isnan(rows[i]["distance"]) else f"range {rows[i]['distance']:g}" for i in again]
+        log(f"fastest of {rounds} rounds: " + ", ".join(f"{nm} {rows[i]['solver_cpu_s']:.2f} s"
+                                                         for nm, i in zip(names, again)))
     return pd.DataFrame(rows)
 
 

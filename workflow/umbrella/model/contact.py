@@ -280,23 +280,33 @@ class BarrierContact:
         return np.asfortranarray(np.asarray(x, float)[self.verts])
 
     def _collisions(self, x):
+        return self._state(x)[:2]
+
+    def _state(self, x):
+        """``(V, collisions, memo)`` of state ``x``, kept for the last three states (``memo``: a
+        dict of what was computed there, e.g. the energy, which every line-search try
+        ``energy_change(x0, x1)`` needs again at ``x0``)."""
         V = self._V(x)
-        for Vc, c in self._cache:
-            if np.array_equal(Vc, V):
-                return V, c
+        for entry in self._cache:
+            if np.array_equal(entry[0], V):
+                return entry
         c = self._ipc.NormalCollisions()
         c.build(self.mesh, V, self.dhat, 0.0, self.broad)
-        self._cache = [(V, c)] + self._cache[:2]
-        return V, c
+        entry = (V, c, {})
+        self._cache = [entry] + self._cache[:2]
+        return entry
 
     # -- energy ---------------------------------------------------------------
     def energy(self, x):
         if not self.n_pairs:
             return 0.0
-        V, c = self._collisions(x)
-        if len(c) and c.compute_minimum_distance(self.mesh, V) <= 0.0:
-            return float("inf")
-        return float(self.potential(c, self.mesh, V))
+        V, c, memo = self._state(x)
+        if "energy" not in memo:
+            if len(c) and c.compute_minimum_distance(self.mesh, V) <= 0.0:
+                memo["energy"] = float("inf")
+            else:
+                memo["energy"] = float(self.potential(c, self.mesh, V))
+        return memo["energy"]
 
     def energy_change(self, x0, x1):
         return self.energy(x1) - self.energy(x0)
@@ -362,6 +372,20 @@ class BarrierContact:
         Hc = (potential or self.potential).hessian(c, self.mesh, V, how).tocoo()
         dof = (3 * self.verts[:, None] + np.arange(3)[None]).ravel()
         return sp.csr_matrix((Hc.data, (dof[Hc.row], dof[Hc.col])), shape=(N3, N3))
+
+    def hessian_on(self, x, points, projected=False):
+        """The clamped Hessian's block on ``points`` (sorted ids, 3m x 3m; ``projected`` changes
+        nothing: the pair blocks are clamped either way): ipctk's own matrix on the wall's points
+        when ``points`` are they (the Newton solver's wall steps), else the full one's block."""
+        points = np.asarray(points, np.int64)
+        m3 = 3 * len(points)
+        if not self.n_pairs or not np.array_equal(points, self.verts):
+            dof = (3 * points[:, None] + np.arange(3)[None]).ravel()
+            return self.hessian(x)[dof][:, dof]
+        V, c = self._collisions(x)
+        if not len(c):
+            return sp.csr_matrix((m3, m3))
+        return sp.csr_matrix(self.potential.hessian(c, self.mesh, V, self._ipc.PSDProjectionMethod.CLAMP))
 
     def pair_graph(self, width=None):
         """The pairs of points the barrier's Hessian is expected to couple (n x n boolean CSR):
