@@ -382,7 +382,8 @@ def test_bench_contact_rule_runs_the_study(tmp_path):
 
     root = Path(__file__).resolve().parents[1]
     cfg = tmp_path / "c.yaml"
-    cfg.write_text("benchmarks:\n  contact:\n    points_per_surface: [300]\n    distances: [0.25, 0.125]\n")
+    cfg.write_text("benchmarks:\n  contact:\n    points_per_surface: [300]\n    distances: [0.25, 0.125]\n"
+                   "    timed_distances: [0.125]\n    timing_rounds: 2\n")
     snake = str(Path(sys.executable).with_name("snakemake"))
     p = subprocess.run([snake, "--cores", "2", "--configfile", "config/test.yaml", str(cfg), "--directory",
                         str(tmp_path / "w"), "bench_contact"], cwd=root, capture_output=True, text=True, timeout=600)
@@ -391,9 +392,9 @@ def test_bench_contact_rule_runs_the_study(tmp_path):
     runs, table = pd.read_parquet(out / "runs.parquet"), pd.read_parquet(out / "limit.parquet")
     assert (out / "convergence.png").stat().st_size > 10_000
     assert len(runs) == 4 * 3 and runs["converged"].all()
-    # the baseline timed in timing_rounds (3) rounds, fastest kept; no range here is a timed one
-    assert (runs.loc[runs["distance"].isna(), "timing_rounds"] == 3).all()
-    assert (runs.loc[runs["distance"].notna(), "timing_rounds"] == 1).all()
+    # the baseline and the timed range solved timing_rounds (2) times, the fastest kept; 0.25 once
+    rounds = dict(zip(runs["distance"].fillna(0), runs["timing_rounds"]))
+    assert rounds == {0: 2, 0.125: 2, 0.25: 1}
     for pt, g in runs.groupby("point"):
         a = dict(zip(g["distance"].fillna(0), g["alpha_ratio"]))
         t = table[table["point"] == pt]
