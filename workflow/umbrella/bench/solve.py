@@ -259,7 +259,8 @@ def contact_study(mesh, point, distances, stiffness, relax_cfg, metrics_cfg, log
         if log is not None:
             log(f"{'baseline' if dist is None else f'range {dist:g}'}: alpha ratio {row['alpha_ratio']:.4f}, "
                 f"{row['iterations']} iterations, {res.cpu_s:.2f} s CPU, converged {row['converged']}")
-    again = [i for i, dist in enumerate([None, *distances]) if dist is None or dist in set(map(float, timed))]
+    timed = set(map(float, timed))
+    again = [i for i, dist in enumerate([None, *distances]) if dist is None or dist in timed]
     for _ in range(int(rounds) - 1):
         for i in again:
             r = rows[i]

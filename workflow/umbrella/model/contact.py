@@ -58,6 +58,7 @@ import scipy.sparse as sp
 
 from umbrella.model.cuts import cut_faces, initial_positions
 from umbrella.model.geometry import SURFACES
+from umbrella.solve.linalg import point_dofs
 
 _APEX_TOL = 1e-9  # apex: projected radius below this fraction of R (the cut's axis)
 SECANT_RATIO = 2.0  # BarrierContact.hessian(curvature="secant"): the secant over the next halving of a gap
@@ -370,7 +371,7 @@ class BarrierContact:
         if not len(c):
             return sp.csr_matrix((N3, N3))
         Hc = (potential or self.potential).hessian(c, self.mesh, V, how).tocoo()
-        dof = (3 * self.verts[:, None] + np.arange(3)[None]).ravel()
+        dof = point_dofs(self.verts)
         return sp.csr_matrix((Hc.data, (dof[Hc.row], dof[Hc.col])), shape=(N3, N3))
 
     def hessian_on(self, x, points, projected=False):
@@ -380,7 +381,7 @@ class BarrierContact:
         points = np.asarray(points, np.int64)
         m3 = 3 * len(points)
         if not self.n_pairs or not np.array_equal(points, self.verts):
-            dof = (3 * points[:, None] + np.arange(3)[None]).ravel()
+            dof = point_dofs(points)
             return self.hessian(x)[dof][:, dof]
         V, c = self._collisions(x)
         if not len(c):

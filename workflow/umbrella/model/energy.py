@@ -19,6 +19,7 @@ import scipy.sparse as sp
 
 from umbrella.solve import structure_cache
 from umbrella.solve.compiled import kernels_for
+from umbrella.solve.linalg import point_dofs
 
 # Springs shorter than this (relative to their rest length, or absolutely
 # when the rest length is 0) have no defined direction: their force and the
@@ -368,7 +369,7 @@ class Model:
         """The sum of the terms' Hessian blocks on ``points`` (sorted ids, 3m x 3m): a term's own
         ``hessian_on`` where it has one (the springs), else its Hessian's rows and columns there."""
         points = np.asarray(points, np.int64)
-        dof = (3 * points[:, None] + np.arange(3)[None]).ravel()
+        dof = point_dofs(points)
         H = None
         for t in self.terms:
             h = (t.hessian_on(x, points, projected=projected) if hasattr(t, "hessian_on")

@@ -161,6 +161,27 @@ def splu_symmetric(A):
     return spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 
 
+def positive_pivots(lu):
+    """Whether a :func:`splu_symmetric` factor proves its matrix positive definite: no pivoting
+    off the diagonal and every pivot > 0."""
+    return bool(np.all(lu.U.diagonal() > 0)) and np.array_equal(lu.perm_r, lu.perm_c)
+
+
+def spd_splu(A):
+    """:func:`splu_symmetric` of ``A`` (CSC) when it proves ``A`` positive definite, else None
+    (an exactly singular pivot included)."""
+    try:
+        lu = splu_symmetric(A)
+    except RuntimeError:  # exactly singular pivot
+        return None
+    return lu if positive_pivots(lu) else None
+
+
+def point_dofs(points, block=3):
+    """The unknowns of ``points`` in a point-major vector of ``block`` per point (point p: block*p ...)."""
+    return (block * np.asarray(points, np.int64)[:, None] + np.arange(block)[None]).ravel()
+
+
 LINEAR_SOLVERS = ("cholesky", "superlu")
 
 
@@ -316,7 +337,7 @@ def _superlu_shifted(A, free, n, timer=NO_TIMER):
     except RuntimeError:  # exactly singular pivot
         return None, False, None
     timer.factored(lambda: int(lu.L.nnz + lu.U.nnz))
-    pd = bool(np.all(lu.U.diagonal() > 0)) and np.array_equal(lu.perm_r, lu.perm_c)
+    pd = positive_pivots(lu)
     raw = _finite_or_none(lu.solve)
     solve = _finite_or_none(_timed_calls(lu.solve, timer, "triangular_solve"))
     return on_free_dofs(solve, free, n), pd, raw
@@ -413,11 +434,8 @@ def wall_corrected(A, precond, dofs):
     if not len(dofs):
         return precond
     rows = sp.csr_matrix(A)[dofs]   # A is symmetric: its wall columns are rows.T
-    try:
-        lu = splu_symmetric(rows[:, dofs].tocsc())
-    except RuntimeError:  # exactly singular pivot
-        return precond
-    if not (np.all(lu.U.diagonal() > 0) and np.array_equal(lu.perm_r, lu.perm_c)):
+    lu = spd_splu(rows[:, dofs].tocsc())
+    if lu is None:
         return precond
     cols = rows.T
 

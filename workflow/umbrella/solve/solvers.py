@@ -57,7 +57,7 @@ import numpy as np
 
 from umbrella.solve.compiled import heap_kept
 from umbrella.solve.linalg import (
-    NO_TIMER, ShiftedFactoriser, cg_solver, diagonal_scale, free_index, gershgorin, shifted_free, splu_symmetric,
+    NO_TIMER, ShiftedFactoriser, cg_solver, diagonal_scale, free_index, gershgorin, point_dofs, shifted_free, spd_splu,
     wall_corrected,
 )
 from umbrella.solve.options import NEWTON, OVERDAMPED, settings, takes
@@ -447,7 +447,7 @@ def _update_step_size(s, o, accepted, full, eta, err):
 def _free_dofs_of(points, free):
     """Indices among the free DOFs (``free``: boolean over 3n, or None) of ``points``' DOFs
     (None when there are none)."""
-    dof = (3 * np.asarray(points, np.int64)[:, None] + np.arange(3)[None]).ravel()
+    dof = point_dofs(points)
     if free is not None:
         dof = (np.cumsum(free) - 1)[dof[free[dof]]]
     return dof if len(dof) else None
@@ -475,7 +475,7 @@ def _wall_steps(model, s, o, wall, limit, free, timer, callback):
         return 0
     rest = np.ones(len(s.x), bool)
     rest[wall] = False
-    dof = (3 * wall[:, None] + np.arange(3)[None]).ravel()
+    dof = point_dofs(wall)
     keep = slice(None) if free is None else free[dof]   # the wall's free DOFs, in its block
     dof = dof[keep]
     taken = 0
@@ -487,12 +487,8 @@ def _wall_steps(model, s, o, wall, limit, free, timer, callback):
             break
         with timer.phase("wall"):
             B = model.hessian_on(s.x, wall, projected=True)[keep][:, keep]
-            A = shifted_free(B, o.rigid_shift * (float(np.abs(B.diagonal()).mean()) or 1.0)).tocsc()
-            try:
-                lu = splu_symmetric(A)
-            except RuntimeError:  # exactly singular
-                break
-            if not (np.all(lu.U.diagonal() > 0) and np.array_equal(lu.perm_r, lu.perm_c)):
+            lu = spd_splu(shifted_free(B, o.rigid_shift * (float(np.abs(B.diagonal()).mean()) or 1.0)).tocsc())
+            if lu is None:
                 break
             d = np.zeros(s.x.size)
             d[dof] = lu.solve(-s.g.ravel()[dof])
