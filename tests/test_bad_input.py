@@ -149,6 +149,8 @@ CASES = [
     ("sweep_scene", "sweeps.s.scene", "nosuch", ["sweeps.s.scene", "'nosuch'", "baseline"]),
     ("figure_sweep", "figures.contractile", "nosuch", ["figures.contractile", "'nosuch'", "s"]),
     ("figure_sweep_angles", "figures.angles", "nosuch", ["figures.angles", "'nosuch'"]),
+    ("timed_range", "benchmarks.contact.timed_distances", [0.05],
+     ["benchmarks.contact.timed_distances[0]", "0.05", "benchmarks.contact.distances"]),
     # names that become directories
     ("scene_name_space", "scenes.my scene", {}, ["scenes", "'my scene'", "letters, digits"]),
     ("scene_name_dotdot", "scenes.../up", {}, ["scenes", "'../up'"]),

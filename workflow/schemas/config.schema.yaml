@@ -504,7 +504,7 @@ properties:
             type: array
             items: {type: number, exclusiveMinimum: 0, maximum: 2}
             default: [0.03125]
-            description: ranges whose solves, with the baseline, are timed timing_rounds times (the default range)
+            description: ranges whose solves, with the baseline, are timed timing_rounds times (the default range; each must be one of distances)
           timing_rounds:
             type: integer
             minimum: 1

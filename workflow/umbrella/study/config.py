@@ -555,6 +555,11 @@ def validate(cfg, notes=None):
         a, b = cfg["metrics"][key]
         if not 0 <= a < b <= 1:
             raise ConfigError(f"metrics.{key}: fractions of z_max must lie in [0, 1], got [{a}, {b}]")
+    bc = cfg["benchmarks"]["contact"]
+    for i, d in enumerate(bc["timed_distances"]):
+        if d not in bc["distances"]:   # it would be timed once only, with nothing saying so
+            raise ConfigError(f"benchmarks.contact.timed_distances[{i}]: {d!r} is not one of "
+                              f"benchmarks.contact.distances {bc['distances']}")
     _check_path_spelling(cfg)
     _check_names(cfg)
     _dedup_sweep_values(cfg, notes)
