@@ -596,7 +596,8 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
     A model whose ``step_limit`` is not None (a barrier contact,
     :mod:`umbrella.model.contact`) caps every step: the line search starts at
     the collision-free fraction ``min(1, step_limit(x, d))`` of the step
-    (a capped step is not a full one: h does not grow); without it the
+    (a step accepted at that fraction counts as a full one: h grows; shrinking
+    h after a capped step cost iterations, docs/benchmarks.md); without it the
     iteration runs exactly the operations it runs without contact.  Its
     ``wall_points`` then get Newton steps of their own after an accepted step
     (:func:`_wall_steps`, ``wall_steps``), and PCG with an earlier factor an exact
