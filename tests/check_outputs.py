@@ -66,9 +66,10 @@ def main(outdir, *extra):
     cfg = yaml.safe_load(cfgfile.read_text())
     sweep = cfg["sweeps"]["extensile_linear30"]
     sweep["lambda0"] = sweep["lambda0"] + [1.3]
-    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
-        yaml.safe_dump(cfg, fh)
-    plan = planned(outdir, fh.name, extra)
+    with tempfile.TemporaryDirectory() as tmp:
+        more = Path(tmp) / "one-more-lambda0.yaml"
+        more.write_text(yaml.safe_dump(cfg))
+        plan = planned(outdir, more, extra)
     new = len(sweep["lambdaR"]) * len(sweep["p"]) * len(sweep["angle"])
     if any(a.startswith("relax_batch=") and a != "relax_batch=0" for a in extra):
         # batches (docs/cluster.md): the re-formed batches run again, relaxing only the new runs

@@ -11,7 +11,15 @@ if ! command -v pvpython >/dev/null || ! command -v xvfb-run >/dev/null || ! com
     $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq paraview xvfb xauth >/dev/null
 fi
 export MPLBACKEND=Agg
+# every temporary file of the checks in one private directory of this run's (mktemp: 0700),
+# removed when they pass (kept, and named, when one fails); the tests may leave nothing there
+# but pytest's own directories
+TMPDIR=$(mktemp -d)
+export TMPDIR
+trap 'rc=$?; if [ "$rc" -eq 0 ]; then rm -rf "$TMPDIR"; else echo "temporary files kept in $TMPDIR" >&2; fi' EXIT
 python -m pytest -q -p no:cacheprovider tests
+left=$(find "$TMPDIR" -mindepth 1 -maxdepth 1 ! -name 'pytest-of-*')
+if [ -n "$left" ]; then echo "the tests left temporary files behind: $left" >&2; exit 1; fi
 # the workflow itself: dry run of the full paper config, lint, tiny end-to-end run
 snakemake -n --quiet rules > /dev/null
 snakemake benchmarks -n --quiet rules > /dev/null

@@ -11,6 +11,7 @@
 
 import inspect
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -69,9 +70,12 @@ print("PARSED " + json.dumps(out))
 
 
 @pytest.fixture(scope="module")
-def parsed():
+def parsed(tmp_path_factory):
+    # its study directories (and Snakemake's own temporary ones) in this test's directory
+    tmp = tmp_path_factory.mktemp("parse")
     proc = subprocess.run([sys.executable, "-c", PARSE, str(ROOT), ",".join(FIGURE_EXT), *CONFIGS],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+                          cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "TMPDIR": str(tmp)})
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("PARSED ")]
     assert proc.returncode == 0 and line, proc.stderr[-3000:]
     return json.loads(line[0].split(" ", 1)[1])

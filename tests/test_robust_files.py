@@ -307,9 +307,12 @@ def test_kill_9_then_unlock_and_rerun_incomplete(tmp_path):
     cfgfile = tmp_path / "tiny.yaml"
     cfgfile.write_text(yaml.safe_dump(TINY))
     work = tmp_path / "work"
+    # the killed Snakemake cannot remove its own temporary directory: it goes in this test's
+    own_tmp = tmp_path / "tmp"
+    own_tmp.mkdir(mode=0o700)
     proc = subprocess.Popen([SNAKEMAKE, "--cores", "1", "--directory", str(work), "--configfile",
                              str(cfgfile)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+                            start_new_session=True, env={**os.environ, "TMPDIR": str(own_tmp)})
     try:
         t0 = time.monotonic()
         while not list((work / "results" / "meshes").rglob("*.points.parquet")) \
