@@ -4,11 +4,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash setup.sh
 . .venv/bin/activate
-# ParaView for tests/check_paraview.py (Debian's; renders under xvfb-run), only if missing
-if ! command -v pvpython >/dev/null || ! command -v xvfb-run >/dev/null || ! command -v xauth >/dev/null; then
+# ParaView for tests/check_paraview.py (Debian's; renders under xvfb-run) and Chromium for
+# tests/check_report.py, only if missing
+if ! command -v pvpython >/dev/null || ! command -v xvfb-run >/dev/null || ! command -v xauth >/dev/null \
+        || ! command -v chromium >/dev/null; then
     SUDO=""; [ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null && SUDO="sudo"
     $SUDO apt-get update -qq
-    $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq paraview xvfb xauth >/dev/null
+    $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq paraview xvfb xauth chromium >/dev/null
 fi
 export MPLBACKEND=Agg
 # every temporary file of the checks in one private directory of this run's (mktemp: 0700),
@@ -30,8 +32,10 @@ snakemake --cores 2 --configfile config/test.yaml --directory "$out" --quiet rul
 python tests/check_outputs.py "$out"
 # the documented report and run-by-run comparison, on the tiny study (tests/test_documented.py)
 snakemake --configfile config/test.yaml --directory "$out" --report "$out/results/report.html"
+# ... opened and clicked through in headless Chromium: every figure shown, with its caption
+python tests/check_report.py "$out/results/report.html" config/test.yaml
 python -m umbrella.study.tables "$out/results/tables/runs.parquet" "$out/results/tables/runs.parquet" > "$out/compare.txt"
 grep -qE '^([0-9]+) of \1 runs in the same minimum' "$out/compare.txt"
 # ParaView opens and renders every exported kind (VTU states, PVD series)
 python tests/check_paraview.py
-echo "workflow: 8 passed, 0 failed"
+echo "workflow: 9 passed, 0 failed"
