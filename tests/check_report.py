@@ -58,7 +58,9 @@ class Chromium:
         self.proc = subprocess.Popen(
             ["bash", "-c", sh, "bash", exe, *FLAGS, f"--user-data-dir={self.profile}",
              "--remote-debugging-pipe", "about:blank"],
-            pass_fds=(r_cmd, w_out), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            pass_fds=(r_cmd, w_out), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            # (its crash database and caches too: under ~/.config and ~/.cache otherwise)
+            env={**os.environ, "XDG_CONFIG_HOME": self.profile, "XDG_CACHE_HOME": self.profile})
         os.close(r_cmd)
         os.close(w_out)
         self._w, self._r = os.fdopen(w_cmd, "wb", buffering=0), os.fdopen(r_out, "rb", buffering=0)
