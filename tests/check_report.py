@@ -227,12 +227,14 @@ def check(report, configfile, out=None):
             if sub:
                 page.click_until(table, f"{name}'s results table", text=sub, within="nav")
             # a label with a toggle is set there; the others name the table's row
+            row = []
             for key, value in labels.items():
                 toggle = f"document.getElementById('toggle-{key}-{value}')"
                 if page.js(f"!!{toggle}"):
                     page.click_until(f"{toggle}.checked", f"{name}: {key} {value} set",
                                      selector=f"label[for='toggle-{key}-{value}']", within="nav")
-            row = [v for k, v in labels.items() if not page.js(f"!!document.getElementById('toggle-{k}-{v}')")]
+                else:
+                    row.append(value)
             n_rows = page.js(ROWS + ".length", row)
             assert n_rows == 1, f"{name}: {n_rows} rows with labels {row} under {cat!r} > {sub!r}"
             src = json.dumps(f"filename={fname}")
