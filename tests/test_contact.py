@@ -625,3 +625,76 @@ def test_contact_solve_analyses_once_more_than_the_baseline(exact_mesh):
     assert res.success, res.message
     assert len(set(seen) - {0}) > 2          # the collision set changed several times
     assert timer.n["analysis"] <= 2, timer.n
+
+
+def test_without_couplings_drops_exactly_the_entries_between_faces():
+    """linalg.without_couplings(A, dofs, labels) is A with the entries between two of ``dofs`` of
+    different labels set to structural zeros (against the dense mask), every other entry kept."""
+    import scipy.sparse as sp
+
+    from umbrella.solve.linalg import without_couplings
+
+    rng = np.random.default_rng(4)
+    for _ in range(40):
+        N = int(rng.integers(4, 40))
+        M = sp.random(N, N, density=0.3, random_state=int(rng.integers(2**31)), format="csr")
+        A = (M + M.T).tocsr()
+        dofs = np.sort(rng.choice(N, int(rng.integers(0, N)), replace=False))
+        labels = rng.choice([-1, 1], len(dofs))
+        lab = np.zeros(N)
+        lab[dofs] = labels
+        on = np.zeros(N, bool)
+        on[dofs] = True
+        across = on[:, None] & on[None, :] & (lab[:, None] != lab[None, :])
+        B = without_couplings(A, dofs, labels)
+        B.check_format(full_check=True)
+        dense = A.toarray()
+        assert np.array_equal(B.toarray(), np.where(across, 0.0, dense))
+        assert B.nnz == A.nnz - int((across & (dense != 0)).sum())
+
+
+def test_factor_without_pairs_keeps_the_minimum_and_the_springs_analysis(exact_mesh):
+    """A closing wound's solve with its factorisations left without the pairs across the cut
+    (factor_without_pairs, the default) and with the true matrices factorised: the same minimum,
+    with and without the exact pair curvature at the end. What the factor leaves out is exactly
+    the barrier's entries between opposite faces; no spring joins the faces, and what is left
+    lies on the springs' pattern: the springs' symbolic analysis factorises it (the true matrix
+    needs a second, with the pairs)."""
+    import scipy.sparse as sp
+
+    from umbrella.solve.linalg import ShiftedFactoriser, point_dofs, shifted_free, without_couplings
+
+    over = dict(lambda0=0.8, lambdaR=0.975, p=1.0)
+    model = build_model(exact_mesh, _scene(0.03125), strain_field({}, **over), exact_mesh["meta"]["R"])
+    runs = []
+    for kw in (dict(), dict(factor_without_pairs=False), dict(exact_contact_below=0.0),
+               dict(exact_contact_below=0.0, factor_without_pairs=False)):
+        res = relax_newton(model, positions(exact_mesh), force_tol=1e-8, **kw)
+        assert res.success, res.message
+        runs.append(res)
+    for res, on in zip(runs, (True, False, True, False)):
+        assert ("without the pairs across the cut" in res.message) == on, res.message
+        assert res.energy == pytest.approx(runs[1].energy, rel=1e-11)
+        assert _rigid_misfit(res.x, runs[1].x) < 1e-5
+    x = runs[0].x
+    W, faces = model.wall_points, model.wall_faces
+    assert model.wall_active(x) and len(np.unique(faces)) == 2
+    springs, barrier = (sp.csr_matrix(t.hessian(x)) for t in model.terms)
+    S, B = springs.toarray(), barrier.toarray()
+    side = np.zeros(model.n)
+    side[W] = faces
+    on = np.zeros(model.n, bool)
+    on[W] = True
+    pt = np.arange(3 * model.n) // 3
+    across = on[pt][:, None] & on[pt][None, :] & (side[pt][:, None] != side[pt][None, :])
+    assert np.abs(B[across]).max() > 0 and not S[across].any()
+    A0 = without_couplings(springs + barrier, point_dofs(W), np.repeat(faces, 3))
+    assert np.array_equal(A0.toarray(), S + np.where(across, 0.0, B))
+    pattern = springs.copy()
+    pattern.data[:] = 1.0
+    assert (abs(A0) > 0).multiply(pattern).nnz == A0.nnz   # inside the springs' stored pattern
+    shift = 1e-3 * springs.diagonal().mean()
+    fz = ShiftedFactoriser()
+    for M, analyses in ((springs, 1), (A0, 1), (springs + barrier, 2)):
+        _, pd = fz(shifted_free(M, shift), None, model.n)
+        assert pd and fz.n_analyses == analyses

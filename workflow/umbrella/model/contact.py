@@ -272,6 +272,12 @@ class BarrierContact:
         a wall): the Newton solver's wall steps (:func:`umbrella.solve.solvers.relax_newton`)."""
         return self.verts if self.n_pairs else np.zeros(0, np.int64)
 
+    @property
+    def wall_faces(self):
+        """Which face of the cut each of :attr:`wall_points` is on (-1 or 1): the barrier's pairs
+        join points of opposite faces (:func:`umbrella.solve.linalg.without_couplings`)."""
+        return self.side if self.n_pairs else np.zeros(0, np.int64)
+
     def active(self, x):
         """Whether a pair is within ``dhat`` at ``x`` (the barrier acts; its collision set is cached)."""
         return bool(self.n_pairs) and len(self._collisions(x)[1]) > 0

@@ -398,6 +398,20 @@ class Model:
             return None
         return np.unique(np.concatenate([np.asarray(w, np.int64) for w in walls]))
 
+    @property
+    def wall_faces(self):
+        """The face label of each of :attr:`wall_points` (a barrier contact's
+        :attr:`umbrella.model.contact.BarrierContact.wall_faces`; labels of different terms kept
+        apart), or None when no term has a wall."""
+        walls = [(np.asarray(t.wall_points, np.int64), np.asarray(t.wall_faces, np.int64))
+                 for t in self.terms if hasattr(t, "wall_points")]
+        if not walls:
+            return None
+        pts = np.concatenate([w for w, _ in walls])
+        lab = np.concatenate([2 * k + (f > 0) for k, (_, f) in enumerate(walls)])
+        _, first = np.unique(pts, return_index=True)
+        return lab[first]
+
     def wall_active(self, x):
         """Whether a term with a wall acts at ``x`` (a barrier pair within reach)."""
         return any(t.active(x) for t in self.terms if hasattr(t, "wall_points"))

@@ -464,6 +464,36 @@ def wall_corrected(A, precond, dofs):
     return corrected
 
 
+def without_couplings(A, dofs, labels):
+    """``A`` (symmetric CSR) without its entries between two of ``dofs`` whose ``labels`` differ:
+    a barrier contact's pairs across the cut, between the points of one face and the wall of
+    the other (``labels``: each wall DOF's face).  No spring joins the two faces of a cut, so
+    what is left is the springs' Hessian with each face's own barrier blocks, on the springs'
+    pattern: a factorisation of it needs no new symbolic analysis, and with the wall's block
+    solved exactly (:func:`wall_corrected`) it preconditions ``A`` itself (PCG, 1-5 iterations
+    at 2,000-8,000 points per surface; docs/benchmarks.md *Factor without the pairs*).
+    Only rows and columns in ``dofs`` change; ``A`` itself is left as it is."""
+    A = sp.csr_matrix(A)
+    N = A.shape[0]
+    dofs = np.asarray(dofs, np.int64)
+    on = np.zeros(N, bool)
+    on[dofs] = True
+    lab = np.zeros(N, np.int64)
+    lab[dofs] = labels
+    lens = np.diff(A.indptr)[dofs]
+    pos = np.repeat(A.indptr[dofs] - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
+    cols = A.indices[pos]
+    drop = pos[on[cols] & (lab[cols] != np.repeat(lab[dofs], lens))]
+    if not len(drop):
+        return A
+    keep = np.ones(A.nnz, bool)
+    keep[drop] = False
+    per_row = np.zeros(N, np.int64)
+    np.add.at(per_row, np.searchsorted(A.indptr, drop, side="right") - 1, 1)
+    indptr = A.indptr - np.concatenate([[0], np.cumsum(per_row)])
+    return sp.csr_matrix((A.data[keep], A.indices[keep], indptr), shape=A.shape)
+
+
 def cg_solver(A, free, n, precond=None, maxiter=200, timer=NO_TIMER, **pcg_kw):
     """A ``solve`` like :class:`ShiftedFactoriser`'s, by PCG (:func:`pcg`; ``pcg_kw`` passed on).
 

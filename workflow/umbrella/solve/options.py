@@ -99,6 +99,12 @@ NEWTON = (
     Option("wall_preconditioner", True, "boolean", "with a step-capping contact: PCG with an earlier "
            "factor also solves the wall's block of the new matrix exactly (linalg.wall_corrected), "
            "so contact pairs that appeared since the factorisation do not make it stale"),
+    Option("factor_without_pairs", True, "boolean", "with a step-capping contact, while a pair is "
+           "within reach: a new factorisation leaves out the Hessian's entries across the cut (the "
+           "contact pairs; linalg.without_couplings: the springs' pattern, so no new symbolic "
+           "analysis and a smaller factor) and PCG preconditioned by it, the wall's block solved "
+           "exactly, solves the true matrix; once that PCG fails or needs more than reuse_maxiter "
+           "iterations, the rest of the solve factorises the true matrix"),
 )
 
 OVERDAMPED = (

@@ -58,7 +58,7 @@ import numpy as np
 from umbrella.solve.compiled import heap_kept
 from umbrella.solve.linalg import (
     NO_TIMER, ShiftedFactoriser, cg_solver, diagonal_scale, free_index, gershgorin, point_dofs, shifted_free, spd_splu,
-    wall_corrected,
+    wall_corrected, without_couplings,
 )
 from umbrella.solve.options import NEWTON, OVERDAMPED, settings, takes
 
@@ -248,6 +248,7 @@ class NewtonSettings:
     exact_contact_below: float
     wall_steps: int
     wall_preconditioner: bool
+    factor_without_pairs: bool
 
 
 @dataclass
@@ -274,6 +275,8 @@ class NewtonState:
     n_reuse: int = 0
     n_projected: int = 0
     n_wall: int = 0
+    split_ok: bool = True  # _factor_without_pairs may be tried (it has not failed)
+    n_split: int = 0  # directions from a factor without the pairs across the cut
     rejects: int = 0
 
 
@@ -304,7 +307,7 @@ def _hessian(model, x, projected, curvature):
     return model.hessian(x, projected=projected, curvature=curvature)
 
 
-def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None):
+def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None, wall_faces=None):
     """Step 1: the direction ``d`` solving ``(H + I/h) d = -g`` on the free DOFs.
 
     Returns ``(d, solve, how, reused)``: ``d`` (n,3) or None (no usable
@@ -315,7 +318,9 @@ def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None):
     Hessian; of the PSD-projected one if that is indefinite (or straight
     away while the true one is known to be).  ``wall_dofs`` (free-DOF
     indices of a barrier contact's wall, or None): the earlier factor is
-    corrected by an exact solve of the wall's block (:func:`umbrella.solve.linalg.wall_corrected`).
+    corrected by an exact solve of the wall's block (:func:`umbrella.solve.linalg.wall_corrected`);
+    with ``wall_faces`` (each of those DOFs' face) too, a new factorisation is first tried without
+    the pairs across the cut (:func:`_factor_without_pairs`).
     """
     n = len(s.x)
     # the true Hessian is not needed when this step goes straight to the
@@ -367,6 +372,11 @@ def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None):
         how = f"PCG with an earlier factor, {st['it']} iterations" + ("" if st["met"] else " (truncated)")
     if d is not None:
         return d, solve, how, reused
+    # (A is the true Hessian's matrix, or the projected one's when that is all this step assembled)
+    if wall_faces is not None and s.split_ok and (only_projected or not go_projected) and model.wall_active(s.x):
+        d, solve, note = _factor_without_pairs(A, s, o, factorise, free, n, wall_dofs, wall_faces, rtol, timer)
+        if d is not None:
+            return d, solve, (how + ", " if how else "") + note, reused
     if not go_projected:
         solve, pd = factorise(A, free, n)
         s.n_lu += 1
@@ -394,6 +404,40 @@ def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None):
     s.stale = False
     how = (how + ", " if how else "") + "projected Hessian factorised"
     return (solve(-s.g) if solve is not None else None), solve, how, reused
+
+
+WITHOUT_PAIRS_MAXITER = 20  # PCG cap of _factor_without_pairs (fresh factors: 1-5 iterations, seen up to 12)
+
+
+def _factor_without_pairs(A, s, o, factorise, free, n, wall_dofs, wall_faces, rtol, timer):
+    """Step 1 with a barrier contact in reach: factorise ``A`` without its entries across the cut
+    (:func:`umbrella.solve.linalg.without_couplings`: the springs' pattern, so no new symbolic
+    analysis, and no fill from the pairs) and solve ``A`` itself by PCG preconditioned by that
+    factor with the wall's block solved exactly (:func:`umbrella.solve.linalg.wall_corrected`,
+    where the pairs are).  Returns ``(d, solve, how)``, or three None when the factor is not
+    positive definite or PCG does not converge in :data:`WITHOUT_PAIRS_MAXITER` (the caller then
+    factorises ``A``).  Later steps reuse the factor as they reuse any other.  Once it fails, or
+    PCG needs more than ``reuse_maxiter`` iterations (the pairs' coupling has outgrown what the
+    wall's block corrects: seen at the 15 deg cut, 8,000 points, 12 iterations and then a
+    failure), the rest of the solve factorises ``A`` itself."""
+    _, pd = factorise(without_couplings(A, wall_dofs, wall_faces), free, n)
+    s.n_lu += 1
+    s.stale = False
+    if not pd:  # (the exact pair curvature's own blocks can be indefinite: seen at 300 points)
+        s.split_ok = False
+        return None, None, None
+    with timer.phase("wall"):
+        precond = wall_corrected(A, factorise.last, wall_dofs)
+    st: dict = {}
+    solve = cg_solver(A, free, n, precond=precond, maxiter=WITHOUT_PAIRS_MAXITER, rtol=rtol,
+                      truncate=True, stats=st, timer=timer)
+    d = solve(-s.g)
+    s.split_ok = st["it"] <= o.reuse_maxiter
+    if d is None or not (st["met"] or (st["curvature"] and not st["precond"])):
+        s.split_ok = False
+        return None, None, None
+    s.n_split += 1
+    return d, solve, f"factorised without the pairs across the cut, PCG {st['it']} iterations"
 
 
 def _line_search(model, s, d, timer, t_max=1.0):
@@ -515,6 +559,8 @@ def _newton_message(s, msg):
     msg += f"; {s.n_lu} factorisations, {s.n_cg} CG solves"
     if s.n_reuse:
         msg += f", {s.n_reuse} solves preconditioned by an earlier factorisation"
+    if s.n_split:
+        msg += f", {s.n_split} by a factorisation without the pairs across the cut"
     if s.n_projected:
         msg += f"; {s.n_projected} projected-Hessian steps"
     if s.n_wall:
@@ -630,6 +676,10 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
         limit = getattr(model, "step_limit", None)  # None unless a term caps steps (contact CCD)
         wall = getattr(model, "wall_points", None) if limit is not None else None
         wall_dofs = _free_dofs_of(wall, free) if wall is not None and o.wall_preconditioner else None
+        wall_faces = None
+        if wall_dofs is not None and o.factor_without_pairs:
+            faces = np.repeat(model.wall_faces, 3)
+            wall_faces = faces if free is None else faces[free[point_dofs(wall)]]
         if not o.wall_steps:
             wall = None
         hist: dict = {}
@@ -652,7 +702,7 @@ def relax_newton(model, x0, *, log=None, callback=None, timer=NO_TIMER, cache=No
                     s.curvature = "exact"
                 elif s.capped and o.contact_secant:
                     s.curvature = "secant"
-            d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer, wall_dofs)
+            d, solve, how, reused = _direction(model, s, o, fmax, factorise, free, timer, wall_dofs, wall_faces)
             eta, err = 0.0, 0.0
             if d is not None and o.max_rel_step is not None and hasattr(model, "max_relative_step"):
                 eta = model.max_relative_step(s.x, d)
