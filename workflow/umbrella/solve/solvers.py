@@ -320,7 +320,8 @@ def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None, wall_f
     indices of a barrier contact's wall, or None): the earlier factor is
     corrected by an exact solve of the wall's block (:func:`umbrella.solve.linalg.wall_corrected`);
     with ``wall_faces`` (each of those DOFs' face) too, a new factorisation is first tried without
-    the pairs across the cut (:func:`_factor_without_pairs`).
+    the pairs across the cut (:func:`_factor_without_pairs`), of the projected Hessian too when
+    the true one is (or is taken to be) indefinite.
     """
     n = len(s.x)
     # the true Hessian is not needed when this step goes straight to the
@@ -372,13 +373,27 @@ def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None, wall_f
         how = f"PCG with an earlier factor, {st['it']} iterations" + ("" if st["met"] else " (truncated)")
     if d is not None:
         return d, solve, how, reused
-    # (A is the true Hessian's matrix, or the projected one's when that is all this step assembled)
-    if wall_faces is not None and s.split_ok and (only_projected or not go_projected) and model.wall_active(s.x):
+    # a barrier contact in reach: first a factor without the pairs across the cut (the true
+    # Hessian's, or the projected one's when that is all this step assembled)
+    split = wall_faces is not None and s.split_ok and model.wall_active(s.x)
+    split_indefinite = False
+    if split and (only_projected or not go_projected):
         d, solve, note = _factor_without_pairs(A, s, o, factorise, free, n, wall_dofs, wall_faces, rtol, timer)
         if d is not None:
-            return d, solve, (how + ", " if how else "") + note, reused
+            s.n_projected += only_projected
+            return d, solve, (how + ", " if how else "") + ("projected, " if only_projected else "") + note, reused
+        split_indefinite = note == "indefinite"
+        if split_indefinite and not only_projected and s.curvature != "exact":
+            # S + B0 indefinite, B0 (each face's own pair blocks, clamped or secant) positive
+            # semi-definite: the springs' part S is indefinite, and S + B is taken to be too,
+            # unproven (factorising it to find out cost a factorisation and a re-analysis
+            # at every such step); the projected step below is a descent direction either way
+            go_projected, s.sticky_projected, s.indefinite_at = True, True, fmax
+            how = "true Hessian indefinite (without the pairs)"
     if not go_projected:
         solve, pd = factorise(A, free, n)
+        if split_indefinite and pd:
+            s.split_ok = False   # the factor without the pairs is indefinite, the true one is not
         s.n_lu += 1
         s.sticky_projected = not pd
         if not pd:
@@ -398,6 +413,11 @@ def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None, wall_f
         with timer.phase("assembly"):
             Hp = _hessian(model, s.x, True, s.curvature)
         P = shifted_free(Hp, shift, free, overwrite=True)
+        if split and s.split_ok:
+            d, solve, note = _factor_without_pairs(P, s, o, factorise, free, n, wall_dofs, wall_faces, rtol, timer)
+            if d is not None:
+                s.n_projected += 1
+                return d, solve, (how + ", " if how else "") + "projected, " + note, reused
     solve, _ = factorise(P, free, n)
     s.n_projected += 1
     s.n_lu += 1
@@ -415,17 +435,19 @@ def _factor_without_pairs(A, s, o, factorise, free, n, wall_dofs, wall_faces, rt
     analysis, and no fill from the pairs) and solve ``A`` itself by PCG preconditioned by that
     factor with the wall's block solved exactly (:func:`umbrella.solve.linalg.wall_corrected`,
     where the pairs are).  Returns ``(d, solve, how)``, or three None when the factor is not
-    positive definite or PCG does not converge in :data:`WITHOUT_PAIRS_MAXITER` (the caller then
-    factorises ``A``).  Later steps reuse the factor as they reuse any other.  Once it fails, or
-    PCG needs more than ``reuse_maxiter`` iterations (the pairs' coupling has outgrown what the
-    wall's block corrects: seen at the 15 deg cut, 8,000 points, 12 iterations and then a
-    failure), the rest of the solve factorises ``A`` itself."""
+    positive definite (``how`` 'indefinite') or PCG does not converge in
+    :data:`WITHOUT_PAIRS_MAXITER` (the caller then factorises ``A``).  Later steps reuse the
+    factor as they reuse any other.  Once PCG fails or needs more than ``reuse_maxiter``
+    iterations (the pairs' coupling has outgrown what the wall's block corrects: seen at the 15
+    deg cut, 8,000 points, 12 iterations and then a failure), or the factor is indefinite where
+    ``A`` is not (the exact pair curvature's own blocks can be: seen at 300 points), the rest of
+    the solve factorises ``A`` itself.  An indefinite factor where ``A`` is indefinite too (a
+    compressed spring, far from the wall) says nothing against it."""
     _, pd = factorise(without_couplings(A, wall_dofs, wall_faces), free, n)
     s.n_lu += 1
     s.stale = False
-    if not pd:  # (the exact pair curvature's own blocks can be indefinite: seen at 300 points)
-        s.split_ok = False
-        return None, None, None
+    if not pd:  # the caller's factorisation of A tells why (_direction)
+        return None, None, "indefinite"
     with timer.phase("wall"):
         precond = wall_corrected(A, factorise.last, wall_dofs)
     st: dict = {}
