@@ -653,7 +653,7 @@ def test_without_couplings_drops_exactly_the_entries_between_faces():
         assert B.nnz == A.nnz - int((across & (dense != 0)).sum())
 
 
-def test_factor_without_pairs_keeps_the_minimum_and_the_springs_analysis(exact_mesh):
+def test_factor_without_pairs_keeps_the_minimum_and_the_springs_analysis(exact_mesh, prof):
     """A closing wound's solve with its factorisations left without the pairs across the cut
     (factor_without_pairs, the default) and with the true matrices factorised: the same minimum,
     with and without the exact pair curvature at the end. What the factor leaves out is exactly
@@ -676,6 +676,20 @@ def test_factor_without_pairs_keeps_the_minimum_and_the_springs_analysis(exact_m
         assert ("without the pairs across the cut" in res.message) == on, res.message
         assert res.energy == pytest.approx(runs[1].energy, rel=1e-11)
         assert _rigid_misfit(res.x, runs[1].x) < 1e-5
+    # a mesh where a factor without the pairs is indefinite (a compressed spring), so the true
+    # Hessian is taken as indefinite unfactorised and the projected one is factorised without its
+    # pairs: the same minimum too, every accepted state lower in energy than the one before
+    other = M.apply_cut(M.build_base_mesh(prof, 300, 0, 0, method="delaunay"), "linear", 30.0,
+                        cut_faces="exact", profiles=prof)
+    m2 = build_model(other, _scene(0.03125), strain_field({}, **over), other["meta"]["R"])
+    log, states = [], [positions(other)]
+    a = relax_newton(m2, states[0], force_tol=1e-8, log=log.append, callback=lambda it, x: states.append(x.copy()))
+    b = relax_newton(m2, states[0], force_tol=1e-8, factor_without_pairs=False)
+    assert a.success and b.success, (a.message, b.message)
+    assert any("true Hessian indefinite (without the pairs), projected, factorised without the pairs" in line
+               for line in log), log
+    assert a.energy == pytest.approx(b.energy, rel=1e-11) and _rigid_misfit(a.x, b.x) < 1e-5
+    assert all(m2.energy_change(x0, x1) < 0 for x0, x1 in zip(states, states[1:]))   # Armijo's own measure
     x = runs[0].x
     W, faces = model.wall_points, model.wall_faces
     assert model.wall_active(x) and len(np.unique(faces)) == 2
@@ -695,6 +709,6 @@ def test_factor_without_pairs_keeps_the_minimum_and_the_springs_analysis(exact_m
     assert (abs(A0) > 0).multiply(pattern).nnz == A0.nnz   # inside the springs' stored pattern
     shift = 1e-3 * springs.diagonal().mean()
     fz = ShiftedFactoriser()
-    for M, analyses in ((springs, 1), (A0, 1), (springs + barrier, 2)):
-        _, pd = fz(shifted_free(M, shift), None, model.n)
+    for mat, analyses in ((springs, 1), (A0, 1), (springs + barrier, 2)):
+        _, pd = fz(shifted_free(mat, shift), None, model.n)
         assert pd and fz.n_analyses == analyses

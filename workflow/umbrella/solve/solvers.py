@@ -434,8 +434,8 @@ def _factor_without_pairs(A, s, o, factorise, free, n, wall_dofs, wall_faces, rt
     (:func:`umbrella.solve.linalg.without_couplings`: the springs' pattern, so no new symbolic
     analysis, and no fill from the pairs) and solve ``A`` itself by PCG preconditioned by that
     factor with the wall's block solved exactly (:func:`umbrella.solve.linalg.wall_corrected`,
-    where the pairs are).  Returns ``(d, solve, how)``, or three None when the factor is not
-    positive definite (``how`` 'indefinite') or PCG does not converge in
+    where the pairs are).  Returns ``(d, solve, how)``; ``(None, None, 'indefinite')`` when the
+    factor is not positive definite, ``(None, None, None)`` when PCG does not converge in
     :data:`WITHOUT_PAIRS_MAXITER` (the caller then factorises ``A``).  Later steps reuse the
     factor as they reuse any other.  Once PCG fails or needs more than ``reuse_maxiter``
     iterations (the pairs' coupling has outgrown what the wall's block corrects: seen at the 15
