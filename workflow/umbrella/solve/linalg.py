@@ -470,7 +470,7 @@ def without_couplings(A, dofs, labels):
     the other (``labels``: each wall DOF's face).  No spring joins the two faces of a cut, so
     what is left is the springs' Hessian with each face's own barrier blocks, on the springs'
     pattern: a factorisation of it needs no new symbolic analysis, and with the wall's block
-    solved exactly (:func:`wall_corrected`) it preconditions ``A`` itself (PCG, 1-5 iterations
+    solved exactly (:func:`wall_corrected`) it preconditions ``A`` itself (PCG, 1-7 iterations
     at 2,000-8,000 points per surface; docs/benchmarks.md *Factor without the pairs*).
     Only rows and columns in ``dofs`` change; ``A`` itself is left as it is."""
     A = sp.csr_matrix(A)
@@ -481,16 +481,16 @@ def without_couplings(A, dofs, labels):
     lab = np.zeros(N, np.int64)
     lab[dofs] = labels
     lens = np.diff(A.indptr)[dofs]
+    rows = np.repeat(dofs, lens)    # the entries of the rows in dofs: their rows and positions
     pos = np.repeat(A.indptr[dofs] - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
     cols = A.indices[pos]
-    drop = pos[on[cols] & (lab[cols] != np.repeat(lab[dofs], lens))]
-    if not len(drop):
+    across = on[cols] & (lab[cols] != lab[rows])
+    if not across.any():
         return A
     keep = np.ones(A.nnz, bool)
-    keep[drop] = False
-    per_row = np.zeros(N, np.int64)
-    np.add.at(per_row, np.searchsorted(A.indptr, drop, side="right") - 1, 1)
-    indptr = A.indptr - np.concatenate([[0], np.cumsum(per_row)])
+    keep[pos[across]] = False
+    indptr = A.indptr.copy()
+    indptr[1:] -= np.cumsum(np.bincount(rows[across], minlength=N))
     return sp.csr_matrix((A.data[keep], A.indices[keep], indptr), shape=A.shape)
 
 

@@ -426,7 +426,7 @@ def _direction(model, s, o, fmax, factorise, free, timer, wall_dofs=None, wall_f
     return (solve(-s.g) if solve is not None else None), solve, how, reused
 
 
-WITHOUT_PAIRS_MAXITER = 20  # PCG cap of _factor_without_pairs (fresh factors: 1-5 iterations, seen up to 12)
+WITHOUT_PAIRS_MAXITER = 20  # PCG cap of _factor_without_pairs (fresh factors: 1-7 iterations, seen up to 12)
 
 
 def _factor_without_pairs(A, s, o, factorise, free, n, wall_dofs, wall_faces, rtol, timer):
